@@ -1,0 +1,44 @@
+# ara-jax: every target creates .venv and installs what it needs, so a fresh clone needs nothing else.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP_TEST := $(VENV)/.installed-test
+STAMP_RUN := $(VENV)/.installed-run
+PYTEST_ARGS ?=
+
+.PHONY: demo test lint format bench slow clean
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+
+$(STAMP_RUN): pyproject.toml | $(VENV)/bin/python
+	$(PY) -m pip install -q -e ".[es]"
+	touch $@
+
+$(STAMP_TEST): pyproject.toml | $(VENV)/bin/python
+	$(PY) -m pip install -q -e ".[test,es]"
+	touch $@ $(STAMP_RUN)
+
+demo: $(STAMP_RUN)
+	$(VENV)/bin/ara-jax demo --out out
+
+lint: $(STAMP_TEST)
+	$(VENV)/bin/ruff check ara_jax tests experiments
+	$(VENV)/bin/ruff format --check ara_jax tests experiments
+
+format: $(STAMP_TEST)
+	$(VENV)/bin/ruff format ara_jax tests experiments
+	$(VENV)/bin/ruff check --fix ara_jax tests experiments
+
+test: lint
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+slow: $(STAMP_TEST)
+	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
+
+bench: $(STAMP_RUN)
+	$(VENV)/bin/ara-jax bench
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

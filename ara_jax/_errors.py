@@ -1,0 +1,33 @@
+"""Errors that name the offending field, so the CLI can print one line and exit 2."""
+
+from __future__ import annotations
+
+
+class AraError(Exception):
+    """Base class of every error ara-jax raises on bad input."""
+
+
+class ParameterError(AraError, ValueError):
+    """A model or controller parameter is out of range.
+
+    The message always starts with the field's name, then what was expected.
+    """
+
+    def __init__(self, field: str, expected: str, got: object = None):
+        self.field = field
+        self.expected = expected
+        self.got = got
+        msg = f"{field}: expected {expected}"
+        if got is not None:
+            msg += f", got {got!r}"
+        super().__init__(msg)
+
+
+class ConfigError(AraError, ValueError):
+    """One or more problems in a configuration; each names its key."""
+
+    def __init__(self, problems: list[str] | str):
+        if isinstance(problems, str):
+            problems = [problems]
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))

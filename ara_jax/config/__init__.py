@@ -1,0 +1,13 @@
+"""Configuration: TOML schema, defaults (paper §7.2), validation, and scenario building."""
+
+from .build import build_plant as build_plant
+from .build import build_scenario as build_scenario
+from .build import split_config as split_config
+from .schema import DEFAULT_CONFIG as DEFAULT_CONFIG
+from .schema import SCHEMA as SCHEMA
+from .schema import apply_override as apply_override
+from .schema import load_toml as load_toml
+from .schema import parse_override as parse_override
+from .schema import resolve as resolve
+from .schema import sim_settings as sim_settings
+from .schema import validate_raw as validate_raw

@@ -1,0 +1,561 @@
+"""The TOML configuration: schema, defaults (the paper's section 7.2), validation and resolution.
+
+A configuration resolves to a *flat* dict ``{"section.key": value}`` in which every key the
+scenario needs is explicit: numeric values are NumPy float64 arrays (so a sweep can replace any of
+them with a traced batch), the rest are strings, ints and bools (structure: changing them
+recompiles). Every problem found is reported with its key; an unknown key suggests the closest one.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._errors import ConfigError
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "SCHEMA",
+    "load_toml",
+    "parse_override",
+    "apply_override",
+    "resolve",
+    "validate_raw",
+    "numeric_keys",
+]
+
+PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
+
+#: The embedded defaults: the paper's section 7.2 (READING.md).
+DEFAULT_CONFIG: dict[str, Any] = {
+    "plant": {"model": "lumped", "preset": "paper_7_2", "payload_mass": 0.0},
+    "disturbance": {
+        "coulomb": [25.0, 25.0],
+        "viscous": [0.0, 0.0],
+        "wrench": [0.0] * 6,
+        "sign": "exact",
+        "sign_width": 0.01,
+    },
+    "base": {
+        "motion": "fixed",
+        "euler_amplitude": [0.05, 0.05, 0.0],
+        "euler_frequency_hz": [0.5, 0.4, 0.3],
+        "position_amplitude": [0.05, 0.05, 0.1],
+        "position_frequency_hz": [0.3, 0.3, 0.5],
+    },
+    "controller": {
+        "kind": "adaptive_rbf",
+        "Kp": [90.0, 90.0],
+        "Ki": [90.0, 90.0],
+        "K": [20.0, 20.0],
+        "mu": [3.0, 3.0],
+        "sign": "exact",
+        "sign_width": 0.05,
+        "model_scale": 0.9,
+        "control_rate_hz": 0.0,
+        "rbf": {
+            "centres": PAPER_CENTRES,
+            "width": 14.0,
+            "gamma_M": 6.0,
+            "gamma_C": 13.0,
+            "gamma_G": 7.0,
+        },
+    },
+    "reference": {
+        "amplitude": [0.2, 0.3],
+        "frequency_hz": [0.5, 0.5],
+        "phase": [0.0, 0.0],
+        "offset": [0.0, 0.0],
+    },
+    "initial": {"q": [0.1, 0.11], "dq": [0.0, 0.0]},
+    "sim": {
+        "t_final": 10.0,
+        "dt": 2e-4,
+        "solver": "heun",
+        "save_dt": 0.01,
+        "settle_time": 2.0,
+        "x64": False,
+        "q_bound": 50.0,
+        "dq_bound": 1000.0,
+        "rtol": 1e-6,
+        "atol": 1e-8,
+    },
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One key: ``kind`` is str | bool | int | float | vec | scalar_or_vec | centres."""
+
+    kind: str
+    n: int | None = None  # vec length
+    choices: tuple[str, ...] | None = None
+    lo: float | None = None  # bound
+    lo_open: bool = False  # lo exclusive
+    numeric: bool = True  # traced in sweeps
+    doc: str = ""
+
+    def expected(self) -> str:
+        if self.kind == "str":
+            return "one of " + ", ".join(repr(c) for c in self.choices or ())
+        if self.kind == "bool":
+            return "true or false"
+        rng = ""
+        if self.lo is not None:
+            rng = f" {'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.kind == "int":
+            return f"an integer{rng}"
+        if self.kind == "float":
+            return f"a finite number{rng}"
+        if self.kind == "vec":
+            return f"{self.n} finite numbers{rng}"
+        if self.kind == "scalar_or_vec":
+            return f"a finite number{rng} or one per node"
+        if self.kind == "centres":
+            return "a list of finite numbers (one per node) or a list of lists [inputs][nodes]"
+        return self.kind
+
+
+POS = dict(lo=0.0, lo_open=True)
+NONNEG = dict(lo=0.0)
+
+_PLANT_FIELDS = {
+    "model": Field("str", choices=("physical", "lumped"), numeric=False),
+    "preset": Field("str", choices=("table2", "paper_7_2"), numeric=False),
+    "payload_mass": Field("float", **NONNEG),
+    "payload_izz": Field("float", **NONNEG),
+    "m": Field("vec", 2, **POS),
+    "l": Field("vec", 2, **POS),
+    "w": Field("vec", 2, **POS),
+    "h": Field("vec", 2, **POS),
+    "lc": Field("vec", 2, **POS),
+    "g": Field("float", **NONNEG),
+    "p": Field("vec", 5),
+    "mount": Field("vec", 3),
+}
+
+SCHEMA: dict[str, Field] = {}
+for _k, _f in _PLANT_FIELDS.items():
+    SCHEMA[f"plant.{_k}"] = _f
+    SCHEMA[f"controller.model.{_k}"] = _f
+SCHEMA.update(
+    {
+        "disturbance.coulomb": Field("vec", 2, **NONNEG),
+        "disturbance.viscous": Field("vec", 2, **NONNEG),
+        "disturbance.wrench": Field("vec", 6),
+        "disturbance.sign": Field("str", choices=("exact", "sign", "sat", "tanh"), numeric=False),
+        "disturbance.sign_width": Field("float", **POS),
+        "base.motion": Field("str", choices=("fixed", "hover"), numeric=False),
+        "base.euler_amplitude": Field("vec", 3),
+        "base.euler_frequency_hz": Field("vec", 3, **NONNEG),
+        "base.position_amplitude": Field("vec", 3),
+        "base.position_frequency_hz": Field("vec", 3, **NONNEG),
+        "controller.kind": Field(
+            "str", choices=("robust", "adaptive_rbf", "pd", "computed_torque"), numeric=False
+        ),
+        "controller.Kp": Field("vec", 2, **NONNEG),
+        "controller.Ki": Field("vec", 2, **NONNEG),
+        "controller.K": Field("vec", 2, **NONNEG),
+        "controller.mu": Field("vec", 2, **POS),
+        "controller.Kd": Field("vec", 2, **NONNEG),
+        "controller.sign": Field("str", choices=("exact", "sign", "sat", "tanh"), numeric=False),
+        "controller.sign_width": Field("float", **POS),
+        "controller.model_scale": Field("float", **POS),
+        "controller.control_rate_hz": Field("float", numeric=False, **NONNEG),
+        "controller.rbf.centres": Field("centres"),
+        "controller.rbf.centres_M": Field("centres"),
+        "controller.rbf.centres_C": Field("centres"),
+        "controller.rbf.centres_G": Field("centres"),
+        "controller.rbf.width": Field("scalar_or_vec", **POS),
+        "controller.rbf.width_M": Field("scalar_or_vec", **POS),
+        "controller.rbf.width_C": Field("scalar_or_vec", **POS),
+        "controller.rbf.width_G": Field("scalar_or_vec", **POS),
+        "controller.rbf.gamma_M": Field("scalar_or_vec", **NONNEG),
+        "controller.rbf.gamma_C": Field("scalar_or_vec", **NONNEG),
+        "controller.rbf.gamma_G": Field("scalar_or_vec", **NONNEG),
+        "controller.rbf.nodes": Field("int", numeric=False, lo=1),
+        "reference.amplitude": Field("vec", 2),
+        "reference.frequency_hz": Field("vec", 2, **NONNEG),
+        "reference.phase": Field("vec", 2),
+        "reference.offset": Field("vec", 2),
+        "initial.q": Field("vec", 2),
+        "initial.dq": Field("vec", 2),
+        "sim.t_final": Field("float", numeric=False, **POS),
+        "sim.dt": Field("float", numeric=False, **POS),
+        "sim.solver": Field(
+            "str", choices=("euler", "heun", "rk4", "tsit5", "dopri5", "dopri8"), numeric=False
+        ),
+        "sim.save_dt": Field("float", numeric=False, **POS),
+        "sim.settle_time": Field("float", numeric=False, **NONNEG),
+        "sim.x64": Field("bool", numeric=False),
+        "sim.q_bound": Field("float", numeric=False, **POS),
+        "sim.dq_bound": Field("float", numeric=False, **POS),
+        "sim.rtol": Field("float", numeric=False, **POS),
+        "sim.atol": Field("float", numeric=False, **POS),
+    }
+)
+
+#: Tables whose contents other modules validate (sweeps, tuning).
+EXTERNAL_TABLES = ("sweep", "tune")
+
+
+# --------------------------------------------------------------------------- raw handling
+def load_toml(path: str | Path) -> dict:
+    """Read a TOML file; a syntax error is a ConfigError naming the file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``key=value`` (value in TOML syntax; a bare word is a string)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text}: expected key=value")
+    key, value = text.split("=", 1)
+    key, value = key.strip(), value.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return key, parsed
+
+
+def apply_override(raw: dict, key: str, value: Any) -> dict:
+    """Set ``key`` (dotted, optionally ``name[i]``) in a copy of the raw nested config."""
+    raw = copy.deepcopy(raw)
+    index = None
+    if key.endswith("]") and "[" in key:
+        key, idx = key[:-1].split("[", 1)
+        try:
+            index = int(idx)
+        except ValueError:
+            raise ConfigError(f"--set {key}[{idx}]: expected an integer index") from None
+    parts = key.split(".")
+    node = raw
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {key}: {p} is not a table")
+    if index is None:
+        node[parts[-1]] = value
+    else:
+        current = node.get(parts[-1])
+        if current is None:
+            current = _default_value(key)
+        if not isinstance(current, list) or not (0 <= index < len(current)):
+            raise ConfigError(f"--set {key}[{index}]: index out of range")
+        current = list(current)
+        current[index] = value
+        node[parts[-1]] = current
+    return raw
+
+
+def _default_value(key: str):
+    node: Any = DEFAULT_CONFIG
+    for p in key.split("."):
+        if not isinstance(node, dict) or p not in node:
+            return None
+        node = node[p]
+    return copy.deepcopy(node)
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _check_value(key: str, f: Field, v: Any, problems: list[str]) -> Any:
+    """Check one value; return its normalised form (or None after recording a problem)."""
+
+    def bad(extra: str = ""):
+        problems.append(f"{key}: expected {f.expected()}, got {v!r}{extra}")
+        return None
+
+    def in_range(x: float) -> bool:
+        if not math.isfinite(x):
+            return False
+        if f.lo is None:
+            return True
+        return x > f.lo if f.lo_open else x >= f.lo
+
+    if f.kind == "str":
+        if not isinstance(v, str) or v not in (f.choices or ()):
+            return bad()
+        return v
+    if f.kind == "bool":
+        return v if isinstance(v, bool) else bad()
+    if f.kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int) or not in_range(v):
+            return bad()
+        return v
+    if f.kind == "float":
+        if not _is_number(v) or not in_range(float(v)):
+            return bad()
+        return float(v)
+    if f.kind == "vec":
+        if not isinstance(v, list) or len(v) != f.n or not all(_is_number(x) for x in v):
+            return bad()
+        if not all(in_range(float(x)) for x in v):
+            return bad()
+        return np.asarray(v, dtype=np.float64)
+    if f.kind == "scalar_or_vec":
+        if _is_number(v):
+            return float(v) if in_range(float(v)) else bad()
+        if isinstance(v, list) and v and all(_is_number(x) for x in v):
+            if all(in_range(float(x)) for x in v):
+                return np.asarray(v, dtype=np.float64)
+        return bad()
+    if f.kind == "centres":
+        if isinstance(v, list) and v and all(_is_number(x) for x in v):
+            a = np.asarray(v, dtype=np.float64)
+        elif (
+            isinstance(v, list)
+            and v
+            and all(isinstance(r, list) and r and all(_is_number(x) for x in r) for r in v)
+            and len({len(r) for r in v}) == 1
+        ):
+            a = np.asarray(v, dtype=np.float64)
+        else:
+            return bad()
+        if not np.all(np.isfinite(a)):
+            return bad()
+        return a
+    raise AssertionError(f.kind)
+
+
+def _suggest(key: str) -> str:
+    close = difflib.get_close_matches(key, list(SCHEMA), n=1, cutoff=0.6)
+    if not close:
+        # Compare the last component within the same table too (kp -> Kp).
+        table, _, name = key.rpartition(".")
+        same = [k for k in SCHEMA if k.rpartition(".")[0] == table]
+        names = {k.rpartition(".")[2].lower(): k for k in same}
+        if name.lower() in names:
+            close = [names[name.lower()]]
+        else:
+            close = difflib.get_close_matches(key, same, n=1, cutoff=0.4)
+    return f"; did you mean {close[0]}?" if close else ""
+
+
+def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
+    """Check every key of a raw (nested) config; return the normalised flat values and problems."""
+    problems: list[str] = []
+    values: dict[str, Any] = {}
+    if not isinstance(raw, dict):
+        return values, ["config: expected a TOML table"]
+    for top in raw:
+        if top in EXTERNAL_TABLES:
+            continue
+        if top not in DEFAULT_CONFIG:
+            problems.append(f"{top}: unknown table{_suggest(top)}")
+            continue
+    flat = _flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
+    for key, v in flat.items():
+        if key.split(".")[0] not in DEFAULT_CONFIG:
+            continue
+        f = SCHEMA.get(key)
+        if f is None:
+            if isinstance(v, dict):
+                problems.append(f"{key}: unknown table{_suggest(key)}")
+            else:
+                problems.append(f"{key}: unknown key{_suggest(key)}")
+            continue
+        nv = _check_value(key, f, v, problems)
+        if nv is not None:
+            values[key] = nv
+    return values, problems
+
+
+def numeric_keys() -> list[str]:
+    """Keys whose values are traced (a sweep may vary them without recompiling)."""
+    return [k for k, f in SCHEMA.items() if f.numeric]
+
+
+# --------------------------------------------------------------------------- resolution
+def _plant_defaults(model: str, preset: str | None, prefix: str, problems: list[str]):
+    from ..model.plants import lumped_from_physical
+    from ..presets import G_PAPER, P_7_2, table2
+
+    if preset is None:
+        preset = "paper_7_2" if model == "lumped" else "table2"
+    if model == "physical":
+        if preset == "paper_7_2":
+            problems.append(
+                f"{prefix}.preset: 'paper_7_2' is a lumped plant; use {prefix}.model = 'lumped'"
+            )
+            preset = "table2"
+        return preset, {
+            "m": np.array([1.0, 1.0]),
+            "l": np.array([1.0, 1.0]),
+            "w": np.array([0.2, 0.2]),
+            "h": np.array([0.3, 0.3]),
+            "lc": None,
+            "g": G_PAPER,
+            "mount": np.zeros(3),
+            "payload_mass": 0.0,
+        }
+    if preset == "table2":
+        p = np.asarray(lumped_from_physical(table2(dtype=np.float64)), dtype=np.float64)
+    else:
+        p = np.asarray(P_7_2, dtype=np.float64)
+    return preset, {
+        "p": p,
+        "l": np.array([1.0, 1.0]),
+        "g": G_PAPER,
+        "payload_mass": 0.0,
+        "payload_izz": 0.0,
+    }
+
+
+def _resolve_plant(values: dict, prefix: str, problems: list[str], model_default: str) -> dict:
+    model = values.get(f"{prefix}.model", model_default)
+    preset, fields = _plant_defaults(model, values.get(f"{prefix}.preset"), prefix, problems)
+    out = {f"{prefix}.model": model, f"{prefix}.preset": preset}
+    for k, default in fields.items():
+        out[f"{prefix}.{k}"] = values.get(f"{prefix}.{k}", default)
+    allowed = set(fields) | {"model", "preset"}
+    for k in _PLANT_FIELDS:
+        if k not in allowed and f"{prefix}.{k}" in values:
+            problems.append(f"{prefix}.{k}: not a field of a {model} plant")
+    if model == "physical":
+        if out[f"{prefix}.lc"] is None:
+            out[f"{prefix}.lc"] = np.asarray(out[f"{prefix}.l"]) / 2.0
+        lc, l = np.asarray(out[f"{prefix}.lc"]), np.asarray(out[f"{prefix}.l"])
+        if np.any(lc > l):
+            problems.append(f"{prefix}.lc: expected 0 < lc <= l, got {lc.tolist()}")
+    else:
+        p = np.asarray(out[f"{prefix}.p"])
+        if not (p[0] > 0 and p[1] > 0 and p[0] * p[1] > p[2] ** 2):
+            problems.append(
+                f"{prefix}.p: expected p1 > 0, p2 > 0 and p1*p2 > p3^2 "
+                f"(M positive definite for every q2), got {p.tolist()}"
+            )
+    return out
+
+
+def _resolve_rbf(values: dict, problems: list[str]) -> dict:
+    out = {}
+    inputs = {"M": 2, "C": 4, "G": 2}
+    base_c = values.get("controller.rbf.centres", np.asarray(PAPER_CENTRES))
+    base_w = values.get("controller.rbf.width", DEFAULT_CONFIG["controller"]["rbf"]["width"])
+    for net, n_in in inputs.items():
+        key = f"controller.rbf.centres_{net}"
+        c = values.get(key, base_c)
+        src = key if key in values else "controller.rbf.centres"
+        c = np.asarray(c, dtype=np.float64)
+        if c.ndim == 1:
+            c = np.broadcast_to(c[None, :], (n_in, c.shape[0])).copy()
+        elif c.shape[0] != n_in:
+            problems.append(f"{src}: expected {n_in} rows (one per input of the {net} network)")
+            continue
+        nodes = c.shape[1]
+        out[key] = c
+        wkey = f"controller.rbf.width_{net}"
+        w = values.get(wkey, base_w)
+        wsrc = wkey if wkey in values else "controller.rbf.width"
+        w = np.asarray(w, dtype=np.float64)
+        if w.ndim == 0:
+            w = np.full((nodes,), float(w))
+        elif w.shape != (nodes,):
+            problems.append(f"{wsrc}: expected a number or {nodes} values (one per node)")
+            continue
+        out[wkey] = w
+        gkey = f"controller.rbf.gamma_{net}"
+        g = np.asarray(values.get(gkey, DEFAULT_CONFIG["controller"]["rbf"][f"gamma_{net}"]))
+        if g.ndim == 0:
+            g = np.full((2,), float(g))
+        elif g.shape != (2,):
+            problems.append(f"{gkey}: expected a number or 2 values (one per joint)")
+            continue
+        out[gkey] = g
+    if "controller.rbf.nodes" in values:
+        n = values["controller.rbf.nodes"]
+        nmax = min(v.shape[1] for k, v in out.items() if "centres_" in k) if out else 0
+        if n > nmax:
+            problems.append(f"controller.rbf.nodes: expected at most {nmax} (the centres given)")
+        out["controller.rbf.nodes"] = n
+    return out
+
+
+def resolve(raw: dict) -> dict[str, Any]:
+    """Validate a raw nested config and return the flat, fully explicit config.
+
+    Raises :class:`ConfigError` listing every problem, each naming its key.
+    """
+    values, problems = validate_raw(raw)
+    d = DEFAULT_CONFIG
+    out: dict[str, Any] = {}
+    out.update(_resolve_plant(values, "plant", problems, d["plant"]["model"]))
+    if any(k.startswith("controller.model.") for k in values):
+        model_default = values.get("controller.model.model", out["plant.model"])
+        out.update(_resolve_plant(values, "controller.model", problems, model_default))
+        out["controller.has_model"] = True
+    else:
+        out["controller.has_model"] = False
+    for table in ("disturbance", "base", "controller", "reference", "initial", "sim"):
+        for k, default in d[table].items():
+            if isinstance(default, dict):
+                continue
+            key = f"{table}.{k}"
+            v = values.get(key, default)
+            if isinstance(v, list):
+                v = np.asarray(v, dtype=np.float64)
+            out[key] = v
+    Kp = np.asarray(out["controller.Kp"])
+    out["controller.Kd"] = values.get("controller.Kd", 2.0 * np.sqrt(Kp))
+    out.update(_resolve_rbf(values, problems))
+    # Cross-field checks on the simulation settings.
+    if not problems:
+        from ..simulation.simulate import SimSettings
+
+        try:
+            sim_settings(out, SimSettings)
+        except ValueError as e:
+            problems.append(str(e))
+        if out["base.motion"] == "hover" and out["plant.model"] != "physical":
+            problems.append(
+                "base.motion: 'hover' needs plant.model = 'physical' (floating-base dynamics)"
+            )
+    if problems:
+        raise ConfigError(problems)
+    return out
+
+
+def sim_settings(cfg: dict, cls=None):
+    """The static :class:`~ara_jax.simulation.SimSettings` of a resolved config."""
+    if cls is None:
+        from ..simulation.simulate import SimSettings as cls
+    return cls(
+        t_final=float(cfg["sim.t_final"]),
+        dt=float(cfg["sim.dt"]),
+        solver=str(cfg["sim.solver"]),
+        save_dt=float(cfg["sim.save_dt"]),
+        settle_time=float(cfg["sim.settle_time"]),
+        control_rate_hz=float(cfg["controller.control_rate_hz"]),
+        q_bound=float(cfg["sim.q_bound"]),
+        dq_bound=float(cfg["sim.dq_bound"]),
+        rtol=float(cfg["sim.rtol"]),
+        atol=float(cfg["sim.atol"]),
+    )

@@ -1,0 +1,34 @@
+"""Plant presets from the paper (READING.md §3.2 Table 2 and §7.2)."""
+
+from __future__ import annotations
+
+from .model.plants import LumpedArm, PhysicalArm, lumped_arm, physical_arm
+
+__all__ = ["table2", "paper_7_2", "G_PAPER", "P_7_2"]
+
+#: g used throughout the paper, m/s^2.
+G_PAPER = 9.81
+
+#: The lumped parameters of section 7.2's "high uncertainty" plant (READING.md reconstruction).
+P_7_2 = (2.9, 1.9, 1.3, 39.0 / G_PAPER, 42.0 / G_PAPER)
+
+
+def table2(payload_mass: float = 0.0, dtype=None) -> PhysicalArm:
+    """Table 2's arm: l = 1 m, w = 0.2 m, h = 0.3 m, m = 1 kg per link, bar inertia (Eq. 53).
+
+    The centre of mass is at mid-length; ``payload_mass`` (kg) is a point mass at the end effector.
+    """
+    return physical_arm(
+        m=(1.0, 1.0),
+        l=(1.0, 1.0),
+        w=(0.2, 0.2),
+        h=(0.3, 0.3),
+        payload_mass=payload_mass,
+        g=G_PAPER,
+        dtype=dtype,
+    )
+
+
+def paper_7_2(payload_mass: float = 0.0, dtype=None) -> LumpedArm:
+    """Section 7.2's true plant: lumped ``p = [2.9, 1.9, 1.3, 39/g, 42/g]``, Table 2's lengths."""
+    return lumped_arm(P_7_2, l=(1.0, 1.0), payload_mass=payload_mass, g=G_PAPER, dtype=dtype)

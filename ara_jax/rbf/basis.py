@@ -1,0 +1,54 @@
+"""Gaussian radial basis functions (READING.md §5).
+
+``xi_n(x) = exp(-|x - c_n|^2 / (2 b_n^2))`` for node n, ``c_n`` one entry per input. A node mask
+(1 or 0 per node) switches nodes off, so networks with different node counts share one compiled
+program (the structure's maximum is the static size).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+__all__ = ["GaussianBasis", "gaussian_basis"]
+
+
+class GaussianBasis(eqx.Module):
+    """One Gaussian RBF layer.
+
+    ``centres`` (inputs, nodes); ``widths`` (nodes,) > 0; ``mask`` (nodes,) of 1.0 (on) or 0.0
+    (off).
+    The node count is the static size of the last axis.
+    """
+
+    centres: Float[Array, "inputs nodes"]
+    widths: Float[Array, " nodes"]
+    mask: Float[Array, " nodes"]
+
+    @property
+    def nodes(self) -> int:
+        return self.centres.shape[-1]
+
+    @property
+    def inputs(self) -> int:
+        return self.centres.shape[0]
+
+    def __call__(self, x):
+        """Basis vector ``xi(x)``, shape (nodes,), for one input ``x`` of shape (inputs,)."""
+        d2 = jnp.sum((x[:, None] - self.centres) ** 2, axis=0)
+        return self.mask * jnp.exp(-d2 / (2.0 * self.widths**2))
+
+
+def gaussian_basis(centres, widths, inputs: int, mask=None, dtype=None) -> GaussianBasis:
+    """Build a basis from a centre list shared by every input (nodes,) or a full (inputs, nodes).
+
+    ``widths`` is a scalar or one per node.
+    """
+    c = jnp.asarray(centres, dtype)
+    if c.ndim == 1:
+        c = jnp.broadcast_to(c[None, :], (inputs, c.shape[0]))
+    n = c.shape[-1]
+    w = jnp.broadcast_to(jnp.asarray(widths, c.dtype), (n,))
+    m = jnp.ones((n,), c.dtype) if mask is None else jnp.asarray(mask, c.dtype)
+    return GaussianBasis(centres=c, widths=w, mask=m)

@@ -1,0 +1,19 @@
+"""Closed-loop simulation on diffrax."""
+
+from .closed_loop import Disturbance as Disturbance
+from .closed_loop import HoverMotion as HoverMotion
+from .closed_loop import LoopState as LoopState
+from .closed_loop import Scenario as Scenario
+from .closed_loop import vector_field as vector_field
+from .reference import SineReference as SineReference
+from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
+from .simulate import METRIC_NAMES as METRIC_NAMES
+from .simulate import Metrics as Metrics
+from .simulate import SimOutput as SimOutput
+from .simulate import SimSettings as SimSettings
+from .simulate import Trajectory as Trajectory
+from .simulate import simulate as simulate
+from .simulate import simulate_diffeqsolve as simulate_diffeqsolve
+from .solvers import LeanEuler as LeanEuler
+from .solvers import LeanHeun as LeanHeun
+from .solvers import LeanRK4 as LeanRK4

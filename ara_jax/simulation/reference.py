@@ -1,0 +1,33 @@
+"""Reference trajectories with exact derivatives."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..controllers.base import Reference
+
+__all__ = ["SineReference"]
+
+
+class SineReference(eqx.Module):
+    """Per joint ``q_d = offset + amplitude sin(2 pi f t + phase)`` (rad), each field (2,).
+
+    The paper's section 7 uses amplitude [0.2, 0.3], f = 0.5 Hz (``sin(pi t)``), no phase or offset.
+    """
+
+    offset: Float[Array, 2]
+    amplitude: Float[Array, 2]
+    frequency_hz: Float[Array, 2]
+    phase: Float[Array, 2]
+
+    def __call__(self, t) -> Reference:
+        w = 2.0 * jnp.pi * self.frequency_hz
+        arg = w * t + self.phase
+        s, c = jnp.sin(arg), jnp.cos(arg)
+        return Reference(
+            qd=self.offset + self.amplitude * s,
+            dqd=self.amplitude * w * c,
+            ddqd=-self.amplitude * w**2 * s,
+        )

@@ -1,0 +1,430 @@
+"""Closed-loop simulation: a fixed-step loop over diffrax solver steps, and adaptive reference runs.
+
+The fixed-step loop is an outer ``lax.scan`` over save intervals with an inner ``fori_loop`` over
+solver steps (``solver.step`` of a diffrax solver). Metrics accumulate inside the loop, so memory
+does not grow with the number of steps; the inner loop is rematerialised (``jax.checkpoint``) so
+reverse-mode gradients keep only one state per save interval: a checkpointed adjoint.
+
+One trajectory, unbatched; batch scenarios with ``jax.vmap``. :class:`SimSettings` is static
+(hashable): changing it recompiles, changing any scenario value does not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+from ..controllers.base import AbstractController
+from ..model.dynamics import mcg
+from .closed_loop import LoopState, Quadrature, Scenario, vector_field
+from .solvers import ADAPTIVE, FIXED_STEP
+
+__all__ = [
+    "SimSettings",
+    "Metrics",
+    "Trajectory",
+    "SimOutput",
+    "simulate",
+    "simulate_diffeqsolve",
+    "METRIC_NAMES",
+    "DIAGNOSTIC_NAMES",
+]
+
+METRIC_NAMES = (
+    "rms_error",
+    "rms_error_settled",
+    "max_abs_error_settled",
+    "iae",
+    "max_abs_torque",
+    "rms_torque",
+    "torque_variation",
+)
+DIAGNOSTIC_NAMES = (
+    "lyapunov",
+    "M_hat_norm",
+    "M_norm",
+    "C_hat_norm",
+    "C_norm",
+    "G_hat_norm",
+    "G_norm",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """Static settings of a run (changing them recompiles).
+
+    ``t_final`` s, ``dt`` s (the step of fixed-step solvers, the first step of adaptive ones),
+    ``solver`` (euler, heun, rk4; tsit5, dopri5, dopri8 adaptive), ``save_dt`` s (a multiple of dt
+    dividing t_final), ``settle_time`` s, ``control_rate_hz`` (0 continuous; else 1/(rate dt) a
+    whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s, and the
+    adaptive solver's ``rtol``/``atol``.
+    """
+
+    t_final: float = 10.0
+    dt: float = 2e-4
+    solver: str = "heun"
+    save_dt: float = 0.01
+    settle_time: float = 2.0
+    control_rate_hz: float = 0.0
+    q_bound: float = 50.0
+    dq_bound: float = 1e3
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    max_steps: int = 1_000_000
+
+    def __post_init__(self):
+        if not (self.dt > 0 and math.isfinite(self.dt)):
+            raise ValueError(f"sim.dt: expected a finite value > 0, got {self.dt}")
+        if not (self.t_final > 0 and math.isfinite(self.t_final)):
+            raise ValueError(f"sim.t_final: expected a finite value > 0, got {self.t_final}")
+        if self.dt > self.t_final:
+            raise ValueError(f"sim.dt: expected dt <= t_final ({self.t_final}), got {self.dt}")
+        if self.solver not in FIXED_STEP and self.solver not in ADAPTIVE:
+            raise ValueError(
+                f"sim.solver: expected one of {sorted(FIXED_STEP) + sorted(ADAPTIVE)}, "
+                f"got {self.solver!r}"
+            )
+        _whole(self.t_final / self.dt, "sim.dt", "a step that divides t_final")
+        _whole(self.save_dt / self.dt, "sim.save_dt", "a whole multiple of dt")
+        if self.n_steps % self.save_every:
+            raise ValueError("sim.save_dt: expected a save interval that divides t_final")
+        if not (0 <= self.settle_time < self.t_final):
+            raise ValueError(
+                f"sim.settle_time: expected 0 <= settle_time < t_final, got {self.settle_time}"
+            )
+        if self.control_rate_hz < 0:
+            raise ValueError(
+                f"controller.control_rate_hz: expected >= 0, got {self.control_rate_hz}"
+            )
+        if self.control_rate_hz > 0:
+            _whole(
+                1.0 / (self.control_rate_hz * self.dt),
+                "controller.control_rate_hz",
+                "a sample period that is a whole number of sim.dt steps",
+            )
+            if self.hold_steps < 1:
+                raise ValueError("controller.control_rate_hz: expected a rate <= 1/dt")
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+    @property
+    def save_every(self) -> int:
+        return max(1, int(round(self.save_dt / self.dt)))
+
+    @property
+    def n_save(self) -> int:
+        return self.n_steps // self.save_every
+
+    @property
+    def settle_step(self) -> int:
+        return int(round(self.settle_time / self.dt))
+
+    @property
+    def hold_steps(self) -> int:
+        if self.control_rate_hz <= 0:
+            return 0
+        return int(round(1.0 / (self.control_rate_hz * self.dt)))
+
+    @property
+    def fixed_step(self) -> bool:
+        return self.solver in FIXED_STEP
+
+
+def _whole(x: float, key: str, what: str) -> None:
+    if abs(x - round(x)) > 1e-6 * max(1.0, abs(x)) or round(x) < 1:
+        raise ValueError(f"{key}: expected {what}, got a ratio of {x:.6g}")
+
+
+class Metrics(NamedTuple):
+    """Per-joint metrics, each (2,) (``diverged`` a bool, ``t_diverged`` s or NaN), see README."""
+
+    rms_error: Array
+    rms_error_settled: Array
+    max_abs_error_settled: Array
+    iae: Array
+    max_abs_torque: Array
+    rms_torque: Array
+    torque_variation: Array
+    diverged: Array
+    t_diverged: Array
+
+
+class Trajectory(NamedTuple):
+    """Saved at ``t = 0, save_dt, ..., t_final``: q, dq, qd, dqd, tau (n, 2); diagnostics (n, 7)."""
+
+    t: Array
+    q: Array
+    dq: Array
+    qd: Array
+    dqd: Array
+    tau: Array
+    diagnostics: Array
+
+
+class SimOutput(NamedTuple):
+    metrics: Metrics
+    trajectory: Trajectory | None
+
+
+class _Acc(NamedTuple):
+    tau_prev: Array
+    tv: Array
+    max_tau: Array
+    max_e_settled: Array
+    e2_at_settle: Array
+    diverged: Array
+    t_diverged: Array
+    tau_hold: Array
+
+
+def _fro(A):
+    return jnp.sqrt(jnp.sum(A * A))
+
+
+def diagnostics(scenario: Scenario, t, y: LoopState):
+    """Lyapunov part ``1/2 r^T M r + 1/2 z^T Ki z`` (Eq. 48) and estimate/true norms (Fig. 10)."""
+    ctrl: AbstractController = scenario.controller
+    ref = scenario.reference(t)
+    e, de = ref.qd - y.q, ref.dqd - y.dq
+    r = de + ctrl.sliding_gain * e
+    M, C, G = mcg(scenario.plant, y.q, y.dq)
+    V = 0.5 * r @ (M @ r) + 0.5 * jnp.sum(ctrl.integral_gain * y.ctrl.z**2)
+    Mh, Ch, Gh = ctrl.estimates(y.q, y.dq, y.ctrl)
+    return jnp.stack([V, _fro(Mh), _fro(M), _fro(Ch), _fro(C), _fro(Gh), _fro(G)])
+
+
+def _initial_state(scenario: Scenario) -> LoopState:
+    dtype = jnp.result_type(scenario.q0)
+    z2 = jnp.zeros(2, dtype)
+    return LoopState(
+        q=scenario.q0,
+        dq=scenario.dq0,
+        ctrl=scenario.controller.init(dtype),
+        quad=Quadrature(z2, z2, z2, z2),
+    )
+
+
+def _row(scenario, t, y, tau):
+    ref = scenario.reference(t)
+    return (y.q, y.dq, ref.qd, ref.dqd, tau, diagnostics(scenario, t, y))
+
+
+def _finalize(settings: SimSettings, y: LoopState, acc: _Acc) -> Metrics:
+    T = settings.t_final
+    Ts = T - settings.settle_time
+    nan = jnp.full_like(y.q, jnp.nan)
+    div = acc.diverged
+    pick = lambda x: jnp.where(div, nan, x)  # noqa: E731 - a diverged run reports no numbers
+    return Metrics(
+        rms_error=pick(jnp.sqrt(y.quad.e2 / T)),
+        rms_error_settled=pick(jnp.sqrt(jnp.maximum(y.quad.e2 - acc.e2_at_settle, 0.0) / Ts)),
+        max_abs_error_settled=pick(acc.max_e_settled),
+        iae=pick(y.quad.ae),
+        max_abs_torque=pick(acc.max_tau),
+        rms_torque=pick(jnp.sqrt(y.quad.tau2 / T)),
+        torque_variation=pick(acc.tv / T),
+        diverged=div,
+        t_diverged=acc.t_diverged,
+    )
+
+
+def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = True) -> SimOutput:
+    """Run one closed loop. Pure: jit it with ``settings`` (and ``save_trajectory``) static.
+
+    Fixed-step solvers run ara-jax's loop; adaptive ones go through ``diffrax.diffeqsolve`` (for
+    reference runs with smooth sign functions; metrics that are not integrals then come from the
+    saved samples).
+    """
+    if not settings.fixed_step:
+        return _simulate_adaptive(scenario, settings)
+    solver = FIXED_STEP[settings.solver]()
+    term = diffrax.ODETerm(vector_field)
+    dtype = jnp.result_type(scenario.q0)
+    dt = jnp.asarray(settings.dt, dtype)
+    hold = settings.hold_steps
+    sampled = hold > 0
+    y0 = _initial_state(scenario)
+    z2 = jnp.zeros(2, dtype)
+    acc0 = _Acc(
+        tau_prev=z2,
+        tv=z2,
+        max_tau=z2,
+        max_e_settled=z2,
+        e2_at_settle=z2,
+        diverged=jnp.asarray(False),
+        t_diverged=jnp.asarray(jnp.nan, dtype),
+        tau_hold=z2,
+    )
+    settle_step = settings.settle_step
+
+    def control_update(n, t0, y, acc):
+        """Sampled control: at a sample instant, new torque and one Euler step of its state."""
+        tau, dc = scenario.controller(t0, y.q, y.dq, scenario.reference(t0), y.ctrl)
+        Tc = dt * hold
+        ctrl = jax.tree_util.tree_map(lambda c, d: c + Tc * d, y.ctrl, dc)
+        now = (n % hold) == 0
+        y = y._replace(ctrl=jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), ctrl, y.ctrl))
+        return y, acc._replace(tau_hold=jnp.where(now, tau, acc.tau_hold))
+
+    def one_step(n, carry):
+        y, acc = carry
+        t0 = n.astype(dtype) * dt
+        t1 = t0 + dt
+        if sampled:
+            y, acc = control_update(n, t0, y, acc)
+            args = (scenario, acc.tau_hold)
+        else:
+            args = (scenario, None)
+        y1, *_ = solver.step(term, t0, t1, y, args, None, False)
+        tau_mean = (y1.quad.tau - y.quad.tau) / dt
+        first = n == 0
+        tv = acc.tv + jnp.where(first, 0.0, jnp.abs(tau_mean - acc.tau_prev))
+        e1 = jnp.abs(scenario.reference(t1).qd - y1.q)
+        settled = (n + 1) >= settle_step
+        max_e = jnp.where(settled, jnp.maximum(acc.max_e_settled, e1), acc.max_e_settled)
+        if settle_step == 0:
+            max_e = jnp.where(
+                first, jnp.maximum(max_e, jnp.abs(scenario.reference(t0).qd - y.q)), max_e
+            )
+        e2_snap = jnp.where(n + 1 == settle_step, y1.quad.e2, acc.e2_at_settle)
+        leaves = jax.tree_util.tree_leaves(y1)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+        bad = (
+            ~finite
+            | jnp.any(jnp.abs(y1.q) > settings.q_bound)
+            | jnp.any(jnp.abs(y1.dq) > settings.dq_bound)
+        )
+        newly = bad & ~acc.diverged
+        diverged = acc.diverged | bad
+        # A diverged run is frozen at its last good state, so nothing downstream turns into NaN.
+        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(diverged, a, b), y, y1)
+        acc = _Acc(
+            tau_prev=tau_mean,
+            tv=tv,
+            max_tau=jnp.maximum(acc.max_tau, jnp.abs(tau_mean)),
+            max_e_settled=max_e,
+            e2_at_settle=e2_snap,
+            diverged=diverged,
+            t_diverged=jnp.where(newly, t1, acc.t_diverged),
+            tau_hold=acc.tau_hold,
+        )
+        old = carry[1]
+        acc = jax.tree_util.tree_map(lambda a, b: jnp.where(old.diverged, a, b), old, acc)
+        return y_next, acc
+
+    every = settings.save_every
+
+    @jax.checkpoint
+    def segment_body(carry, k):
+        n0 = k * every
+        return jax.lax.fori_loop(n0, n0 + every, one_step, carry)
+
+    def instant_tau(t, y, acc, n):
+        if sampled:
+            tau_new, _ = scenario.controller(t, y.q, y.dq, scenario.reference(t), y.ctrl)
+            return jnp.where((n % hold) == 0, tau_new, acc.tau_hold)
+        tau, _ = scenario.controller(t, y.q, y.dq, scenario.reference(t), y.ctrl)
+        return tau
+
+    def segment(carry, k):
+        carry = segment_body(carry, k)
+        if not save_trajectory:
+            return carry, None
+        y, acc = carry
+        n = (k + 1) * every
+        t = n * dt
+        return carry, _row(scenario, t, y, instant_tau(t, y, acc, n))
+
+    ks = jnp.arange(settings.n_save)
+    (yT, accT), rows = jax.lax.scan(segment, (y0, acc0), ks)
+    metrics = _finalize(settings, yT, accT)
+    if not save_trajectory:
+        return SimOutput(metrics, None)
+    row0 = _row(scenario, jnp.zeros((), dtype), y0, instant_tau(jnp.zeros((), dtype), y0, acc0, 0))
+    cat = [jnp.concatenate([r0[None], r], axis=0) for r0, r in zip(row0, rows)]
+    t = jnp.arange(settings.n_save + 1, dtype=dtype) * (dt * every)
+    return SimOutput(metrics, Trajectory(t, *cat))
+
+
+def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
+    dtype = jnp.result_type(scenario.q0)
+    y0 = _initial_state(scenario)
+    ts = jnp.arange(settings.n_save + 1, dtype=dtype) * jnp.asarray(
+        settings.save_every * settings.dt, dtype
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        ADAPTIVE[settings.solver](),
+        0.0,
+        settings.t_final,
+        settings.dt,
+        y0,
+        args=(scenario, None),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
+        max_steps=settings.max_steps,
+        throw=False,
+    )
+    ys = sol.ys
+
+    def at(i):
+        return jax.tree_util.tree_map(lambda a: a[i], ys)
+
+    def row(t, y):
+        tau, _ = scenario.controller(t, y.q, y.dq, scenario.reference(t), y.ctrl)
+        return _row(scenario, t, y, tau)
+
+    rows = jax.vmap(row)(ts, ys)
+    traj = Trajectory(ts, *rows)
+    yT = at(-1)
+    settled = ts >= settings.settle_time - 1e-12
+    e = jnp.abs(traj.qd - traj.q)
+    i_settle = jnp.argmax(settled)
+    tau = traj.tau
+    finite = jnp.all(jnp.isfinite(traj.q)) & (sol.result == diffrax.RESULTS.successful)
+    acc = _Acc(
+        tau_prev=tau[-1],
+        tv=jnp.sum(jnp.abs(jnp.diff(tau, axis=0)), axis=0),
+        max_tau=jnp.max(jnp.abs(tau), axis=0),
+        max_e_settled=jnp.max(jnp.where(settled[:, None], e, 0.0), axis=0),
+        e2_at_settle=ys.quad.e2[i_settle],
+        diverged=~finite,
+        t_diverged=jnp.where(finite, jnp.nan, ts[-1]),
+        tau_hold=tau[-1],
+    )
+    return SimOutput(_finalize(settings, yT, acc), traj)
+
+
+def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):
+    """The same fixed-step closed loop through plain ``diffrax.diffeqsolve`` (continuous control).
+
+    Returns the saved states at the save times. Used to check ara-jax's loop against diffrax and
+    as the benchmark's "plain diffrax" path.
+    """
+    solver = FIXED_STEP[settings.solver]()
+    dtype = jnp.result_type(scenario.q0)
+    ts = jnp.arange(settings.n_save + 1, dtype=dtype) * jnp.asarray(
+        settings.save_every * settings.dt, dtype
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        solver,
+        0.0,
+        settings.t_final,
+        settings.dt,
+        _initial_state(scenario),
+        args=(scenario, None),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.ConstantStepSize(),
+        max_steps=settings.n_steps + 1,
+    )
+    return sol.ys
