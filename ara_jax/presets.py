@@ -32,3 +32,17 @@ def table2(payload_mass: float = 0.0, dtype=None) -> PhysicalArm:
 def paper_7_2(payload_mass: float = 0.0, dtype=None) -> LumpedArm:
     """Section 7.2's true plant: lumped ``p = [2.9, 1.9, 1.3, 39/g, 42/g]``, Table 2's lengths."""
     return lumped_arm(P_7_2, l=(1.0, 1.0), payload_mass=payload_mass, g=G_PAPER, dtype=dtype)
+
+
+def table2_lumped_p():
+    """Table 2's arm as lumped ``p`` (float64 NumPy), the same as ``lumped_from_physical(table2())``.
+
+    Computed in NumPy so that configs resolve it exactly whatever JAX's precision mode.
+    """
+    import numpy as np
+
+    m, l, w, lc = 1.0, 1.0, 0.2, 0.5
+    izz = m / 12.0 * (l**2 + w**2)  # Eq. 53, about the joint axis
+    return np.array(
+        [izz + m * lc**2 + m * l**2, izz + m * lc**2, l * m * lc, m * lc + m * l, m * lc]
+    )

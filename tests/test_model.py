@@ -487,3 +487,13 @@ def test_bad_lumped_parameters(kwargs, field):
 def test_fixed_base_default():
     fb = fixed_base(jnp.float64)
     assert all(np.all(np.asarray(x) == 0) for x in fb)
+
+
+def test_table2_lumped_p_matches_mapping():
+    from ara_jax.presets import table2_lumped_p
+
+    np.testing.assert_allclose(
+        table2_lumped_p(),
+        dyn.lumped_from_physical(aj.presets.table2(dtype=jnp.float64)),
+        atol=1e-15,
+    )

@@ -1,0 +1,3 @@
+"""The ``ara-jax`` command line."""
+
+from .main import main as main

@@ -395,8 +395,7 @@ def numeric_keys() -> list[str]:
 
 # --------------------------------------------------------------------------- resolution
 def _plant_defaults(model: str, preset: str | None, prefix: str, problems: list[str]):
-    from ..model.plants import lumped_from_physical
-    from ..presets import G_PAPER, P_7_2, table2
+    from ..presets import G_PAPER, P_7_2, table2_lumped_p
 
     if preset is None:
         preset = "paper_7_2" if model == "lumped" else "table2"
@@ -417,7 +416,7 @@ def _plant_defaults(model: str, preset: str | None, prefix: str, problems: list[
             "payload_mass": 0.0,
         }
     if preset == "table2":
-        p = np.asarray(lumped_from_physical(table2(dtype=np.float64)), dtype=np.float64)
+        p = table2_lumped_p()
     else:
         p = np.asarray(P_7_2, dtype=np.float64)
     return preset, {

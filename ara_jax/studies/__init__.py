@@ -1,0 +1,1 @@
+"""Studies behind the CLI: the paper's reproduction and the demo."""
