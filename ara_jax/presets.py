@@ -35,7 +35,7 @@ def paper_7_2(payload_mass: float = 0.0, dtype=None) -> LumpedArm:
 
 
 def table2_lumped_p():
-    """Table 2's arm as lumped ``p`` (float64 NumPy), the same as ``lumped_from_physical(table2())``.
+    """Table 2's arm as lumped ``p`` (float64 NumPy), equal to ``lumped_from_physical(table2())``.
 
     Computed in NumPy so that configs resolve it exactly whatever JAX's precision mode.
     """

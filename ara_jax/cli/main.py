@@ -41,8 +41,8 @@ def find_configs_dir(explicit: str | None = None) -> Path:
 
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
-    from ..config.schema import load_toml, resolve
     from .._errors import ConfigError
+    from ..config.schema import load_toml, resolve
 
     problems = []
     for path in args.files:
@@ -135,7 +135,7 @@ def cmd_export(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ara-jax",
-        description="Adaptive robust control of an aerial robot arm (Al-Darraji et al. 2021) in JAX.",
+        description="Adaptive robust control of an aerial robot arm (Al-Darraji et al. 2021).",
     )
     from .. import __version__
 

@@ -216,7 +216,8 @@ class LumpedArm(AbstractPlant):
         a1, a2 = self.l[0], self.l[1]
         mp = self.payload_mass
         dp = mp * jnp.stack([a1**2, a2**2, a1 * a2, a1, a2])
-        return self.p + dp + self.payload_izz * jnp.array([0.0, 1.0, 0.0, 0.0, 0.0])
+        z = jnp.zeros_like(self.payload_izz)
+        return self.p + dp + jnp.stack([z, self.payload_izz, z, z, z])
 
     def scaled(self, s):
         return eqx.tree_at(

@@ -326,7 +326,8 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
     @jax.checkpoint
     def segment_body(carry, k):
         n0 = k * every
-        return jax.lax.fori_loop(n0, n0 + every, one_step, carry)
+        # A static trip count, so reverse mode differentiates it (as a scan).
+        return jax.lax.fori_loop(0, every, lambda i, c: one_step(n0 + i, c), carry)
 
     def instant_tau(t, y, acc, n):
         if sampled:
@@ -358,9 +359,7 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
 def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
     dtype = jnp.result_type(scenario.q0)
     y0 = _initial_state(scenario)
-    ts = jnp.arange(settings.n_save + 1, dtype=dtype) * jnp.asarray(
-        settings.save_every * settings.dt, dtype
-    )
+    ts = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         ADAPTIVE[settings.solver](),
@@ -412,9 +411,7 @@ def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):
     """
     solver = FIXED_STEP[settings.solver]()
     dtype = jnp.result_type(scenario.q0)
-    ts = jnp.arange(settings.n_save + 1, dtype=dtype) * jnp.asarray(
-        settings.save_every * settings.dt, dtype
-    )
+    ts = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         solver,

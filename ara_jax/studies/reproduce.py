@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from ..io.files import atomic_write_text, save_figure, write_json
 from ..plots import figures as figs
 from ..runner import load_config, run, write_run

@@ -1,0 +1,7 @@
+"""``python -m ara_jax`` is the ``ara-jax`` command."""
+
+import sys
+
+from .cli.main import main
+
+sys.exit(main())

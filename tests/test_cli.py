@@ -1,0 +1,168 @@
+"""The CLI: simulate, validate, reproduce's pieces and bad input (exit 2, one line per problem)."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ara_jax.cli.main import main
+
+SHORT = ["--set", "sim.t_final=0.2", "--set", "sim.save_dt=0.01", "--set", "sim.settle_time=0.1"]
+
+
+def write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_simulate_writes_outputs(tmp_path):
+    out = tmp_path / "run"
+    assert main(["simulate", *SHORT, "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for k in (
+        "rms_error",
+        "rms_error_settled",
+        "max_abs_error_settled",
+        "iae",
+        "max_abs_torque",
+        "rms_torque",
+        "torque_variation",
+    ):
+        assert len(m[k]) == 2 and all(isinstance(v, float) for v in m[k])
+    assert m["diverged"] is False and m["t_diverged"] is None
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:11] == [
+        "t",
+        "q_1",
+        "q_2",
+        "dq_1",
+        "dq_2",
+        "qd_1",
+        "qd_2",
+        "e_1",
+        "e_2",
+        "tau_1",
+        "tau_2",
+    ]
+    assert "lyapunov" in rows[0] and "M_hat_norm" in rows[0]
+    assert float(rows[1][0]) == 0.0 and float(rows[1][1]) == pytest.approx(0.1)
+    assert len(rows) == 1 + 21
+    for png in ("states.png", "torques.png", "estimates.png", "errors.png"):
+        assert (out / png).stat().st_size > 1000
+    assert not list(out.glob(".*tmp"))
+
+
+def test_set_overrides_key_and_index(tmp_path):
+    out = tmp_path / "run"
+    assert (
+        main(
+            [
+                "simulate",
+                *SHORT,
+                "--set",
+                "controller.Kp[0]=10",
+                "--set",
+                "plant.payload_mass=1.5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["controller.Kp"] == [10.0, 90.0]
+    assert cfg["plant.payload_mass"] == 1.5
+
+
+def test_diverged_run_reports_no_numbers(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["simulate", "--set", "sim.dt=4e-3", "--set", "sim.save_dt=0.02", "--out", str(out)]
+    assert main(args) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["diverged"] is True and m["t_diverged"] > 0
+    assert m["rms_error_settled"] == [None, None]
+    assert "DIVERGED" in capsys.readouterr().out
+
+
+BAD = [
+    ("[controller]\nkp = [1.0, 2.0]\n", "controller.kp", "did you mean controller.Kp"),
+    ("[controller]\nKp = [1.0, 2.0, 3.0]\n", "controller.Kp", "2 finite numbers"),
+    ("[controller]\nKp = [1.0, -2.0]\n", "controller.Kp", ">= 0"),
+    ("[controller]\nK = [nan, 2.0]\n", "controller.K", "finite"),
+    ("[sim]\ndt = 0.0\n", "sim.dt", "> 0"),
+    ("[sim]\ndt = -1e-3\n", "sim.dt", "> 0"),
+    ("[sim]\ndt = 20.0\n", "sim.dt", "dt <= t_final"),
+    ("[sim]\nsave_dt = 3e-4\n", "sim.save_dt", "multiple of dt"),
+    ("[controller.rbf]\nwidth = 0.0\n", "controller.rbf.width", "> 0"),
+    ("[controller.rbf]\nwidth = [1.0, 2.0]\n", "controller.rbf.width", "one per node"),
+    ("[controller.rbf]\ngamma_M = -1.0\n", "controller.rbf.gamma_M", ">= 0"),
+    (
+        "[controller.rbf]\ncentres_C = [[0.0, 1.0], [0.0, 1.0]]\n",
+        "controller.rbf.centres_C",
+        "4 rows",
+    ),
+    ("[plant]\nmodel = 'lumped'\np = [1.0, 1.0, 1.5, 1.0, 1.0]\n", "plant.p", "positive definite"),
+    ("[plant]\nmodel = 'physical'\nm = [0.0, 1.0]\n", "plant.m", "> 0"),
+    ("[plant]\nmodel = 'physical'\nl = [1.0, inf]\n", "plant.l", "finite"),
+    ("[plant]\nmodel = 'lumped'\nm = [1.0, 1.0]\n", "plant.m", "not a field of a lumped plant"),
+    ("[plant]\nmodel = 'quantum'\n", "plant.model", "'physical'"),
+    ("[controller]\nkind = 'fuzzy'\n", "controller.kind", "'robust'"),
+    ("[controller]\ncontrol_rate_hz = 333.0\n", "controller.control_rate_hz", "whole number"),
+    ("[base]\nmotion = 'hover'\n", "base.motion", "physical"),
+    ("[sim]\nsolver = 'rk45'\n", "sim.solver", "'heun'"),
+    ("[sim]\nx64 = 1\n", "sim.x64", "true or false"),
+    ("[simm]\nt_final = 1.0\n", "simm", "did you mean sim"),
+    ("[initial]\nq = 'zero'\n", "initial.q", "2 finite numbers"),
+]
+
+
+@pytest.mark.parametrize("text,key,expect", BAD)
+def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, text, key, expect):
+    path = write(tmp_path, text)
+    assert main(["validate", path]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert any(key in line and expect in line for line in err), err
+    assert all(line.startswith("ara-jax: error:") for line in err)
+    out = tmp_path / "o"
+    assert main(["simulate", path, "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_validate_reports_every_problem(tmp_path, capsys):
+    path = write(tmp_path, "[controller]\nKp = [1.0]\nKi = [-1.0, 1.0]\n[sim]\ndtt = 1.0\n")
+    assert main(["validate", path]) == 2
+    err = capsys.readouterr().err
+    assert "controller.Kp" in err and "controller.Ki" in err and "sim.dtt" in err
+
+
+def test_validate_ok(tmp_path, capsys):
+    from ara_jax.cli.main import find_configs_dir
+
+    d = find_configs_dir()
+    assert main(["validate", str(d / "paper_7_1.toml"), str(d / "paper_7_2.toml")]) == 0
+    assert capsys.readouterr().out.count(": ok") == 2
+
+
+def test_bad_set_and_files(tmp_path, capsys):
+    assert main(["simulate", "--set", "controller.kpp=3", "--out", str(tmp_path)]) == 2
+    assert "controller.kpp" in capsys.readouterr().err
+    assert main(["simulate", "--set", "noequals", "--out", str(tmp_path)]) == 2
+    assert main(["simulate", str(tmp_path / "missing.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    path = write(tmp_path, "[sim\nt_final = 1\n")
+    assert main(["validate", path]) == 2
+    assert "invalid TOML" in capsys.readouterr().err
+
+
+def test_subprocess_exit_status_and_no_traceback(tmp_path):
+    path = write(tmp_path, "[controller]\nKp = [1.0, -2.0]\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "ara_jax", "validate", path], capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "controller.Kp" in r.stderr
