@@ -94,6 +94,7 @@ def metrics_dict(metrics) -> dict[str, Any]:
         v = np.asarray(getattr(metrics, name), dtype=float)
         out[name] = [None if not np.isfinite(x) else float(x) for x in v]
     out["diverged"] = bool(np.asarray(metrics.diverged))
+    out["nonfinite"] = bool(np.asarray(metrics.nonfinite))
     td = float(np.asarray(metrics.t_diverged))
     out["t_diverged"] = td if np.isfinite(td) else None
     return out

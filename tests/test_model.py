@@ -338,7 +338,7 @@ def test_end_effector_jacobian_equals_autodiff():
         np.testing.assert_allclose(Je[:3], jax.jacfwd(pos)(q), atol=1e-12)
 
         def rot(qq):
-            return kin.rotation_zyx(euler) @ kin.R_B0 @ kin.rot_z(qq[0] + qq[1])
+            return kin.rotation_zyx(euler) @ jnp.asarray(kin.R_B0) @ kin.rot_z(qq[0] + qq[1])
 
         _, dR = jax.jvp(rot, (q,), (dq,))
         W = dR @ rot(q).T  # skew(omega) in the earth frame

@@ -115,7 +115,7 @@ class Field:
         if self.kind == "float":
             return f"a finite number{rng}"
         if self.kind == "vec":
-            return f"{self.n} finite numbers{rng}"
+            return f"{self.n} finite numbers{rng} (or one number for all)"
         if self.kind == "scalar_or_vec":
             return f"a finite number{rng} or one per node"
         if self.kind == "centres":
@@ -180,7 +180,7 @@ SCHEMA.update(
         "controller.rbf.gamma_M": Field("scalar_or_vec", **NONNEG),
         "controller.rbf.gamma_C": Field("scalar_or_vec", **NONNEG),
         "controller.rbf.gamma_G": Field("scalar_or_vec", **NONNEG),
-        "controller.rbf.nodes": Field("int", numeric=False, lo=1),
+        "controller.rbf.nodes": Field("int", lo=1),
         "reference.amplitude": Field("vec", 2),
         "reference.frequency_hz": Field("vec", 2, **NONNEG),
         "reference.phase": Field("vec", 2),
@@ -315,6 +315,8 @@ def _check_value(key: str, f: Field, v: Any, problems: list[str]) -> Any:
             return bad()
         return float(v)
     if f.kind == "vec":
+        if _is_number(v):  # one number for every element
+            v = [v] * (f.n or 1)
         if not isinstance(v, list) or len(v) != f.n or not all(_is_number(x) for x in v):
             return bad()
         if not all(in_range(float(x)) for x in v):
@@ -494,7 +496,7 @@ def _resolve_rbf(values: dict, problems: list[str]) -> dict:
         nmax = min(v.shape[1] for k, v in out.items() if "centres_" in k) if out else 0
         if n > nmax:
             problems.append(f"controller.rbf.nodes: expected at most {nmax} (the centres given)")
-        out["controller.rbf.nodes"] = n
+        out["controller.rbf.nodes"] = float(n)
     return out
 
 

@@ -97,7 +97,7 @@ def _base_tuple(base: BaseMotion | None, dtype):
 def _physical_kinetic(arm: PhysicalArm, q, dq, b):
     p_b, dp_b, euler, deuler = b
     R = kin.rotation_zyx(euler)
-    RB = R @ kin.R_B0.astype(R.dtype)
+    RB = R @ jnp.asarray(kin.R_B0, R.dtype)
     w_earth = R @ kin.body_angular_velocity(euler, deuler)
 
     def position(qq, pb, eu, which):

@@ -18,6 +18,7 @@ All functions act on one arm state (unbatched); lengths in m, angles in rad. Bat
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "R_B0",
@@ -44,7 +45,7 @@ __all__ = [
 
 # Arm base frame (DH frame 0) in body coordinates: columns x0 = +x_b, y0 = +z_b, z0 = -y_b.
 # It equals Rx(+pi/2).
-R_B0 = jnp.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+R_B0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # NumPy: no device at import
 
 
 def rot_x(a):
@@ -179,7 +180,7 @@ def jw2(q):
 def to_earth(base_p, euler, mount, p0):
     """Earth-frame position ``P = P_body + R (mount + R_B0 p0)`` of a frame-0 point (Eq. 10)."""
     R = rotation_zyx(euler)
-    return base_p + R @ (mount + R_B0.astype(R.dtype) @ p0)
+    return base_p + R @ (mount + jnp.asarray(R_B0, R.dtype) @ p0)
 
 
 def earth_point_velocity(base_dp, euler, deuler, mount, p0, J0, dq):
@@ -190,8 +191,8 @@ def earth_point_velocity(base_dp, euler, deuler, mount, p0, J0, dq):
     """
     R = rotation_zyx(euler)
     w_b = body_angular_velocity(euler, deuler)
-    r_b = mount + R_B0.astype(R.dtype) @ p0
-    return base_dp + R @ jnp.cross(w_b, r_b) + R @ (R_B0.astype(R.dtype) @ (J0 @ dq))
+    r_b = mount + jnp.asarray(R_B0, R.dtype) @ p0
+    return base_dp + R @ jnp.cross(w_b, r_b) + R @ (jnp.asarray(R_B0, R.dtype) @ (J0 @ dq))
 
 
 def end_effector_jacobian(l, q, euler=None):
@@ -203,5 +204,5 @@ def end_effector_jacobian(l, q, euler=None):
     """
     if euler is None:
         euler = jnp.zeros(3, dtype=jnp.result_type(q))
-    RR = rotation_zyx(euler) @ R_B0.astype(jnp.result_type(q))
+    RR = rotation_zyx(euler) @ jnp.asarray(R_B0, jnp.result_type(q))
     return jnp.concatenate([RR @ jv2(l, q), RR @ jw2(q)], axis=0)

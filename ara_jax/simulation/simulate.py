@@ -145,7 +145,12 @@ def _whole(x: float, key: str, what: str) -> None:
 
 
 class Metrics(NamedTuple):
-    """Per-joint metrics, each (2,) (``diverged`` a bool, ``t_diverged`` s or NaN), see README."""
+    """Per-joint metrics, each (2,); see the README for their definitions.
+
+    ``diverged`` (bool): the state left the bounds or became non-finite, at ``t_diverged`` (s, NaN
+    if never); ``nonfinite`` (bool): it diverged by becoming non-finite. A diverged run's metrics
+    are NaN: they are never reported as if fine.
+    """
 
     rms_error: Array
     rms_error_settled: Array
@@ -156,6 +161,7 @@ class Metrics(NamedTuple):
     torque_variation: Array
     diverged: Array
     t_diverged: Array
+    nonfinite: Array
 
 
 class Trajectory(NamedTuple):
@@ -183,6 +189,7 @@ class _Acc(NamedTuple):
     e2_at_settle: Array
     diverged: Array
     t_diverged: Array
+    nonfinite: Array
     tau_hold: Array
 
 
@@ -234,6 +241,7 @@ def _finalize(settings: SimSettings, y: LoopState, acc: _Acc) -> Metrics:
         torque_variation=pick(acc.tv / T),
         diverged=div,
         t_diverged=acc.t_diverged,
+        nonfinite=acc.nonfinite,
     )
 
 
@@ -262,6 +270,7 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
         e2_at_settle=z2,
         diverged=jnp.asarray(False),
         t_diverged=jnp.asarray(jnp.nan, dtype),
+        nonfinite=jnp.asarray(False),
         tau_hold=z2,
     )
     settle_step = settings.settle_step
@@ -315,6 +324,7 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
             e2_at_settle=e2_snap,
             diverged=diverged,
             t_diverged=jnp.where(newly, t1, acc.t_diverged),
+            nonfinite=acc.nonfinite | (newly & ~finite),
             tau_hold=acc.tau_hold,
         )
         old = carry[1]
@@ -398,6 +408,7 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
         e2_at_settle=ys.quad.e2[i_settle],
         diverged=~finite,
         t_diverged=jnp.where(finite, jnp.nan, ts[-1]),
+        nonfinite=~jnp.all(jnp.isfinite(traj.q)),
         tau_hold=tau[-1],
     )
     return SimOutput(_finalize(settings, yT, acc), traj)

@@ -1,0 +1,337 @@
+"""Batched sweeps: chunks of scenarios, vmapped and sharded over every device, resumable.
+
+The scenario parameters are traced inputs of one compiled program, so the whole sweep compiles once
+whatever the number of chunks (the last chunk is padded). Each chunk is ``vmap`` of the
+single-trajectory simulation, sharded along the scenario axis over ``jax.devices()`` (all processes'
+devices in a multi-process run). Only metrics leave the device, so memory is bounded by
+``chunk_size``; each finished chunk is written atomically and skipped when the same command runs
+again.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .._errors import ConfigError
+from ..config.build import build_scenario, split_config
+from ..config.schema import sim_settings
+from ..io.files import atomic_write_bytes, write_csv, write_json
+from ..runner import config_dtype, config_jsonable
+from ..simulation.simulate import METRIC_NAMES, simulate
+from .spec import SweepSpec, axis_targets, config_hash
+
+__all__ = ["SweepResult", "run_sweep", "make_chunk_runner", "chunk_numeric", "TRACE_COUNT"]
+
+#: Number of times the chunk program has been traced (tests check that a sweep compiles once).
+TRACE_COUNT = {"chunk": 0}
+
+STATUS = ("ok", "diverged", "non-finite")
+
+# Tests set this to kill the process (SIGKILL) after that many computed chunks.
+_CRASH_AFTER = os.environ.get("ARA_JAX_TEST_KILL_AFTER_CHUNKS")
+
+
+class SweepResult(NamedTuple):
+    values: np.ndarray  # (n, n_axes)
+    metrics: dict[str, np.ndarray]  # name -> (n, 2); diverged, nonfinite, t_diverged -> (n,)
+    status: list[str]
+    wall_s: float
+    scenarios_per_s: float
+    trajectories: dict[str, np.ndarray] | None
+    out_dir: Path | None
+
+
+def chunk_numeric(
+    base: dict[str, np.ndarray], targets, values: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Numeric config of a batch: the base values broadcast to (B, ...) with the axes applied."""
+    B = values.shape[0]
+    out = {
+        k: np.broadcast_to(np.asarray(v, np.float64), (B, *np.shape(v))).copy()
+        for k, v in base.items()
+    }
+    for a, tlist in enumerate(targets):
+        col = values[:, a]
+        for key, sel in tlist:
+            if key not in out:  # controller.rbf.nodes not configured: all nodes on by default
+                out[key] = np.full((B,), np.nan)
+            arr = out[key]
+            if sel is None:
+                arr[...] = col.reshape((B,) + (1,) * (arr.ndim - 1))
+            elif isinstance(sel, tuple):  # ("node", i): the last axis
+                arr[..., sel[1]] = (
+                    col.reshape((B,) + (1,) * (arr.ndim - 2)) if arr.ndim > 2 else col
+                )
+            else:
+                arr[:, sel] = col
+    return out
+
+
+def _base_numeric(cfg: dict, targets) -> tuple[dict, dict]:
+    static, numeric = split_config(cfg)
+    numeric = {k: np.asarray(v, np.float64) for k, v in numeric.items()}
+    needs_nodes = any(k == "controller.rbf.nodes" for t in targets for k, _ in t)
+    if needs_nodes and "controller.rbf.nodes" not in numeric:
+        nmax = max(np.asarray(cfg[f"controller.rbf.centres_{n}"]).shape[-1] for n in "MCG")
+        numeric["controller.rbf.nodes"] = np.asarray(float(nmax))
+        static.pop("controller.rbf.nodes", None)
+    return static, numeric
+
+
+def make_chunk_runner(static: dict, settings, dtype, sharding=None):
+    """A jitted ``numeric batch -> metrics batch`` for this sweep's structure."""
+
+    def one(numeric):
+        TRACE_COUNT["chunk"] += 1  # a side effect at trace time only
+        scenario = build_scenario({**static, **numeric}, dtype)
+        return simulate(scenario, settings, False).metrics
+
+    fn = jax.vmap(one)
+    if sharding is None:
+        return jax.jit(fn)
+    return jax.jit(fn, in_shardings=sharding, out_shardings=sharding)
+
+
+class Progress:
+    """One line on stderr: chunks done, scenarios per second, time left."""
+
+    def __init__(self, n_chunks: int, n_scenarios: int, stream=None, enabled=True):
+        self.n_chunks, self.n = n_chunks, n_scenarios
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.t0 = time.perf_counter()
+        self.done_scen = 0
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def update(self, chunks_done: int, scen_done_now: int, skipped: int = 0):
+        if not self.enabled:
+            return
+        self.done_scen += scen_done_now
+        el = time.perf_counter() - self.t0
+        rate = self.done_scen / el if el > 0 else 0.0
+        left_scen = max(self.n - skipped - self.done_scen, 0)
+        eta = left_scen / rate if rate > 0 else float("nan")
+        width = 24
+        fill = int(width * chunks_done / max(self.n_chunks, 1))
+        bar = "#" * fill + "-" * (width - fill)
+        eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
+        msg = f"[{bar}] {chunks_done}/{self.n_chunks} chunks  {rate:,.0f} scenarios/s  left {eta_s}"
+        if self.tty:
+            print("\r" + msg, end="", file=self.stream, flush=True)
+            if chunks_done == self.n_chunks:
+                print(file=self.stream)
+        else:
+            print(msg, file=self.stream, flush=True)
+
+
+def _status(diverged, nonfinite) -> list[str]:
+    return [
+        "non-finite" if nf else ("diverged" if d else "ok") for d, nf in zip(diverged, nonfinite)
+    ]
+
+
+def _check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
+    ps = [i for i, a in enumerate(spec.axes) if a.base_key == "plant.p"]
+    if not ps:
+        return
+    p = np.broadcast_to(np.asarray(cfg["plant.p"], float), (values.shape[0], 5)).copy()
+    for i in ps:
+        ax = spec.axes[i]
+        if ax.index is None:
+            p[:] = values[:, i : i + 1]
+        else:
+            p[:, ax.index] = values[:, i]
+    ok = (p[:, 0] > 0) & (p[:, 1] > 0) & (p[:, 0] * p[:, 1] > p[:, 2] ** 2)
+    if not np.all(ok):
+        names = ", ".join(f"sweep.axes.{spec.axes[i].key}" for i in ps)
+        raise ConfigError(f"{names}: values make M not positive definite (need p1*p2 > p3^2)")
+
+
+def run_sweep(
+    cfg: dict,
+    spec: SweepSpec,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    mesh_devices=None,
+) -> SweepResult:
+    """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json."""
+    from .. import __version__
+
+    t_start = time.perf_counter()
+    dtype = config_dtype(cfg)
+    settings = sim_settings(cfg)
+    targets = [axis_targets(a.key, cfg) for a in spec.axes]
+    values = spec.values()
+    _check_p_axes(cfg, spec, values)
+    n = values.shape[0]
+    static, base = _base_numeric(cfg, targets)
+
+    devices = mesh_devices if mesh_devices is not None else jax.devices()
+    n_dev = len(devices)
+    chunk = int(math.ceil(min(spec.chunk_size, max(n, 1)) / n_dev) * n_dev)
+    n_chunks = int(math.ceil(n / chunk))
+    mesh = Mesh(np.asarray(devices), ("scenarios",))
+    sharding = NamedSharding(mesh, PartitionSpec("scenarios"))
+    runner = make_chunk_runner(static, settings, dtype, sharding)
+    multi = jax.process_count() > 1
+    writer = jax.process_index() == 0
+
+    chunk_dir = None
+    done = np.zeros(n_chunks, bool)
+    h = config_hash(cfg, spec)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        chunk_dir = out_dir / "chunks"
+        state_path = out_dir / "sweep_state.json"
+        state = {"config_sha256": h, "scenarios": n, "chunk": chunk, "chunks": n_chunks}
+        if state_path.exists():
+            import json
+
+            old = json.loads(state_path.read_text())
+            if old.get("config_sha256") != h:
+                raise ConfigError(
+                    f"sweep: {out_dir} holds a sweep of a different config "
+                    "(the config or sweep spec changed); use another --out or delete that folder"
+                )
+            if old.get("chunk") != chunk:
+                raise ConfigError(
+                    f"sweep: {out_dir} was run with {old.get('chunk')} scenarios per chunk "
+                    f"and this run uses {chunk} (another device count?); use another --out"
+                )
+        elif writer:
+            write_json(state_path, state)
+        for c in range(n_chunks):
+            done[c] = (chunk_dir / f"chunk_{c:05d}.npz").exists()
+        if multi:
+            from jax.experimental import multihost_utils
+
+            done = np.asarray(multihost_utils.broadcast_one_to_all(done))
+
+    results: dict[int, dict[str, np.ndarray]] = {}
+    bar = Progress(n_chunks, n, enabled=progress and writer)
+    skipped = int(done.sum())
+    computed = 0
+    n_computed = 0
+    t_compute = time.perf_counter()
+    for c in range(n_chunks):
+        lo, hi = c * chunk, min(n, (c + 1) * chunk)
+        if done[c]:
+            continue
+        idx = np.arange(lo, lo + chunk)
+        idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
+        numeric = chunk_numeric(base, targets, values[idx])
+        numeric = {k: v.astype(np.dtype(dtype)) for k, v in numeric.items()}
+        if multi:
+            numeric = {
+                k: jax.make_array_from_callback(v.shape, sharding, lambda i, v=v: v[i])
+                for k, v in numeric.items()
+            }
+        else:
+            numeric = jax.device_put(numeric, sharding)
+        m = runner(numeric)
+        if multi:
+            from jax.experimental import multihost_utils
+
+            m = multihost_utils.process_allgather(m, tiled=True)
+        m = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], m)
+        arrays = {name: np.asarray(getattr(m, name)) for name in m._fields}
+        results[c] = arrays
+        computed += 1
+        n_computed += hi - lo
+        if chunk_dir is not None and writer:
+            import io
+
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            atomic_write_bytes(chunk_dir / f"chunk_{c:05d}.npz", buf.getvalue())
+        bar.update(skipped + computed, hi - lo, skipped=skipped * chunk)
+        if _CRASH_AFTER and computed >= int(_CRASH_AFTER):  # test hook: die like kill -9
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    # Gather every chunk (the computed ones and those a previous run finished).
+    parts = []
+    for c in range(n_chunks):
+        if c in results:
+            parts.append(results[c])
+        else:
+            with np.load(chunk_dir / f"chunk_{c:05d}.npz") as z:
+                parts.append({k: z[k] for k in z.files})
+    metrics = {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
+    status = _status(metrics["diverged"], metrics["nonfinite"])
+    wall = time.perf_counter() - t_start
+    elapsed = time.perf_counter() - t_compute
+    rate = n_computed / elapsed if n_computed and elapsed > 0 else 0.0
+
+    traj = None
+    k = min(spec.save_trajectories, n)
+    if k > 0 and writer:
+        single = jax.jit(
+            jax.vmap(
+                lambda num: (
+                    simulate(build_scenario({**static, **num}, dtype), settings, True).trajectory
+                )
+            )
+        )
+        num = chunk_numeric(base, targets, values[:k])
+        num = {kk: jnp.asarray(v, dtype) for kk, v in num.items()}
+        traj = {f: np.asarray(x) for f, x in single(num)._asdict().items()}
+
+    res = SweepResult(values, metrics, status, wall, rate, traj, out_dir)
+    if out_dir is not None and writer:
+        write_results(out_dir, cfg, spec, res, devices, __version__, h)
+    return res
+
+
+def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[list[Any]]]:
+    header = ["index"] + [a.key for a in spec.axes]
+    for name in METRIC_NAMES:
+        header += [f"{name}_1", f"{name}_2"]
+    header += ["t_diverged", "status"]
+    rows = []
+    m = res.metrics
+    for i in range(res.values.shape[0]):
+        row: list[Any] = [i, *res.values[i].tolist()]
+        for name in METRIC_NAMES:
+            row += [float(m[name][i, 0]), float(m[name][i, 1])]
+        row += [float(m["t_diverged"][i]), res.status[i]]
+        rows.append(row)
+    return header, rows
+
+
+def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices, version, h):
+    header, rows = results_table(spec, res)
+    write_csv(out_dir / "results.csv", header, rows)
+    counts = {s: res.status.count(s) for s in STATUS}
+    write_json(
+        out_dir / "manifest.json",
+        {
+            "config": config_jsonable(cfg),
+            "sweep": spec.to_json(),
+            "config_sha256": h,
+            "scenarios": int(res.values.shape[0]),
+            "status_counts": counts,
+            "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
+            "devices": [str(d) for d in devices],
+            "processes": jax.process_count(),
+            "wall_s": res.wall_s,
+            "scenarios_per_s": res.scenarios_per_s,
+            "trajectory_steps_per_s": res.scenarios_per_s * sim_settings(cfg).n_steps,
+        },
+    )
+    if res.trajectories is not None:
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, values=res.values[: res.trajectories["t"].shape[0]], **res.trajectories)
+        atomic_write_bytes(out_dir / "trajectories.npz", buf.getvalue())

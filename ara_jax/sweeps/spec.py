@@ -1,0 +1,288 @@
+"""Sweep specification: ``[sweep]`` and ``[sweep.axes]`` in the scenario's TOML.
+
+::
+
+    [sweep]
+    mode = "grid"            # Cartesian product of the axes | "random": samples from their ranges
+    samples = 1000           # random mode
+    seed = 0
+    chunk_size = 1024        # scenarios per compiled call
+    save_trajectories = 4    # how many scenarios keep their full trajectories
+
+    [sweep.axes]
+    "plant.payload_mass" = { start = 0.0, stop = 2.0, num = 9 }
+    "disturbance.coulomb" = { values = [10.0, 20.0, 30.0, 40.0] }
+    "controller.Kp[0]" = { start = 10.0, stop = 300.0, num = 5, log = true }
+
+An axis names a numeric config key, whole (every element set to the value) or by index. Aliases
+reach the expanded RBF keys: ``controller.rbf.width`` sets every network's widths,
+``controller.rbf.centres[i]`` node i's centre on every input of every network,
+``controller.rbf.nodes`` the active node count (a mask over the configured maximum).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from .._errors import ConfigError
+from ..config.schema import SCHEMA, _suggest
+
+__all__ = ["Axis", "SweepSpec", "parse_sweep", "axis_targets", "config_hash"]
+
+SWEEP_KEYS = {"mode", "samples", "seed", "chunk_size", "save_trajectories", "axes"}
+
+# Aliases: axis base key -> resolved keys it sets (and how an index maps onto them).
+RBF_NETS = ("M", "C", "G")
+ALIASES = {
+    "controller.rbf.width": [f"controller.rbf.width_{n}" for n in RBF_NETS],
+    "controller.rbf.centres": [f"controller.rbf.centres_{n}" for n in RBF_NETS],
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One axis: the config ``key`` (maybe ``name[i]``) and either ``values`` or a range."""
+
+    key: str
+    values: tuple[float, ...] | None = None
+    start: float | None = None
+    stop: float | None = None
+    num: int | None = None
+    log: bool = False
+
+    @property
+    def base_key(self) -> str:
+        return self.key.split("[", 1)[0]
+
+    @property
+    def index(self) -> int | None:
+        if "[" not in self.key:
+            return None
+        return int(self.key[self.key.index("[") + 1 : -1])
+
+    def grid(self) -> np.ndarray:
+        if self.values is not None:
+            return np.asarray(self.values, dtype=np.float64)
+        if self.log:
+            return np.geomspace(self.start, self.stop, self.num)
+        return np.linspace(self.start, self.stop, self.num)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if self.values is not None:
+            return rng.choice(np.asarray(self.values, dtype=np.float64), size=n)
+        if self.log:
+            return np.exp(rng.uniform(math.log(self.start), math.log(self.stop), n))
+        return rng.uniform(self.start, self.stop, n)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    axes: tuple[Axis, ...]
+    mode: str = "grid"
+    samples: int = 0
+    seed: int = 0
+    chunk_size: int = 1024
+    save_trajectories: int = 0
+
+    @property
+    def size(self) -> int:
+        if self.mode == "random":
+            return self.samples
+        return int(np.prod([len(a.grid()) for a in self.axes])) if self.axes else 1
+
+    def values(self) -> np.ndarray:
+        """All scenarios' axis values, shape (size, n_axes): grid in C order, or seeded samples."""
+        if not self.axes:
+            return np.zeros((1, 0))
+        if self.mode == "random":
+            rng = np.random.default_rng(self.seed)
+            return np.stack([a.sample(rng, self.samples) for a in self.axes], axis=1)
+        grids = [a.grid() for a in self.axes]
+        mesh = np.meshgrid(*grids, indexing="ij")
+        return np.stack([m.reshape(-1) for m in mesh], axis=1)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def axis_targets(axis_key: str, cfg: dict) -> list[tuple[str, Any]]:
+    """Resolved keys and index selectors an axis sets: ``[(key, None | int | ("node", i))]``.
+
+    Raises ConfigError naming the axis when the key is not numeric or not in this scenario.
+    """
+    name = f"sweep.axes.{axis_key}"
+    base = axis_key.split("[", 1)[0]
+    idx = None
+    if "[" in axis_key:
+        if not axis_key.endswith("]"):
+            raise ConfigError(f"{name}: expected key or key[index]")
+        try:
+            idx = int(axis_key[axis_key.index("[") + 1 : -1])
+        except ValueError:
+            raise ConfigError(f"{name}: the index must be an integer") from None
+    if base in ALIASES:
+        if base == "controller.rbf.centres" and idx is None:
+            raise ConfigError(f"{name}: sweep centres by node index, e.g. {base}[0]")
+        targets = []
+        for k in ALIASES[base]:
+            if k not in cfg:
+                raise ConfigError(f"{name}: this scenario has no RBF network (controller.kind)")
+            n = np.asarray(cfg[k]).shape[-1]
+            if idx is not None and not (0 <= idx < n):
+                raise ConfigError(f"{name}: index out of range (0..{n - 1})")
+            targets.append((k, None if idx is None else ("node", idx)))
+        return targets
+    f = SCHEMA.get(base)
+    if f is None:
+        raise ConfigError(f"{name}: unknown key{_suggest(base)}")
+    if not f.numeric:
+        raise ConfigError(
+            f"{name}: {base} is structural (it changes the compiled program); "
+            "run one sweep per value instead"
+        )
+    if base not in cfg or cfg[base] is None:
+        if base == "controller.rbf.nodes" and "controller.rbf.centres_M" in cfg:
+            return [(base, None)]
+        raise ConfigError(f"{name}: {base} is not a field of this scenario's configuration")
+    shape = np.shape(cfg[base])
+    if idx is not None:
+        n = shape[-1] if shape else 0
+        if not shape or not (0 <= idx < n):
+            raise ConfigError(f"{name}: index out of range for {base} of shape {shape}")
+        return [(base, ("node", idx) if len(shape) == 2 else idx)]
+    return [(base, None)]
+
+
+def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict) -> None:
+    name = f"sweep.axes.{ax.key}"
+    if not np.all(np.isfinite(vals)):
+        raise ConfigError(f"{name}: expected finite values")
+    base = ax.base_key
+    f = SCHEMA.get(base) or SCHEMA.get(base + "_M")
+    if f is not None and f.lo is not None:
+        ok = vals > f.lo if f.lo_open else vals >= f.lo
+        if not np.all(ok):
+            op = ">" if f.lo_open else ">="
+            raise ConfigError(f"{name}: values out of range for {base} (expected {op} {f.lo:g})")
+    if base == "controller.rbf.nodes":
+        nmax = min(np.asarray(cfg[f"controller.rbf.centres_{n}"]).shape[-1] for n in RBF_NETS)
+        if not np.all((vals == np.round(vals)) & (vals >= 1) & (vals <= nmax)):
+            raise ConfigError(f"{name}: expected whole node counts in 1..{nmax}")
+    if base == "controller.mu" and np.any(vals <= 0):
+        raise ConfigError(f"{name}: values out of range for controller.mu (expected > 0)")
+
+
+def parse_sweep(raw: dict, cfg: dict | None = None) -> SweepSpec:
+    """Parse and check ``[sweep]``; with ``cfg`` (resolved) the axes are checked against it."""
+    sw = raw.get("sweep")
+    if not isinstance(sw, dict):
+        raise ConfigError("sweep: expected a [sweep] table")
+    problems = []
+    for k in sw:
+        if k not in SWEEP_KEYS:
+            close = [s for s in SWEEP_KEYS if s.startswith(k[:3])]
+            hint = f"; did you mean sweep.{close[0]}?" if close else ""
+            problems.append(f"sweep.{k}: unknown key{hint}")
+    mode = sw.get("mode", "grid")
+    if mode not in ("grid", "random"):
+        problems.append(f"sweep.mode: expected 'grid' or 'random', got {mode!r}")
+    ints = {}
+    for key, default, lo in (
+        ("samples", 0, 0),
+        ("seed", 0, 0),
+        ("chunk_size", 1024, 1),
+        ("save_trajectories", 0, 0),
+    ):
+        v = sw.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            problems.append(f"sweep.{key}: expected an integer >= {lo}, got {v!r}")
+            v = default
+        ints[key] = v
+    if mode == "random" and ints["samples"] < 1:
+        problems.append("sweep.samples: expected an integer >= 1 in random mode")
+    axes_raw = sw.get("axes", {})
+    if not isinstance(axes_raw, dict):
+        problems.append("sweep.axes: expected a table of axes")
+        axes_raw = {}
+    axes = []
+    for key, spec in axes_raw.items():
+        name = f"sweep.axes.{key}"
+        if not isinstance(spec, dict):
+            problems.append(f"{name}: expected {{ values = [...] }} or {{ start, stop, num }}")
+            continue
+        extra = set(spec) - {"values", "start", "stop", "num", "log"}
+        if extra:
+            problems.append(f"{name}: unknown field(s) {sorted(extra)}")
+            continue
+        if "values" in spec:
+            v = spec["values"]
+            if not isinstance(v, list) or not v or not all(_num(x) for x in v):
+                problems.append(f"{name}: expected a non-empty list of numbers in values")
+                continue
+            if set(spec) - {"values"}:
+                problems.append(f"{name}: give either values or start/stop/num")
+                continue
+            ax = Axis(key=key, values=tuple(float(x) for x in v))
+        else:
+            s, e, n = (
+                spec.get("start"),
+                spec.get("stop"),
+                spec.get("num", 2 if mode == "grid" else 0),
+            )
+            log = spec.get("log", False)
+            if not (_num(s) and _num(e)):
+                problems.append(f"{name}: expected numbers start and stop")
+                continue
+            if mode == "grid" and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+                problems.append(f"{name}: expected an integer num >= 1 (an empty range)")
+                continue
+            if not isinstance(log, bool):
+                problems.append(f"{name}: log must be true or false")
+                continue
+            if log and (s <= 0 or e <= 0):
+                problems.append(f"{name}: a log range needs start > 0 and stop > 0")
+                continue
+            if mode == "random" and not s < e:
+                problems.append(f"{name}: expected start < stop (an empty range)")
+                continue
+            ax = Axis(key=key, start=float(s), stop=float(e), num=int(n) if n else None, log=log)
+        if cfg is not None:
+            try:
+                axis_targets(key, cfg)
+                vals = ax.grid() if (mode == "grid" or ax.values) else np.array([ax.start, ax.stop])
+                _check_axis_values(ax, vals, cfg)
+            except ConfigError as err:
+                problems += err.problems
+                continue
+        axes.append(ax)
+    if problems:
+        raise ConfigError(problems)
+    return SweepSpec(
+        axes=tuple(axes),
+        mode=mode,
+        samples=ints["samples"],
+        seed=ints["seed"],
+        chunk_size=ints["chunk_size"],
+        save_trajectories=ints["save_trajectories"],
+    )
+
+
+def config_hash(cfg: dict, spec: SweepSpec) -> str:
+    """sha256 of the resolved config and the sweep spec: a resumed sweep must match it."""
+    from ..io.files import to_jsonable
+
+    payload = json.dumps(
+        {"config": {k: to_jsonable(v) for k, v in sorted(cfg.items())}, "sweep": spec.to_json()},
+        sort_keys=True,
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()

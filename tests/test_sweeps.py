@@ -1,0 +1,371 @@
+"""Batched sweeps (issue: sweeps over thousands of scenarios)."""
+
+import csv
+import os
+import signal
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ara_jax.cli.main import main
+from ara_jax.config.schema import resolve
+from ara_jax.runner import load_config, run
+from ara_jax.sweeps import run as sweep_run
+from ara_jax.sweeps.run import run_sweep
+from ara_jax.sweeps.spec import parse_sweep
+
+SIM = """
+[sim]
+t_final = 0.3
+save_dt = 0.01
+settle_time = 0.1
+"""
+
+GRID = (
+    SIM
+    + """
+[sweep]
+mode = "grid"
+chunk_size = 4
+[sweep.axes]
+"plant.payload_mass" = { start = 0.0, stop = 2.0, num = 3 }
+"disturbance.coulomb[1]" = { values = [10.0, 40.0] }
+"controller.rbf.width" = { values = [3.0, 14.0] }
+"""
+)
+
+RANDOM = (
+    SIM
+    + """
+[sweep]
+mode = "random"
+samples = 9
+seed = 7
+chunk_size = 4
+[sweep.axes]
+"plant.payload_mass" = { start = 0.0, stop = 2.0 }
+"controller.Kp" = { start = 30.0, stop = 300.0, log = true }
+"controller.rbf.nodes" = { values = [3, 5, 7] }
+"""
+)
+
+
+def load(text):
+    import tomllib
+
+    raw = tomllib.loads(text)
+    cfg = resolve(raw)
+    return raw, cfg, parse_sweep(raw, cfg)
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_grid_scenarios():
+    _, _, spec = load(GRID)
+    v = spec.values()
+    assert v.shape == (12, 3)
+    assert sorted(set(v[:, 0])) == [0.0, 1.0, 2.0]
+    # C order: the last axis varies fastest.
+    np.testing.assert_array_equal(v[:4], [[0, 10, 3], [0, 10, 14], [0, 40, 3], [0, 40, 14]])
+    assert len({tuple(r) for r in v}) == 12
+
+
+def test_random_scenarios_seeded():
+    _, _, spec = load(RANDOM)
+    a, b = spec.values(), spec.values()
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (9, 3)
+    assert np.all((a[:, 0] >= 0) & (a[:, 0] <= 2)) and np.all((a[:, 1] >= 30) & (a[:, 1] <= 300))
+    assert set(a[:, 2]) <= {3.0, 5.0, 7.0}
+    _, _, spec2 = load(RANDOM.replace("seed = 7", "seed = 8"))
+    assert not np.array_equal(spec2.values(), a)
+    # Log axis: samples spread in log space (about half below the geometric mean).
+    _, _, big = load(RANDOM.replace("samples = 9", "samples = 4000"))
+    lv = big.values()[:, 1]
+    assert 0.45 < np.mean(lv < np.sqrt(30 * 300)) < 0.55
+
+
+def test_rows_equal_single_runs(tmp_path):
+    """float64, so that vmap's different fusion cannot hide a real difference."""
+    raw, cfg, spec = load(GRID.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    res = run_sweep(cfg, spec, tmp_path / "s", progress=False)
+    rows = read_csv(tmp_path / "s" / "results.csv")
+    assert len(rows) == 12
+    for i in (0, 5, 11):
+        mass, coul, width = spec.values()[i]
+        single = run(
+            load_config(
+                None,
+                [
+                    "sim.t_final=0.3",
+                    "sim.save_dt=0.01",
+                    "sim.settle_time=0.1",
+                    "sim.x64=true",
+                    f"plant.payload_mass={mass}",
+                    f"disturbance.coulomb=[25.0, {coul}]",
+                    f"controller.rbf.width={width}",
+                ],
+            ),
+            save_trajectory=False,
+        ).metrics
+        for name in ("rms_error", "rms_error_settled", "max_abs_torque", "torque_variation"):
+            for j in range(2):
+                np.testing.assert_allclose(
+                    float(rows[i][f"{name}_{j + 1}"]), single[name][j], rtol=1e-9
+                )
+                np.testing.assert_allclose(res.metrics[name][i, j], single[name][j], rtol=1e-9)
+        assert rows[i]["status"] == "ok"
+        assert float(rows[i]["plant.payload_mass"]) == mass
+
+
+def test_nodes_axis_masks_nodes():
+    raw, cfg, spec = load(RANDOM.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    res = run_sweep(cfg, spec, None, progress=False)
+    v = spec.values()
+    i = int(np.argmax(v[:, 2] == 3.0))
+    single = run(
+        load_config(
+            None,
+            [
+                "sim.t_final=0.3",
+                "sim.save_dt=0.01",
+                "sim.settle_time=0.1",
+                "sim.x64=true",
+                f"plant.payload_mass={v[i, 0]}",
+                f"controller.Kp={v[i, 1]}",
+                "controller.rbf.nodes=3",
+            ],
+        ),
+        save_trajectory=False,
+    ).metrics
+    np.testing.assert_allclose(res.metrics["rms_error"][i], single["rms_error"], rtol=1e-9)
+    j = int(np.argmax(v[:, 2] == 7.0))
+    assert abs(res.metrics["rms_error"][j, 0] - res.metrics["rms_error"][i, 0]) > 0
+
+
+def test_sweep_compiles_once(tmp_path):
+    raw, cfg, spec = load(GRID.replace("chunk_size = 4", "chunk_size = 2"))
+    before = sweep_run.TRACE_COUNT["chunk"]
+    run_sweep(cfg, spec, None, progress=False)  # 6 chunks
+    assert sweep_run.TRACE_COUNT["chunk"] - before == 1
+
+
+def test_resume_after_kill_is_identical(tmp_path):
+    cfg_path = tmp_path / "g.toml"
+    cfg_path.write_text(GRID.replace("chunk_size = 4", "chunk_size = 2"))
+    full = tmp_path / "full"
+    assert main(["sweep", str(cfg_path), "--out", str(full), "--no-plots"]) == 0
+    part = tmp_path / "part"
+    env = {**os.environ, "ARA_JAX_TEST_KILL_AFTER_CHUNKS": "2", "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run(
+        [sys.executable, "-m", "ara_jax", "sweep", str(cfg_path), "--out", str(part), "--no-plots"],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    assert len(list((part / "chunks").glob("chunk_*.npz"))) == 2
+    assert not (part / "results.csv").exists()
+    (part / "chunks" / ".chunk_00003.npz.abc.tmp").write_bytes(b"half-written")
+    assert main(["sweep", str(cfg_path), "--out", str(part), "--no-plots"]) == 0
+    assert (part / "results.csv").read_text() == (full / "results.csv").read_text()
+
+
+def test_changed_config_refuses_to_resume(tmp_path, capsys):
+    cfg_path = tmp_path / "g.toml"
+    cfg_path.write_text(GRID)
+    out = tmp_path / "o"
+    assert main(["sweep", str(cfg_path), "--out", str(out), "--no-plots"]) == 0
+    cfg_path.write_text(GRID.replace("num = 3", "num = 4"))
+    assert main(["sweep", str(cfg_path), "--out", str(out), "--no-plots"]) == 2
+    assert "different config" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "sweep",
+                str(tmp_path / "g.toml"),
+                "--set",
+                "plant.payload_mass=0.5",
+                "--out",
+                str(out),
+                "--no-plots",
+            ]
+        )
+        == 2
+    )
+
+
+def _sweep_subprocess(cfg_path, out, env_extra, *extra):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", **env_extra}
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ara_jax",
+            "sweep",
+            str(cfg_path),
+            "--out",
+            str(out),
+            "--no-plots",
+            *extra,
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_sharding_over_4_devices_equals_one(tmp_path):
+    cfg_path = tmp_path / "r.toml"
+    # float64: a different batch per device must not change a result beyond rounding.
+    cfg_path.write_text(RANDOM.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ""})
+    four = _sweep_subprocess(
+        cfg_path, tmp_path / "four", {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    )
+    for p in (one, four):
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    import json
+
+    man = json.loads((tmp_path / "four" / "manifest.json").read_text())
+    assert len(man["devices"]) == 4
+    a = read_csv(tmp_path / "one" / "results.csv")
+    b = read_csv(tmp_path / "four" / "results.csv")
+    assert len(a) == len(b) == 9
+    for ra, rb in zip(a, b):
+        for k in ra:
+            if k == "status":
+                assert ra[k] == rb[k]
+            else:
+                np.testing.assert_allclose(float(ra[k]), float(rb[k]), rtol=1e-9, equal_nan=True)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_equal_one(tmp_path):
+    cfg_path = tmp_path / "r.toml"
+    cfg_path.write_text(RANDOM)
+    port = _free_port()
+    procs = [
+        _sweep_subprocess(
+            cfg_path,
+            tmp_path / "mp",
+            {"XLA_FLAGS": ""},
+            "--coordinator",
+            f"127.0.0.1:{port}",
+            "--num-processes",
+            "2",
+            "--process-id",
+            str(i),
+        )
+        for i in range(2)
+    ]
+    single = _sweep_subprocess(cfg_path, tmp_path / "sp", {"XLA_FLAGS": ""})
+    for p in (*procs, single):
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    assert (tmp_path / "mp" / "results.csv").read_text() == (
+        tmp_path / "sp" / "results.csv"
+    ).read_text()
+
+
+BAD_SPECS = [
+    ('"controller.kpp" = { values = [1.0] }', "sweep.axes.controller.kpp", "did you mean"),
+    ('"sim.dt" = { values = [1e-4, 2e-4] }', "sweep.axes.sim.dt", "structural"),
+    ('"controller.kind" = { values = [1.0] }', "sweep.axes.controller.kind", "structural"),
+    (
+        '"plant.payload_mass" = { start = 0.0, stop = 1.0, num = 0 }',
+        "sweep.axes.plant.payload_mass",
+        "empty range",
+    ),
+    ('"plant.payload_mass" = { values = [] }', "sweep.axes.plant.payload_mass", "non-empty"),
+    (
+        '"plant.payload_mass" = { values = [-1.0, 1.0] }',
+        "sweep.axes.plant.payload_mass",
+        "out of range",
+    ),
+    (
+        '"controller.rbf.width" = { values = [0.0, 1.0] }',
+        "sweep.axes.controller.rbf.width",
+        "out of range",
+    ),
+    (
+        '"controller.Kp[5]" = { values = [1.0] }',
+        "sweep.axes.controller.Kp[5]",
+        "index out of range",
+    ),
+    ('"plant.m" = { values = [1.0] }', "sweep.axes.plant.m", "not a field"),
+    ('"controller.rbf.nodes" = { values = [2, 9] }', "sweep.axes.controller.rbf.nodes", "1..7"),
+    ('"plant.p[2]" = { values = [1.0, 5.0] }', "sweep.axes.plant.p[2]", "positive definite"),
+    (
+        '"plant.payload_mass" = { start = 1.0, stop = 2.0, num = 2, log = true, step = 1 }',
+        "sweep.axes.plant.payload_mass",
+        "unknown field",
+    ),
+]
+
+
+@pytest.mark.parametrize("axis,key,expect", BAD_SPECS)
+def test_bad_sweep_spec_exits_2(tmp_path, capsys, axis, key, expect):
+    p = tmp_path / "bad.toml"
+    p.write_text(SIM + "[sweep]\nchunk_size = 4\n[sweep.axes]\n" + axis + "\n")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert key in err and expect in err, err
+    assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_bad_sweep_table_keys(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text(SIM + "[sweep]\nmode = 'lattice'\nchunksize = 3\n")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "sweep.mode" in err and "sweep.chunksize" in err
+
+
+def test_plots_and_manifest(tmp_path):
+    p = tmp_path / "g.toml"
+    p.write_text(GRID)
+    out = tmp_path / "o"
+    assert main(["sweep", str(p), "--out", str(out)]) == 0
+    import json
+
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["scenarios"] == 12 and man["versions"]["jax"]
+    assert man["scenarios_per_s"] > 0
+    pngs = sorted(x.name for x in out.glob("*.png"))
+    assert any("heatmap" in n for n in pngs) and any("_vs_" in n for n in pngs)
+
+
+def test_diverged_scenarios_marked(tmp_path):
+    p = tmp_path / "d.toml"
+    p.write_text("""
+[sim]
+t_final = 6.0
+dt = 4e-3
+save_dt = 0.02
+settle_time = 1.0
+[sweep]
+chunk_size = 4
+[sweep.axes]
+"controller.K[0]" = { values = [0.0, 20.0] }
+""")
+    out = tmp_path / "o"
+    assert main(["sweep", str(p), "--out", str(out)]) == 0
+    rows = read_csv(out / "results.csv")
+    assert any(r["status"] == "diverged" for r in rows)
+    for r in rows:
+        if r["status"] != "ok":
+            assert r["rms_error_settled_1"] == "nan" and float(r["t_diverged"]) > 0
