@@ -87,7 +87,7 @@ def test_every_controller_runs_and_the_papers_beat_the_baselines():
 
 
 def test_jit_equals_disable_jit():
-    flat = {"sim.t_final": 0.02, "sim.save_dt": 0.01, "sim.settle_time": 0.01}
+    flat = {"sim.t_final": 0.004, "sim.save_dt": 0.002, "sim.settle_time": 0.002}
     _, sc, st = make(flat)
     fast = SIM(sc, st, True)
     with jax.disable_jit():

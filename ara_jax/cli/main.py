@@ -178,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--t-final", type=float, default=1.0)
     s.add_argument("--x64", action="store_true", help="also measure float64")
     s.add_argument("--skip-plain", action="store_true", help="skip the plain diffeqsolve path")
+    s.add_argument("--scaling", type=int, action="append", help="batch sizes for the scaling table")
     s.add_argument("--out", default="out/bench")
     s.set_defaults(func=cmd_bench)
 

@@ -6,6 +6,8 @@ Gaussian RBF networks estimate M, C and G element by element (Ge, Lee & Harris 1
 ``tau = M_hat ddq_r + C_hat dq_r + G_hat + Kp r + Ki int r dt + K sgn(r)``; the weights adapt as
 ``dW_M,kj = Gamma_M,k xi_M ddq_r,j r_k``, ``dW_C,kj = Gamma_C,k xi_C dq_r,j r_k``,
 ``dW_G,k = Gamma_G,k xi_G r_k`` (read with the Lyapunov function of Eq. 48).
+
+The flat state is ``[z1, z2, W_M (C order), W_C, W_G]``.
 """
 
 from __future__ import annotations
@@ -13,8 +15,15 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._materialize import materialize
 from ..rbf.basis import GaussianBasis
-from .base import AbstractController, ControllerState, RBFWeights, sliding_terms
+from .base import (
+    AbstractController,
+    ControllerState,
+    RBFWeights,
+    flatten_scalars,
+    sliding_scalars,
+)
 from .sign import AbstractSign
 
 __all__ = ["AdaptiveRBFController"]
@@ -49,37 +58,58 @@ class AdaptiveRBFController(AbstractController):
         )
         return ControllerState(z=jnp.zeros(2, dtype), W=W)
 
-    def _features(self, q, dq):
-        return self.basis_M(q), self.basis_C(jnp.concatenate([q, dq])), self.basis_G(q)
+    def _split(self, s):
+        nM, nC, nG = self.basis_M.nodes, self.basis_C.nodes, self.basis_G.nodes
+        i = 2
+        WM, i = s[i : i + 4 * nM], i + 4 * nM
+        WC, i = s[i : i + 4 * nC], i + 4 * nC
+        WG = s[i : i + 2 * nG]
+        return s[0:2], WM, WC, WG
 
-    @staticmethod
-    def _apply(W: RBFWeights, xM, xC, xG):
-        M_hat = jnp.sum(W.W_M * xM, axis=-1)  # (2, 2); sums, not dots, so vmap fuses them
-        C_hat = jnp.sum(W.W_C * xC, axis=-1)
-        G_hat = jnp.sum(W.W_G * xG, axis=-1)
-        return M_hat, C_hat, G_hat
+    def _estimates_scalar(self, q, dq, s):
+        _, WM, WC, WG = self._split(s)
+        xM = self.basis_M.scalars(q)
+        xC = self.basis_C.scalars((*q, *dq))
+        xG = self.basis_G.scalars(q)
+        nM, nC, nG = len(xM), len(xC), len(xG)
 
-    def __call__(self, t, q, dq, ref, state):
-        s = sliding_terms(self.mu, q, dq, ref)
-        xM, xC, xG = self._features(q, dq)
-        M_hat, C_hat, G_hat = self._apply(state.W, xM, xC, xG)
-        a, v = s.ddq_r, s.dq_r
-        model = jnp.stack(
-            [
-                M_hat[0, 0] * a[0] + M_hat[0, 1] * a[1] + C_hat[0, 0] * v[0] + C_hat[0, 1] * v[1],
-                M_hat[1, 0] * a[0] + M_hat[1, 1] * a[1] + C_hat[1, 0] * v[0] + C_hat[1, 1] * v[1],
-            ]
+        def dot(W, off, x):
+            acc = W[off] * x[0]
+            for n in range(1, len(x)):
+                acc = acc + W[off + n] * x[n]
+            return acc
+
+        Mh = [[dot(WM, (2 * k + j) * nM, xM) for j in range(2)] for k in range(2)]
+        Ch = [[dot(WC, (2 * k + j) * nC, xC) for j in range(2)] for k in range(2)]
+        Gh = [dot(WG, k * nG, xG) for k in range(2)]
+        return Mh, Ch, Gh, (xM, xC, xG)
+
+    def scalar_call(self, t, q, dq, ref, s):
+        st = materialize(sliding_scalars(self.mu, q, dq, ref), t)
+        Mh, Ch, Gh, feats = self._estimates_scalar(q, dq, s)
+        xM, xC, xG = materialize(feats, t)  # shared by ~70 weight derivatives
+        a, v, r = st.ddq_r, st.dq_r, st.r
+        tau = tuple(
+            Mh[k][0] * a[0]
+            + Mh[k][1] * a[1]
+            + Ch[k][0] * v[0]
+            + Ch[k][1] * v[1]
+            + Gh[k]
+            + self.Kp[k] * r[k]
+            + self.Ki[k] * s[k]
+            + self.K[k] * self.sign(r[k])
+            for k in range(2)
         )
-        tau = model + G_hat + self.Kp * s.r + self.Ki * state.z + self.K * self.sign(s.r)
-        dW = RBFWeights(
-            W_M=(self.gamma_M * s.r)[:, None, None] * a[None, :, None] * xM,  # Eq. 45
-            W_C=(self.gamma_C * s.r)[:, None, None] * v[None, :, None] * xC,  # Eq. 46
-            W_G=(self.gamma_G * s.r)[:, None] * xG,  # Eq. 47
-        )
-        return tau, ControllerState(z=s.r, W=dW)
+        gr_M = [self.gamma_M[k] * r[k] for k in range(2)]
+        gr_C = [self.gamma_C[k] * r[k] for k in range(2)]
+        dWM = [gr_M[k] * a[j] * x for k in range(2) for j in range(2) for x in xM]  # Eq. 45
+        dWC = [gr_C[k] * v[j] * x for k in range(2) for j in range(2) for x in xC]  # Eq. 46
+        dWG = [self.gamma_G[k] * r[k] * x for k in range(2) for x in xG]  # Eq. 47
+        return tau, (*r, *dWM, *dWC, *dWG)
 
     def estimates(self, q, dq, state):
-        return self._apply(state.W, *self._features(q, dq))
+        Mh, Ch, Gh, _ = self._estimates_scalar((q[0], q[1]), (dq[0], dq[1]), flatten_scalars(state))
+        return jnp.asarray(Mh), jnp.asarray(Ch), jnp.stack(Gh)
 
     @property
     def integral_gain(self):

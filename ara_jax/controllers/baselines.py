@@ -7,14 +7,22 @@ from jaxtyping import Array, Float
 
 from ..model.dynamics import mcg
 from ..model.plants import AbstractPlant
-from .base import AbstractController, ControllerState, model_terms
+from .base import AbstractController, ControllerState, model_terms_scalar
 from .sign import AbstractSign
 
 __all__ = ["PDGravityController", "ComputedTorqueController"]
 
 
+def _errors(q, dq, ref):
+    qd, dqd, _ = ref
+    return tuple(qd[k] - q[k] for k in range(2)), tuple(dqd[k] - dq[k] for k in range(2))
+
+
 class PDGravityController(AbstractController):
-    """``tau = G_c(q) + Kp e + Kd de``; ``Kp`` N m/rad, ``Kd`` N m s/rad (2-vectors)."""
+    """``tau = G_c(q) + Kp e + Kd de``; ``Kp`` N m/rad, ``Kd`` N m s/rad (2-vectors).
+
+    Its state integrates e (unused by the law; kept so every controller has one shape of state).
+    """
 
     Kp: Float[Array, 2]
     Kd: Float[Array, 2]
@@ -24,11 +32,11 @@ class PDGravityController(AbstractController):
     def init(self, dtype=None):
         return ControllerState(z=jnp.zeros(2, dtype or jnp.result_type(self.Kp)), W=None)
 
-    def __call__(self, t, q, dq, ref, state):
-        e, de = ref.qd - q, ref.dqd - dq
-        zero = jnp.zeros_like(q)
-        tau = model_terms(self.model, q, zero, zero, zero) + self.Kp * e + self.Kd * de
-        return tau, ControllerState(z=e, W=None)
+    def scalar_call(self, t, q, dq, ref, s):
+        e, de = _errors(q, dq, ref)
+        zero = (q[0] * 0.0, q[1] * 0.0)
+        g = model_terms_scalar(self.model, q, zero, zero, zero)
+        return tuple(g[k] + self.Kp[k] * e[k] + self.Kd[k] * de[k] for k in range(2)), e
 
     def estimates(self, q, dq, state):
         return mcg(self.model, q, dq)
@@ -48,11 +56,10 @@ class ComputedTorqueController(AbstractController):
     def init(self, dtype=None):
         return ControllerState(z=jnp.zeros(2, dtype or jnp.result_type(self.Kp)), W=None)
 
-    def __call__(self, t, q, dq, ref, state):
-        e, de = ref.qd - q, ref.dqd - dq
-        a = ref.ddqd + self.Kd * de + self.Kp * e
-        tau = model_terms(self.model, q, dq, a, dq)
-        return tau, ControllerState(z=e, W=None)
+    def scalar_call(self, t, q, dq, ref, s):
+        e, de = _errors(q, dq, ref)
+        a = tuple(ref[2][k] + self.Kd[k] * de[k] + self.Kp[k] * e[k] for k in range(2))
+        return model_terms_scalar(self.model, q, dq, a, dq), e
 
     def estimates(self, q, dq, state):
         return mcg(self.model, q, dq)

@@ -7,7 +7,7 @@ from jaxtyping import Array, Float
 
 from ..model.dynamics import mcg
 from ..model.plants import AbstractPlant
-from .base import AbstractController, ControllerState, model_terms, sliding_terms
+from .base import AbstractController, ControllerState, model_terms_scalar, sliding_scalars
 from .sign import AbstractSign
 
 __all__ = ["RobustController"]
@@ -30,15 +30,14 @@ class RobustController(AbstractController):
     def init(self, dtype=None):
         return ControllerState(z=jnp.zeros(2, dtype or jnp.result_type(self.Kp)), W=None)
 
-    def __call__(self, t, q, dq, ref, state):
-        s = sliding_terms(self.mu, q, dq, ref)
-        tau = (
-            model_terms(self.model, q, dq, s.ddq_r, s.dq_r)
-            + self.K * self.sign(s.r)
-            + self.Kp * s.r
-            + self.Ki * state.z
+    def scalar_call(self, t, q, dq, ref, s):
+        st = sliding_scalars(self.mu, q, dq, ref)
+        m = model_terms_scalar(self.model, q, dq, st.ddq_r, st.dq_r)
+        tau = tuple(
+            m[k] + self.K[k] * self.sign(st.r[k]) + self.Kp[k] * st.r[k] + self.Ki[k] * s[k]
+            for k in range(2)
         )
-        return tau, ControllerState(z=s.r, W=None)
+        return tau, st.r  # d/dt int r = r
 
     def estimates(self, q, dq, state):
         return mcg(self.model, q, dq)

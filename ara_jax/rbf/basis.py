@@ -28,16 +28,26 @@ class GaussianBasis(eqx.Module):
 
     @property
     def nodes(self) -> int:
-        return self.centres.shape[-1]
+        return len(self.widths)
 
     @property
     def inputs(self) -> int:
-        return self.centres.shape[0]
+        return len(self.centres)
 
     def __call__(self, x):
         """Basis vector ``xi(x)``, shape (nodes,), for one input ``x`` of shape (inputs,)."""
-        d2 = jnp.sum((x[:, None] - self.centres) ** 2, axis=0)
-        return self.mask * jnp.exp(-d2 / (2.0 * self.widths**2))
+        return jnp.stack(self.scalars(tuple(x[i] for i in range(self.inputs))))
+
+    def scalars(self, x) -> list:
+        """``xi(x)`` as a list of scalars for a tuple of input scalars (the hot path)."""
+        c, w, m = self.centres, self.widths, self.mask
+        out = []
+        for n in range(len(w)):
+            d2 = (x[0] - c[0][n]) ** 2
+            for i in range(1, len(c)):
+                d2 = d2 + (x[i] - c[i][n]) ** 2
+            out.append(m[n] * jnp.exp(-d2 / (2.0 * w[n] * w[n])))
+        return out
 
 
 def gaussian_basis(centres, widths, inputs: int, mask=None, dtype=None) -> GaussianBasis:

@@ -14,7 +14,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..controllers.base import AbstractController, ControllerState
+from .._materialize import materialize
+from ..controllers.base import (
+    AbstractController,
+    ControllerState,
+    flatten_scalars,
+    unflatten_scalars,
+)
 from ..controllers.sign import AbstractSign
 from ..model import kinematics as kin
 from ..model.base import BaseMotion, hover_base
@@ -22,7 +28,19 @@ from ..model.dynamics import bias, mcg_scalars, solve2
 from ..model.plants import AbstractPlant
 from .reference import SineReference
 
-__all__ = ["Disturbance", "HoverMotion", "Scenario", "LoopState", "Quadrature", "vector_field"]
+__all__ = [
+    "Disturbance",
+    "HoverMotion",
+    "Scenario",
+    "LoopState",
+    "Quadrature",
+    "vector_field",
+    "scalar_field",
+    "flat_state",
+    "loop_state",
+    "plant_acceleration",
+    "prepare",
+]
 
 
 class Disturbance(eqx.Module):
@@ -90,52 +108,156 @@ class LoopState(NamedTuple):
 
 
 def _wrench_torque_level(l, q, V):
-    """``J_e^T V`` for a fixed, level base, in scalars (earth x = x0, z = y0, y = -z0)."""
+    """``J_e^T V`` for a fixed, level base, in scalars (earth x = x0, z = y0, y = -z0).
+
+    Returns a 2-tuple; ``q`` may be an array or a 2-tuple.
+    """
     s1, c1 = jnp.sin(q[0]), jnp.cos(q[0])
     s12, c12 = jnp.sin(q[0] + q[1]), jnp.cos(q[0] + q[1])
     a1, a2 = l[0], l[1]
     Fx, Fz, My = V[0], V[2], V[4]
     t1 = (-a1 * s1 - a2 * s12) * Fx + (a1 * c1 + a2 * c12) * Fz - My
     t2 = -a2 * s12 * Fx + a2 * c12 * Fz - My
-    return jnp.stack([t1, t2])
+    return t1, t2
 
 
 def plant_acceleration(scenario: Scenario, t, q, dq, tau):
-    """ddq (2,) of the true plant under input torque ``tau`` and the disturbance."""
+    """ddq of the true plant under input torque ``tau`` and the disturbance, on 2-tuples.
+
+    Fixed base: the closed form in scalars. Hover: the floating-base dynamics (autodiff).
+    """
     plant, dist = scenario.plant, scenario.disturbance
-    tau_ext = dist.coulomb * dist.sign(dq) + dist.viscous * dq
+    tau_ext = [dist.coulomb[k] * dist.sign(dq[k]) + dist.viscous[k] * dq[k] for k in range(2)]
     if scenario.base is None:
-        tau_ext = tau_ext + _wrench_torque_level(plant.lengths, q, dist.wrench)
+        w = _wrench_torque_level(plant.lengths, q, dist.wrench)
         (M11, M12, M22, Cdq1, Cdq2, G1, G2), _ = mcg_scalars(
             plant.lumped_p(), plant.gravity, q[0], q[1], dq[0], dq[1]
         )
-        b = tau - tau_ext
-        x1, x2 = solve2(M11, M12, M22, b[0] - Cdq1 - G1, b[1] - Cdq2 - G2)
-        return jnp.stack([x1, x2])
+        b1 = tau[0] - tau_ext[0] - w[0] - Cdq1 - G1
+        b2 = tau[1] - tau_ext[1] - w[1] - Cdq2 - G2
+        return solve2(M11, M12, M22, b1, b2)
+    qa, dqa = jnp.stack(q), jnp.stack(dq)
     base = scenario.base(t)
-    J_e = kin.end_effector_jacobian(plant.lengths, q, base.euler)
-    tau_ext = tau_ext + J_e.T @ dist.wrench
-    M, h = bias(plant, q, dq, base)
-    b = tau - tau_ext - h
-    x1, x2 = solve2(M[0, 0], M[0, 1], M[1, 1], b[0], b[1])
-    return jnp.stack([x1, x2])
+    J_e = kin.end_effector_jacobian(plant.lengths, qa, base.euler)
+    M, h = bias(plant, qa, dqa, base)
+    b = jnp.stack(tau) - jnp.stack(tau_ext) - J_e.T @ jnp.asarray(dist.wrench) - h
+    return solve2(M[0, 0], M[0, 1], M[1, 1], b[0], b[1])
+
+
+class PreparedPlant(AbstractPlant):
+    """A fixed-base plant reduced to scalars for the time loop: ``p`` a 5-tuple (payload
+    included), ``g`` a scalar, ``l`` a 2-tuple. Internal to :func:`prepare`."""
+
+    p: tuple
+    g: Array
+    l: tuple
+
+    def lumped_p(self):
+        return self.p
+
+    @property
+    def gravity(self):
+        return self.g
+
+    @property
+    def lengths(self):
+        return self.l
+
+    def scaled(self, s):
+        raise TypeError("a PreparedPlant is internal to the time loop")
+
+    def without_payload(self):
+        raise TypeError("a PreparedPlant is internal to the time loop")
+
+
+def _scalars(x):
+    if not hasattr(x, "ndim"):
+        return x
+    if x.ndim == 0:
+        return x
+    return tuple(_scalars(x[i]) for i in range(x.shape[0]))
+
+
+def _prepared_plant(plant: AbstractPlant) -> PreparedPlant:
+    return PreparedPlant(p=_scalars(plant.lumped_p()), g=plant.gravity, l=_scalars(plant.lengths))
+
+
+def prepare(scenario: Scenario) -> Scenario:
+    """The scenario with its parameters split into scalars (nested tuples), once, before a loop.
+
+    Under ``vmap`` each scalar is then a contiguous batch vector; indexing the (batch, n) arrays
+    inside the loop instead read them strided at every step (8e6 against 5e6 trajectory-steps/s,
+    measured). Plants become :class:`PreparedPlant` (their lumped parameters, computed once),
+    except a floating-base plant, which keeps its geometry for the autodiff dynamics.
+    """
+    is_plant = lambda x: isinstance(x, AbstractPlant)  # noqa: E731
+    ctrl = scenario.controller
+    ctrl = jax.tree_util.tree_map(
+        lambda x: _prepared_plant(x) if is_plant(x) else _scalars(x), ctrl, is_leaf=is_plant
+    )
+    plant = scenario.plant if scenario.base is not None else _prepared_plant(scenario.plant)
+    dist = jax.tree_util.tree_map(_scalars, scenario.disturbance)
+    ref = jax.tree_util.tree_map(_scalars, scenario.reference)
+    return Scenario(
+        plant=plant,
+        controller=ctrl,
+        disturbance=dist,
+        reference=ref,
+        q0=scenario.q0,
+        dq0=scenario.dq0,
+        base=scenario.base,
+    )
+
+
+def flat_state(y: LoopState) -> tuple:
+    """The loop state as a flat tuple of scalars: q, dq, controller state, quadratures."""
+    return flatten_scalars(y)
+
+
+def loop_state(flat, template: LoopState) -> LoopState:
+    return unflatten_scalars(flat, template)
+
+
+def scalar_field(t, y: tuple, args) -> tuple:
+    """``dy/dt`` on the flat state (the fixed-step loop's hot path). ``args = (scenario, hold)``.
+
+    ``hold`` None: continuous control, the controller's state is integrated. Otherwise a 2-tuple:
+    the torque of a sampled controller held constant (zero-order hold), its state frozen.
+    """
+    scenario, tau_hold = args
+    ctrl = scenario.controller
+    q, dq = (y[0], y[1]), (y[2], y[3])
+    n_ctrl = len(y) - 12
+    s = y[4 : 4 + n_ctrl]
+    # Each stage computed once and shared (see ara_jax._materialize): ~10x faster on CPU.
+    ref = materialize(scenario.reference.scalars(t), t)
+    if tau_hold is None:
+        tau, ds = ctrl.scalar_call(t, q, dq, ref, s)
+    else:
+        tau = tau_hold
+        ds = tuple(x * 0.0 for x in s)
+    tau = materialize(tau, t)
+    ddq = materialize(plant_acceleration(scenario, t, q, dq, tau), t)
+    e = (ref[0][0] - q[0], ref[0][1] - q[1])
+    quad = (
+        e[0] * e[0],
+        e[1] * e[1],
+        jnp.abs(e[0]),
+        jnp.abs(e[1]),
+        tau[0],
+        tau[1],
+        tau[0] * tau[0],
+        tau[1] * tau[1],
+    )
+    return (dq[0], dq[1], ddq[0], ddq[1], *ds, *quad)
 
 
 def vector_field(t, y: LoopState, args):
-    """``dy/dt`` of the closed loop. ``args = (scenario, tau_hold)``.
+    """``dy/dt`` of the closed loop on the structured :class:`LoopState` (for ``diffeqsolve``).
 
-    ``tau_hold`` None: continuous control, the controller's state is integrated. Otherwise the
-    torque is held (zero-order hold of a sampled controller) and the controller's state is frozen
-    between samples.
+    The same equations as :func:`scalar_field`. ``args = (scenario, tau_hold)`` with ``tau_hold``
+    None (continuous control) or a (2,) held torque.
     """
     scenario, tau_hold = args
-    ref = scenario.reference(t)
-    if tau_hold is None:
-        tau, dctrl = scenario.controller(t, y.q, y.dq, ref, y.ctrl)
-    else:
-        tau = tau_hold
-        dctrl = jax.tree_util.tree_map(jnp.zeros_like, y.ctrl)
-    ddq = plant_acceleration(scenario, t, y.q, y.dq, tau)
-    e = ref.qd - y.q
-    quad = Quadrature(e2=e * e, ae=jnp.abs(e), tau=tau, tau2=tau * tau)
-    return LoopState(q=y.dq, dq=ddq, ctrl=dctrl, quad=quad)
+    hold = None if tau_hold is None else (tau_hold[0], tau_hold[1])
+    return loop_state(scalar_field(t, flat_state(y), (scenario, hold)), y)

@@ -22,6 +22,17 @@ class SineReference(eqx.Module):
     frequency_hz: Float[Array, 2]
     phase: Float[Array, 2]
 
+    def scalars(self, t):
+        """``(qd, dqd, ddqd)`` as 2-tuples of scalars."""
+        out = []
+        for k in range(2):
+            w = 2.0 * jnp.pi * self.frequency_hz[k]
+            arg = w * t + self.phase[k]
+            s, c = jnp.sin(arg), jnp.cos(arg)
+            a = self.amplitude[k]
+            out.append((self.offset[k] + a * s, a * w * c, -a * w * w * s))
+        return tuple(tuple(o[i] for o in out) for i in range(3))
+
     def __call__(self, t) -> Reference:
         w = 2.0 * jnp.pi * self.frequency_hz
         arg = w * t + self.phase

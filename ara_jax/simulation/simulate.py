@@ -22,7 +22,16 @@ from jaxtyping import Array
 
 from ..controllers.base import AbstractController
 from ..model.dynamics import mcg
-from .closed_loop import LoopState, Quadrature, Scenario, vector_field
+from .closed_loop import (
+    LoopState,
+    Quadrature,
+    Scenario,
+    flat_state,
+    loop_state,
+    prepare,
+    scalar_field,
+    vector_field,
+)
 from .solvers import ADAPTIVE, FIXED_STEP
 
 __all__ = [
@@ -248,20 +257,34 @@ def _finalize(settings: SimSettings, y: LoopState, acc: _Acc) -> Metrics:
 def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = True) -> SimOutput:
     """Run one closed loop. Pure: jit it with ``settings`` (and ``save_trajectory``) static.
 
-    Fixed-step solvers run ara-jax's loop; adaptive ones go through ``diffrax.diffeqsolve`` (for
-    reference runs with smooth sign functions; metrics that are not integrals then come from the
-    saved samples).
+    Fixed-step solvers run ara-jax's loop on the flat scalar state (:func:`scalar_field`);
+    adaptive ones go through ``diffrax.diffeqsolve`` (for reference runs with smooth sign
+    functions; metrics that are not integrals then come from the saved samples).
     """
     if not settings.fixed_step:
         return _simulate_adaptive(scenario, settings)
+    # XLA's CPU backend compiles the unbatched scalar program slowly (12 s against 2 s) and runs
+    # it slowly; a batch of one avoids both. Under an outer vmap this is a size-1 axis.
+    one = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], scenario)
+    out = jax.vmap(lambda s: _simulate_fixed(s, settings, save_trajectory))(one)
+    return jax.tree_util.tree_map(lambda x: x[0], out)
+
+
+def _simulate_fixed(scenario: Scenario, settings: SimSettings, save_trajectory: bool) -> SimOutput:
     solver = FIXED_STEP[settings.solver]()
-    term = diffrax.ODETerm(vector_field)
+    term = diffrax.ODETerm(scalar_field)
     dtype = jnp.result_type(scenario.q0)
     dt = jnp.asarray(settings.dt, dtype)
     hold = settings.hold_steps
     sampled = hold > 0
-    y0 = _initial_state(scenario)
-    z2 = jnp.zeros(2, dtype)
+    template = _initial_state(scenario)
+    y0 = flat_state(template)
+    n_ctrl = len(y0) - 12
+    full = scenario  # diagnostics at save points use the array form
+    scenario = prepare(scenario)
+    ctrl = scenario.controller
+    zero = jnp.zeros((), dtype)
+    z2 = (zero, zero)
     acc0 = _Acc(
         tau_prev=z2,
         tv=z2,
@@ -274,15 +297,20 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
         tau_hold=z2,
     )
     settle_step = settings.settle_step
+    where = jnp.where
 
     def control_update(n, t0, y, acc):
         """Sampled control: at a sample instant, new torque and one Euler step of its state."""
-        tau, dc = scenario.controller(t0, y.q, y.dq, scenario.reference(t0), y.ctrl)
+        s = y[4 : 4 + n_ctrl]
+        tau, ds = ctrl.scalar_call(
+            t0, (y[0], y[1]), (y[2], y[3]), scenario.reference.scalars(t0), s
+        )
         Tc = dt * hold
-        ctrl = jax.tree_util.tree_map(lambda c, d: c + Tc * d, y.ctrl, dc)
         now = (n % hold) == 0
-        y = y._replace(ctrl=jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), ctrl, y.ctrl))
-        return y, acc._replace(tau_hold=jnp.where(now, tau, acc.tau_hold))
+        s_new = tuple(where(now, a + Tc * d, a) for a, d in zip(s, ds))
+        y = (*y[:4], *s_new, *y[4 + n_ctrl :])
+        tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.tau_hold))
+        return y, acc._replace(tau_hold=tau_hold)
 
     def one_step(n, carry):
         y, acc = carry
@@ -294,42 +322,51 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
         else:
             args = (scenario, None)
         y1, *_ = solver.step(term, t0, t1, y, args, None, False)
-        tau_mean = (y1.quad.tau - y.quad.tau) / dt
+        quad0, quad1 = y[-8:], y1[-8:]
+        tau_mean = tuple((quad1[4 + k] - quad0[4 + k]) / dt for k in range(2))
         first = n == 0
-        tv = acc.tv + jnp.where(first, 0.0, jnp.abs(tau_mean - acc.tau_prev))
-        e1 = jnp.abs(scenario.reference(t1).qd - y1.q)
-        settled = (n + 1) >= settle_step
-        max_e = jnp.where(settled, jnp.maximum(acc.max_e_settled, e1), acc.max_e_settled)
-        if settle_step == 0:
-            max_e = jnp.where(
-                first, jnp.maximum(max_e, jnp.abs(scenario.reference(t0).qd - y.q)), max_e
-            )
-        e2_snap = jnp.where(n + 1 == settle_step, y1.quad.e2, acc.e2_at_settle)
-        leaves = jax.tree_util.tree_leaves(y1)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-        bad = (
-            ~finite
-            | jnp.any(jnp.abs(y1.q) > settings.q_bound)
-            | jnp.any(jnp.abs(y1.dq) > settings.dq_bound)
+        tv = tuple(
+            acc.tv[k] + where(first, 0.0, jnp.abs(tau_mean[k] - acc.tau_prev[k])) for k in range(2)
         )
+        qd1 = scenario.reference.scalars(t1)[0]
+        e1 = tuple(jnp.abs(qd1[k] - y1[k]) for k in range(2))
+        settled = (n + 1) >= settle_step
+        max_e = tuple(
+            where(settled, jnp.maximum(acc.max_e_settled[k], e1[k]), acc.max_e_settled[k])
+            for k in range(2)
+        )
+        if settle_step == 0:
+            qd0 = scenario.reference.scalars(t0)[0]
+            max_e = tuple(
+                where(first, jnp.maximum(max_e[k], jnp.abs(qd0[k] - y[k])), max_e[k])
+                for k in range(2)
+            )
+        e2_snap = tuple(
+            where(n + 1 == settle_step, quad1[k], acc.e2_at_settle[k]) for k in range(2)
+        )
+        # q, dq and the torque integral: a blow-up of the controller state shows in the torque.
+        watch = (*y1[:4], quad1[4], quad1[5])
+        finite = jnp.all(jnp.isfinite(jnp.stack(watch)))
+        out = jnp.maximum(jnp.abs(y1[0]), jnp.abs(y1[1])) > settings.q_bound
+        out = out | (jnp.maximum(jnp.abs(y1[2]), jnp.abs(y1[3])) > settings.dq_bound)
+        bad = ~finite | out
         newly = bad & ~acc.diverged
         diverged = acc.diverged | bad
         # A diverged run is frozen at its last good state, so nothing downstream turns into NaN.
-        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(diverged, a, b), y, y1)
-        acc = _Acc(
+        y_next = tuple(where(diverged, a, b) for a, b in zip(y, y1))
+        new = _Acc(
             tau_prev=tau_mean,
             tv=tv,
-            max_tau=jnp.maximum(acc.max_tau, jnp.abs(tau_mean)),
+            max_tau=tuple(jnp.maximum(acc.max_tau[k], jnp.abs(tau_mean[k])) for k in range(2)),
             max_e_settled=max_e,
             e2_at_settle=e2_snap,
             diverged=diverged,
-            t_diverged=jnp.where(newly, t1, acc.t_diverged),
+            t_diverged=where(newly, t1, acc.t_diverged),
             nonfinite=acc.nonfinite | (newly & ~finite),
             tau_hold=acc.tau_hold,
         )
-        old = carry[1]
-        acc = jax.tree_util.tree_map(lambda a, b: jnp.where(old.diverged, a, b), old, acc)
-        return y_next, acc
+        new = jax.tree_util.tree_map(lambda a, b: where(acc.diverged, a, b), acc, new)
+        return y_next, new
 
     every = settings.save_every
 
@@ -340,11 +377,14 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
         return jax.lax.fori_loop(0, every, lambda i, c: one_step(n0 + i, c), carry)
 
     def instant_tau(t, y, acc, n):
+        s = y[4 : 4 + n_ctrl]
+        tau, _ = ctrl.scalar_call(t, (y[0], y[1]), (y[2], y[3]), scenario.reference.scalars(t), s)
         if sampled:
-            tau_new, _ = scenario.controller(t, y.q, y.dq, scenario.reference(t), y.ctrl)
-            return jnp.where((n % hold) == 0, tau_new, acc.tau_hold)
-        tau, _ = scenario.controller(t, y.q, y.dq, scenario.reference(t), y.ctrl)
-        return tau
+            tau = tuple(where((n % hold) == 0, a, b) for a, b in zip(tau, acc.tau_hold))
+        return jnp.stack(tau)
+
+    def row(t, y, acc, n):
+        return _row(full, t, loop_state(y, template), instant_tau(t, y, acc, n))
 
     def segment(carry, k):
         carry = segment_body(carry, k)
@@ -352,17 +392,18 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
             return carry, None
         y, acc = carry
         n = (k + 1) * every
-        t = n * dt
-        return carry, _row(scenario, t, y, instant_tau(t, y, acc, n))
+        return carry, row(n * dt, y, acc, n)
 
     ks = jnp.arange(settings.n_save)
     (yT, accT), rows = jax.lax.scan(segment, (y0, acc0), ks)
-    metrics = _finalize(settings, yT, accT)
+    stack2 = lambda x: jnp.stack(x) if isinstance(x, tuple) else x  # noqa: E731
+    accT = _Acc(*(stack2(x) for x in accT))
+    metrics = _finalize(settings, loop_state(yT, template), accT)
     if not save_trajectory:
         return SimOutput(metrics, None)
-    row0 = _row(scenario, jnp.zeros((), dtype), y0, instant_tau(jnp.zeros((), dtype), y0, acc0, 0))
+    row0 = row(jnp.zeros((), dtype), y0, acc0, 0)
     cat = [jnp.concatenate([r0[None], r], axis=0) for r0, r in zip(row0, rows)]
-    t = jnp.arange(settings.n_save + 1, dtype=dtype) * (dt * every)
+    t = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     return SimOutput(metrics, Trajectory(t, *cat))
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .payload import payload_study
 from .reproduce import reproduce
 
 __all__ = ["demo"]
@@ -15,5 +16,7 @@ __all__ = ["demo"]
 
 def demo(out: Path, configs: Path, progress=print) -> None:
     out = Path(out)
-    progress("== reproduction of the paper's section 7 ==")
+    progress("== 1. reproduction of the paper's section 7 ==")
     reproduce(out, configs, progress=progress)
+    progress("== 2. payload sweep: adaptive RBF against robust ==")
+    payload_study(out / "payload_sweep", configs.parent / "payload_sweep.toml", progress=progress)

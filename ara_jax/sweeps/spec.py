@@ -115,12 +115,12 @@ def _num(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def axis_targets(axis_key: str, cfg: dict) -> list[tuple[str, Any]]:
+def axis_targets(axis_key: str, cfg: dict, table: str = "sweep") -> list[tuple[str, Any]]:
     """Resolved keys and index selectors an axis sets: ``[(key, None | int | ("node", i))]``.
 
     Raises ConfigError naming the axis when the key is not numeric or not in this scenario.
     """
-    name = f"sweep.axes.{axis_key}"
+    name = f"{table}.axes.{axis_key}"
     base = axis_key.split("[", 1)[0]
     idx = None
     if "[" in axis_key:
@@ -163,8 +163,8 @@ def axis_targets(axis_key: str, cfg: dict) -> list[tuple[str, Any]]:
     return [(base, None)]
 
 
-def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict) -> None:
-    name = f"sweep.axes.{ax.key}"
+def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict, table: str = "sweep") -> None:
+    name = f"{table}.axes.{ax.key}"
     if not np.all(np.isfinite(vals)):
         raise ConfigError(f"{name}: expected finite values")
     base = ax.base_key
@@ -182,20 +182,23 @@ def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict) -> None:
         raise ConfigError(f"{name}: values out of range for controller.mu (expected > 0)")
 
 
-def parse_sweep(raw: dict, cfg: dict | None = None) -> SweepSpec:
-    """Parse and check ``[sweep]``; with ``cfg`` (resolved) the axes are checked against it."""
+def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> SweepSpec:
+    """Parse and check ``[sweep]``; with ``cfg`` (resolved) the axes are checked against it.
+
+    ``table`` names the table in messages (``tune.train`` for the tuner's scenario sets).
+    """
     sw = raw.get("sweep")
     if not isinstance(sw, dict):
-        raise ConfigError("sweep: expected a [sweep] table")
+        raise ConfigError(f"{table}: expected a [{table}] table")
     problems = []
     for k in sw:
         if k not in SWEEP_KEYS:
             close = [s for s in SWEEP_KEYS if s.startswith(k[:3])]
-            hint = f"; did you mean sweep.{close[0]}?" if close else ""
-            problems.append(f"sweep.{k}: unknown key{hint}")
+            hint = f"; did you mean {table}.{close[0]}?" if close else ""
+            problems.append(f"{table}.{k}: unknown key{hint}")
     mode = sw.get("mode", "grid")
     if mode not in ("grid", "random"):
-        problems.append(f"sweep.mode: expected 'grid' or 'random', got {mode!r}")
+        problems.append(f"{table}.mode: expected 'grid' or 'random', got {mode!r}")
     ints = {}
     for key, default, lo in (
         ("samples", 0, 0),
@@ -205,18 +208,18 @@ def parse_sweep(raw: dict, cfg: dict | None = None) -> SweepSpec:
     ):
         v = sw.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            problems.append(f"sweep.{key}: expected an integer >= {lo}, got {v!r}")
+            problems.append(f"{table}.{key}: expected an integer >= {lo}, got {v!r}")
             v = default
         ints[key] = v
     if mode == "random" and ints["samples"] < 1:
-        problems.append("sweep.samples: expected an integer >= 1 in random mode")
+        problems.append(f"{table}.samples: expected an integer >= 1 in random mode")
     axes_raw = sw.get("axes", {})
     if not isinstance(axes_raw, dict):
-        problems.append("sweep.axes: expected a table of axes")
+        problems.append(f"{table}.axes: expected a table of axes")
         axes_raw = {}
     axes = []
     for key, spec in axes_raw.items():
-        name = f"sweep.axes.{key}"
+        name = f"{table}.axes.{key}"
         if not isinstance(spec, dict):
             problems.append(f"{name}: expected {{ values = [...] }} or {{ start, stop, num }}")
             continue
@@ -258,9 +261,9 @@ def parse_sweep(raw: dict, cfg: dict | None = None) -> SweepSpec:
             ax = Axis(key=key, start=float(s), stop=float(e), num=int(n) if n else None, log=log)
         if cfg is not None:
             try:
-                axis_targets(key, cfg)
+                axis_targets(key, cfg, table)
                 vals = ax.grid() if (mode == "grid" or ax.values) else np.array([ax.start, ax.stop])
-                _check_axis_values(ax, vals, cfg)
+                _check_axis_values(ax, vals, cfg, table)
             except ConfigError as err:
                 problems += err.problems
                 continue

@@ -1,0 +1,38 @@
+"""``ara-jax tune CONFIG``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..config.schema import resolve
+from ..runner import load_raw
+from .spec import parse_tune
+
+__all__ = ["run_tune_command"]
+
+
+def run_tune_command(args, progress=print) -> int:
+    from .tune import tune
+
+    raw = load_raw(args.config, args.set or (), args.gains)
+    cfg = resolve(raw)
+    spec = parse_tune(raw, cfg)
+    out = Path(args.out)
+    progress(
+        f"tune ({spec.method}): {len(spec.params)} parameter keys, {spec.train.size} train / "
+        f"{spec.validate.size} validation scenarios, {spec.steps} steps -> {out}/"
+    )
+    res = tune(raw, spec, out, resume=args.resume, progress=progress)
+    m = res.gains["metrics"]
+    b, a = m["before"]["validate"], m["after"]["validate"]
+    t = res.gains["provenance"]["timing"]
+    if "gradient_over_forward" in t:
+        progress(
+            f"one gradient step = {t['gradient_over_forward']:.2f} x one forward pass; "
+            f"gradient compiled in {t['compile_gradient_s']:.1f} s"
+        )
+    print(
+        f"validation settled RMS error (mean): before {b['rms_error_settled_mean']}, "
+        f"after {a['rms_error_settled_mean']}; tuned gains in {out}/tuned.json"
+    )
+    return 0

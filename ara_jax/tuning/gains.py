@@ -1,0 +1,238 @@
+"""Tuned gains as JSON (``tuned.json``): export, strict loading, and applying them to a config.
+
+Schema ``ara-jax/tuned-gains``, version 1::
+
+    {
+      "schema": "ara-jax/tuned-gains", "version": 1,
+      "controller": {
+        "kind": "adaptive_rbf",
+        "Kp": [2], "Ki": [2], "K": [2], "mu": [2], "Kd": [2],     # every gain > 0
+        "sign": "exact", "sign_width": 0.05,                       # the sign used for evaluation
+        "rbf": {"nodes": 7,                                         # adaptive_rbf only
+                "M": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]},
+                "C": {"centres": [[nodes] x 4], "widths": [nodes], "gamma": [2]},
+                "G": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]}}
+      },
+      "provenance": {...},   # ara_jax version, config sha256, scenario sets, steps, wall time
+      "metrics": {...}       # before and after, train and validation sets
+    }
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._errors import ConfigError
+
+__all__ = [
+    "SCHEMA_NAME",
+    "SCHEMA_VERSION",
+    "gains_from_config",
+    "load_gains",
+    "validate_gains",
+    "apply_gains",
+    "write_gains",
+    "export_command",
+]
+
+SCHEMA_NAME = "ara-jax/tuned-gains"
+SCHEMA_VERSION = 1
+TOP = {"schema", "version", "controller", "provenance", "metrics"}
+GAINS = ("Kp", "Ki", "K", "mu", "Kd")
+CTRL = {"kind", *GAINS, "sign", "sign_width"}
+NETS = {"M": 2, "C": 4, "G": 2}
+KINDS = ("robust", "adaptive_rbf", "pd", "computed_torque")
+SIGNS = ("exact", "sign", "sat", "tanh")
+
+
+def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
+    """The gains of a resolved config as a tuned.json document."""
+    c: dict[str, Any] = {"kind": cfg["controller.kind"]}
+    for g in GAINS:
+        c[g] = [float(x) for x in np.asarray(cfg[f"controller.{g}"], float)]
+    c["sign"] = "exact" if cfg["controller.sign"] == "sign" else cfg["controller.sign"]
+    c["sign_width"] = float(cfg["controller.sign_width"])
+    if cfg["controller.kind"] == "adaptive_rbf":
+        nmax = min(np.asarray(cfg[f"controller.rbf.centres_{n}"]).shape[1] for n in NETS)
+        nodes = cfg.get("controller.rbf.nodes")
+        n = int(round(float(nodes))) if nodes is not None else nmax
+        rbf: dict[str, Any] = {"nodes": n}
+        for net in NETS:
+            cen = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)[:, :n]
+            wid = np.broadcast_to(
+                np.asarray(cfg[f"controller.rbf.width_{net}"], float), (cen.shape[1],)
+            )
+            gam = np.broadcast_to(np.asarray(cfg[f"controller.rbf.gamma_{net}"], float), (2,))
+            rbf[net] = {"centres": cen.tolist(), "widths": wid[:n].tolist(), "gamma": gam.tolist()}
+        c["rbf"] = rbf
+    return {
+        "schema": SCHEMA_NAME,
+        "version": SCHEMA_VERSION,
+        "controller": c,
+        "provenance": provenance or {},
+        "metrics": metrics or {},
+    }
+
+
+def _fail(problems):
+    raise ConfigError(problems)
+
+
+def _vec(where: str, v, n: int, problems: list, positive=True):
+    ok = (
+        isinstance(v, list)
+        and len(v) == n
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+    )
+    if not ok:
+        problems.append(f"{where}: expected {n} numbers, got {v!r}")
+        return
+    if not all(math.isfinite(x) for x in v):
+        problems.append(f"{where}: expected finite values, got {v!r}")
+    elif positive and not all(x > 0 for x in v):
+        problems.append(f"{where}: expected values > 0, got {v!r}")
+
+
+def _fields(where: str, d, required: set, problems: list) -> bool:
+    if not isinstance(d, dict):
+        problems.append(f"{where}: expected an object")
+        return False
+    for k in sorted(required - set(d)):
+        problems.append(f"{where}.{k}: missing field")
+    for k in sorted(set(d) - required):
+        problems.append(f"{where}.{k}: unknown field")
+    return True
+
+
+def validate_gains(doc: Any, source: str = "gains") -> dict:
+    """Check a tuned.json document strictly; raise ConfigError naming each bad field."""
+    p: list[str] = []
+    if not _fields(source, doc, TOP, p):
+        _fail(p)
+    if doc.get("schema") != SCHEMA_NAME:
+        p.append(f"{source}.schema: expected {SCHEMA_NAME!r}, got {doc.get('schema')!r}")
+    v = doc.get("version")
+    if isinstance(v, bool) or not isinstance(v, int):
+        p.append(f"{source}.version: expected an integer, got {v!r}")
+    elif v > SCHEMA_VERSION:
+        p.append(
+            f"{source}.version: {v} is newer than this ara-jax reads ({SCHEMA_VERSION}); "
+            "upgrade ara-jax"
+        )
+    elif v < 1:
+        p.append(f"{source}.version: expected >= 1, got {v}")
+    for k in ("provenance", "metrics"):
+        if k in doc and not isinstance(doc[k], dict):
+            p.append(f"{source}.{k}: expected an object")
+    c = doc.get("controller")
+    if isinstance(c, dict):
+        kind = c.get("kind")
+        req = set(CTRL) | ({"rbf"} if kind == "adaptive_rbf" else set())
+        _fields(f"{source}.controller", c, req, p)
+        if kind not in KINDS:
+            p.append(f"{source}.controller.kind: expected one of {list(KINDS)}, got {kind!r}")
+        for g in GAINS:
+            if g in c:
+                _vec(f"{source}.controller.{g}", c[g], 2, p)
+        if "sign" in c and c["sign"] not in SIGNS:
+            p.append(f"{source}.controller.sign: expected one of {list(SIGNS)}, got {c['sign']!r}")
+        sw = c.get("sign_width")
+        if "sign_width" in c and not (
+            isinstance(sw, (int, float))
+            and not isinstance(sw, bool)
+            and math.isfinite(sw)
+            and sw > 0
+        ):
+            p.append(f"{source}.controller.sign_width: expected a finite number > 0, got {sw!r}")
+        if kind == "adaptive_rbf" and "rbf" in c:
+            rbf = c["rbf"]
+            if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p):
+                n = rbf.get("nodes")
+                if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                    p.append(f"{source}.controller.rbf.nodes: expected an integer >= 1, got {n!r}")
+                    n = None
+                for net, inputs in NETS.items():
+                    where = f"{source}.controller.rbf.{net}"
+                    d = rbf.get(net)
+                    if not _fields(where, d, {"centres", "widths", "gamma"}, p) or n is None:
+                        continue
+                    cen = d.get("centres")
+                    if not (
+                        isinstance(cen, list)
+                        and len(cen) == inputs
+                        and all(isinstance(r, list) for r in cen)
+                    ):
+                        p.append(f"{where}.centres: expected {inputs} lists of {n} numbers")
+                    else:
+                        for i, r in enumerate(cen):
+                            _vec(f"{where}.centres[{i}]", r, n, p, positive=False)
+                    if "widths" in d:
+                        _vec(f"{where}.widths", d["widths"], n, p)
+                    if "gamma" in d:
+                        _vec(f"{where}.gamma", d["gamma"], 2, p)
+    if p:
+        _fail(p)
+    return doc
+
+
+def load_gains(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: invalid JSON: {e}") from None
+    return validate_gains(doc, source=str(path))
+
+
+def apply_gains(raw: dict, doc: dict) -> dict:
+    """A copy of the raw config with the document's controller gains (and RBF structure)."""
+    import copy
+
+    raw = copy.deepcopy(raw)
+    c = doc["controller"]
+    ctrl = raw.setdefault("controller", {})
+    ctrl["kind"] = c["kind"]
+    for g in GAINS:
+        ctrl[g] = list(c[g])
+    ctrl["sign"] = c["sign"]
+    ctrl["sign_width"] = c["sign_width"]
+    if c["kind"] == "adaptive_rbf":
+        rbf = {}
+        for net in NETS:
+            rbf[f"centres_{net}"] = [list(r) for r in c["rbf"][net]["centres"]]
+            rbf[f"width_{net}"] = list(c["rbf"][net]["widths"])
+            rbf[f"gamma_{net}"] = list(c["rbf"][net]["gamma"])
+        ctrl["rbf"] = rbf
+    return raw
+
+
+def write_gains(path, doc) -> Path:
+    from ..io.files import write_json
+
+    validate_gains(doc)
+    return write_json(path, doc)
+
+
+def export_command(args) -> int:
+    from .. import __version__
+    from ..runner import load_config
+
+    cfg = load_config(args.config, args.set or (), args.gains)
+    from ..sweeps.spec import SweepSpec, config_hash
+
+    prov = {
+        "ara_jax_version": __version__,
+        "source": str(args.config) if args.config else "embedded defaults (paper 7.2)",
+        "config_sha256": config_hash(cfg, SweepSpec(axes=())),
+        "tuned": False,
+    }
+    path = write_gains(args.out, gains_from_config(cfg, prov))
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,265 @@
+"""``[tune]``: what to tune, how, and on which scenario sets.
+
+::
+
+    [tune]
+    method = "gradient"            # or "cmaes" (evosax, the population as one batch)
+    params = ["controller.rbf.width", "controller.rbf.centre_scale",
+              "controller.rbf.gamma_M", "controller.rbf.gamma_C", "controller.rbf.gamma_G"]
+    optimizer = "adam"             # any optax optimizer taking learning_rate
+    learning_rate = 0.05
+    schedule = "constant"          # constant | cosine | exponential
+    steps = 30
+    clip_norm = 0.0                # 0: no clipping
+    train_sign = "tanh"            # the smooth sign while training
+    train_sign_width = 0.05
+    t_final = 3.0                  # training horizon (evaluation uses sim.t_final)
+    weight_torque = 1e-8           # loss = int |e|^2 + w_tau int |tau|^2 + w_tv TV(tau)
+    weight_variation = 1e-9
+    divergence_penalty = 1.0       # added, finite, for a diverged scenario
+    checkpoint_every = 10
+    patience = 0                   # early stopping on the validation loss (0: off)
+    seed = 0
+    centres = "free"               # or "ordered" (increasing along the nodes, per input)
+    population = 16                # CMA-ES
+    sigma = 0.3                    # CMA-ES initial step in the unconstrained parameters
+    gradient = "auto"              # forward mode up to 32 parameters, else reverse (checkpointed)
+
+    [tune.train]                   # two scenario sets in the sweep's syntax, disjoint
+    mode = "random"
+    samples = 16
+    seed = 1
+    [tune.train.axes]
+    "plant.payload_mass" = { start = 0.0, stop = 2.0 }
+
+    [tune.validate]
+    ...
+
+    [tune.structure]
+    nodes = [3, 5, 7, 9, 11]       # tune each node count (a mask over the maximum)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .._errors import ConfigError
+from ..sweeps.spec import SweepSpec, parse_sweep
+
+__all__ = ["TuneSpec", "parse_tune", "PARAM_KEYS"]
+
+#: Tunable keys: (kind, doc). Positive quantities are tuned through their logarithm.
+PARAM_KEYS = {
+    "controller.rbf.width": "one log-width shared by every node of every network",
+    "controller.rbf.centre_scale": "one log-scale multiplying every centre",
+    **{f"controller.rbf.width_{n}": f"log-width per node of the {n} network" for n in "MCG"},
+    **{
+        f"controller.rbf.centres_{n}": f"centres per input and node of the {n} network"
+        for n in "MCG"
+    },
+    **{f"controller.rbf.gamma_{n}": f"log adaptation gain of the {n} network" for n in "MCG"},
+    **{f"controller.{g}": f"log {g}, per joint" for g in ("Kp", "Ki", "K", "mu")},
+}
+
+TUNE_KEYS = {
+    "method",
+    "params",
+    "optimizer",
+    "learning_rate",
+    "schedule",
+    "steps",
+    "clip_norm",
+    "train_sign",
+    "train_sign_width",
+    "t_final",
+    "weight_torque",
+    "weight_variation",
+    "divergence_penalty",
+    "checkpoint_every",
+    "patience",
+    "seed",
+    "centres",
+    "population",
+    "sigma",
+    "train",
+    "validate",
+    "structure",
+    "gradient",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSpec:
+    params: tuple[str, ...]
+    train: SweepSpec
+    validate: SweepSpec
+    method: str = "gradient"
+    optimizer: str = "adam"
+    learning_rate: float = 0.05
+    schedule: str = "constant"
+    steps: int = 30
+    clip_norm: float = 0.0
+    train_sign: str = "tanh"
+    train_sign_width: float = 0.05
+    t_final: float = 3.0
+    weight_torque: float = 1e-8
+    weight_variation: float = 1e-9
+    divergence_penalty: float = 1.0
+    checkpoint_every: int = 10
+    patience: int = 0
+    seed: int = 0
+    centres: str = "free"
+    population: int = 16
+    sigma: float = 0.3
+    gradient: str = "auto"
+    nodes: tuple[int, ...] | None = None
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        return d
+
+
+def _num(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
+    """Parse and check ``[tune]``; every problem names its key."""
+    t = raw.get("tune")
+    if not isinstance(t, dict):
+        raise ConfigError("tune: expected a [tune] table")
+    p: list[str] = []
+    for k in t:
+        if k not in TUNE_KEYS:
+            import difflib
+
+            close = difflib.get_close_matches(k, sorted(TUNE_KEYS), n=1)
+            p.append(
+                f"tune.{k}: unknown key" + (f"; did you mean tune.{close[0]}?" if close else "")
+            )
+    d = TuneSpec.__dataclass_fields__
+    vals = {}
+
+    def get(key, check, expected):
+        if key not in t:
+            return
+        v = t[key]
+        if not check(v):
+            p.append(f"tune.{key}: expected {expected}, got {v!r}")
+        else:
+            vals[key] = v
+
+    get("method", lambda v: v in ("gradient", "cmaes"), "'gradient' or 'cmaes'")
+    get("optimizer", lambda v: isinstance(v, str), "an optax optimizer name")
+    if "optimizer" in vals:
+        import optax
+
+        if not callable(getattr(optax, vals["optimizer"], None)):
+            p.append(f"tune.optimizer: {vals['optimizer']!r} is not an optax optimizer")
+    get("learning_rate", lambda v: _num(v) and v > 0, "a number > 0")
+    get(
+        "schedule",
+        lambda v: v in ("constant", "cosine", "exponential"),
+        "'constant', 'cosine' or 'exponential'",
+    )
+    for k in ("steps", "checkpoint_every", "population"):
+        get(
+            k,
+            lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+            "an integer >= 1",
+        )
+    for k in ("patience", "seed"):
+        get(
+            k,
+            lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+            "an integer >= 0",
+        )
+    for k in ("clip_norm", "weight_torque", "weight_variation"):
+        get(k, lambda v: _num(v) and v >= 0, "a number >= 0")
+    for k in ("train_sign_width", "t_final", "divergence_penalty", "sigma"):
+        get(k, lambda v: _num(v) and v > 0, "a number > 0")
+    get("train_sign", lambda v: v in ("tanh", "sat", "exact", "sign"), "'tanh', 'sat' or 'exact'")
+    get("centres", lambda v: v in ("free", "ordered"), "'free' or 'ordered'")
+    get("gradient", lambda v: v in ("auto", "forward", "reverse"), "'auto', 'forward' or 'reverse'")
+    params = t.get("params")
+    if not (isinstance(params, list) and params and all(isinstance(x, str) for x in params)):
+        p.append(f"tune.params: expected a non-empty list of keys, got {params!r}")
+        params = []
+    for k in params:
+        if k not in PARAM_KEYS:
+            import difflib
+
+            close = difflib.get_close_matches(k, list(PARAM_KEYS), n=1)
+            p.append(
+                f"tune.params: {k!r} is not tunable"
+                + (f"; did you mean {close[0]}?" if close else "")
+            )
+    if len(set(params)) != len(params):
+        p.append("tune.params: a key is listed twice")
+    if "controller.rbf.centre_scale" in params and any(
+        k.startswith("controller.rbf.centres_") for k in params
+    ):
+        p.append("tune.params: centre_scale and per-node centres cannot be tuned together")
+    if "controller.rbf.width" in params and any(
+        k.startswith("controller.rbf.width_") for k in params
+    ):
+        p.append("tune.params: a shared width and per-network widths cannot be tuned together")
+    if cfg is not None and cfg["controller.kind"] != "adaptive_rbf":
+        rbf = [k for k in params if k.startswith("controller.rbf.")]
+        if rbf:
+            p.append(f"tune.params: {rbf[0]} needs controller.kind = 'adaptive_rbf'")
+    if cfg is not None:
+        for k in params:
+            if k.startswith("controller.") and not k.startswith("controller.rbf.") and k in cfg:
+                if np.any(np.asarray(cfg[k]) <= 0):
+                    p.append(
+                        f"tune.params: {k} starts at {np.asarray(cfg[k]).tolist()}; its log "
+                        "parametrisation needs values > 0"
+                    )
+    sets = {}
+    for name in ("train", "validate"):
+        sub = t.get(name)
+        if not isinstance(sub, dict):
+            p.append(f"tune.{name}: expected a [tune.{name}] table (a scenario set)")
+            continue
+        try:
+            sets[name] = parse_sweep({"sweep": sub}, cfg, table=f"tune.{name}")
+        except ConfigError as e:
+            p += e.problems
+    if len(sets) == 2:
+        a, b = sets["train"], sets["validate"]
+        if {x.key for x in a.axes} == {x.key for x in b.axes}:
+            va = {tuple(r) for r in np.round(a.values(), 12)}
+            vb = {tuple(r) for r in np.round(b.values(), 12)}
+            if va & vb:
+                p.append(
+                    "tune.validate: shares scenarios with tune.train; the sets must be disjoint"
+                )
+    nodes = None
+    st = t.get("structure")
+    if st is not None:
+        if not isinstance(st, dict) or set(st) - {"nodes"}:
+            p.append("tune.structure: expected a table with nodes = [..]")
+        else:
+            nodes = st.get("nodes")
+            if not (
+                isinstance(nodes, list)
+                and nodes
+                and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in nodes)
+            ):
+                p.append(f"tune.structure.nodes: expected a list of integers >= 1, got {nodes!r}")
+                nodes = None
+            elif cfg is not None and cfg["controller.kind"] != "adaptive_rbf":
+                p.append("tune.structure: needs controller.kind = 'adaptive_rbf'")
+    if p:
+        raise ConfigError(p)
+    del d
+    return TuneSpec(
+        params=tuple(params),
+        train=sets["train"],
+        validate=sets["validate"],
+        nodes=tuple(nodes) if nodes else None,
+        **vals,
+    )

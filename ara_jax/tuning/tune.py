@@ -1,0 +1,579 @@
+"""Tuning the RBF structure and gains: by gradient (optax) or by CMA-ES (evosax).
+
+Both methods minimise the same loss over the same batched scenario sets::
+
+    L = mean over scenarios of [ int |e|^2 dt + w_tau int |tau|^2 dt + w_tv TV(tau) ]
+
+with a finite ``divergence_penalty`` in place of a diverged scenario's terms. Training runs on
+``[tune.train]`` with the smooth ``train_sign``; early stopping watches the same loss on
+``[tune.validate]``; the before/after metrics use the controller's own sign and the full
+``sim.t_final``. Gradients go through the closed loop's checkpointed fixed-step loop (one state
+kept per save interval, the steps in between recomputed), so memory does not grow with steps.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import math
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from .._errors import ConfigError
+from ..config.build import build_scenario
+from ..config.schema import resolve, sim_settings
+from ..io.files import atomic_write_bytes, save_figure, write_csv
+from ..runner import config_dtype
+from ..simulation.simulate import simulate
+from ..sweeps.run import _base_numeric, chunk_numeric, run_sweep
+from ..sweeps.spec import SweepSpec, axis_targets, config_hash
+from .gains import gains_from_config, write_gains
+from .spec import TuneSpec
+
+__all__ = ["TuneProblem", "TuneResult", "tune", "evaluate"]
+
+NETS = ("M", "C", "G")
+# Tests set this to kill the process (SIGKILL) after that many steps of one run.
+_KILL_AFTER = os.environ.get("ARA_JAX_TEST_KILL_AFTER_STEPS")
+
+
+class TuneResult(NamedTuple):
+    params: dict[str, np.ndarray]
+    raw: dict  # the raw config with the tuned gains applied
+    gains: dict  # the tuned.json document
+    history: list[dict]
+    best_val: float
+    nodes: int | None
+
+
+# --------------------------------------------------------------------------- the problem
+class TuneProblem:
+    """The loss as a function of the unconstrained parameters ``theta`` (dict of arrays)."""
+
+    def __init__(self, raw: dict, spec: TuneSpec, nodes: int | None = None):
+        self.spec = spec
+        self.raw_eval = copy.deepcopy(raw)
+        self.raw_eval.pop("sweep", None)
+        self.raw_eval.pop("tune", None)
+        if nodes is not None:
+            self.raw_eval = _with_nodes(self.raw_eval, nodes, max(spec.nodes or [nodes]))
+        self.cfg_eval = resolve(self.raw_eval)
+        train_raw = copy.deepcopy(self.raw_eval)
+        c = train_raw.setdefault("controller", {})
+        c["sign"], c["sign_width"] = spec.train_sign, spec.train_sign_width
+        sim = train_raw.setdefault("sim", {})
+        sim["t_final"] = spec.t_final
+        sim["save_dt"] = spec.t_final
+        sim["settle_time"] = 0.0
+        self.cfg_train = resolve(train_raw)
+        self.dtype = config_dtype(self.cfg_train)
+        self.settings = sim_settings(self.cfg_train)
+        self.theta0 = self._init_theta()
+        self.batches = {
+            name: self._batch(getattr(spec, name), f"tune.{name}") for name in ("train", "validate")
+        }
+
+    # --- parameters
+    def _init_theta(self) -> dict[str, np.ndarray]:
+        cfg, th = self.cfg_train, {}
+        for k in self.spec.params:
+            if k == "controller.rbf.width":
+                th[k] = np.log(np.mean([np.mean(cfg[f"controller.rbf.width_{n}"]) for n in NETS]))
+            elif k == "controller.rbf.centre_scale":
+                th[k] = np.asarray(0.0)
+            elif k.startswith("controller.rbf.width_"):
+                th[k] = np.log(np.asarray(cfg[k], float))
+            elif k.startswith("controller.rbf.gamma_"):
+                th[k] = np.log(np.mean(np.asarray(cfg[k], float)))
+            elif k.startswith("controller.rbf.centres_"):
+                c = np.asarray(cfg[k], float)
+                if self.spec.centres == "ordered":
+                    gaps = np.diff(c, axis=1)
+                    if np.any(gaps <= 0):
+                        raise ConfigError(f"tune.centres: 'ordered' needs increasing {k}")
+                    th[k] = np.concatenate([c[:, :1], np.log(gaps)], axis=1)
+                else:
+                    th[k] = c
+            else:
+                th[k] = np.log(np.asarray(cfg[k], float))
+        return {k: np.asarray(v, float) for k, v in th.items()}
+
+    def decode(self, theta) -> dict[str, Any]:
+        """Numeric config values (resolved keys) for the parameters ``theta``."""
+        cfg, out = self.cfg_train, {}
+        for k, v in theta.items():
+            if k == "controller.rbf.width":
+                for n in NETS:
+                    key = f"controller.rbf.width_{n}"
+                    out[key] = jnp.exp(v) * jnp.ones(np.shape(cfg[key]))
+            elif k == "controller.rbf.centre_scale":
+                for n in NETS:
+                    key = f"controller.rbf.centres_{n}"
+                    out[key] = jnp.exp(v) * jnp.asarray(cfg[key])
+            elif k.startswith("controller.rbf.gamma_"):
+                out[k] = jnp.exp(v) * jnp.ones(2)
+            elif k.startswith("controller.rbf.centres_"):
+                if self.spec.centres == "ordered":
+                    out[k] = jnp.concatenate(
+                        [v[:, :1], v[:, :1] + jnp.cumsum(jnp.exp(v[:, 1:]), axis=1)], axis=1
+                    )
+                else:
+                    out[k] = v
+            else:
+                out[k] = jnp.exp(v)
+        return out
+
+    def config_values(self, theta) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v, float) for k, v in self.decode(theta).items()}
+
+    # --- scenario sets
+    def _batch(self, sspec: SweepSpec, table: str):
+        targets = [axis_targets(a.key, self.cfg_train, table) for a in sspec.axes]
+        static, base = _base_numeric(self.cfg_train, targets)
+        num = chunk_numeric(base, targets, sspec.values())
+        return static, {k: jnp.asarray(v, self.dtype) for k, v in num.items()}
+
+    def loss_fn(self):
+        """``loss(theta, numeric_batch)``: the mean loss over a batch (pure, jittable)."""
+        static = self.batches["train"][0]
+        spec, settings, dtype = self.spec, self.settings, self.dtype
+        T = settings.t_final
+        decode = self.decode
+
+        def one(numeric):
+            m = simulate(build_scenario({**static, **numeric}, dtype), settings, False).metrics
+            e2 = jnp.sum(m.rms_error**2) * T
+            tau2 = jnp.sum(m.rms_torque**2) * T
+            tv = jnp.sum(m.torque_variation) * T
+            L = jnp.nan_to_num(e2 + spec.weight_torque * tau2 + spec.weight_variation * tv)
+            return jnp.where(m.diverged, spec.divergence_penalty, L)
+
+        def loss(theta, numeric):
+            over = decode(theta)
+            B = next(iter(numeric.values())).shape[0]
+            batch = dict(numeric)
+            for k, v in over.items():
+                batch[k] = jnp.broadcast_to(jnp.asarray(v, dtype), (B, *jnp.shape(v)))
+            return jnp.mean(jax.vmap(one)(batch))
+
+        return loss
+
+
+def _with_nodes(raw: dict, n: int, n_max: int) -> dict:
+    """The raw config with ``n`` active nodes out of ``n_max``: centres spread evenly over the
+    configured range (padding nodes repeat the last centre and are masked off)."""
+    raw = copy.deepcopy(raw)
+    cfg = resolve(raw)
+    rbf = raw.setdefault("controller", {}).setdefault("rbf", {})
+    for net in NETS:
+        c = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)
+        lo, hi = c.min(axis=1), c.max(axis=1)
+        grid = np.linspace(lo, hi, n, axis=1) if n > 1 else ((lo + hi) / 2)[:, None]
+        pad = np.repeat(grid[:, -1:], n_max - n, axis=1)
+        rbf[f"centres_{net}"] = np.concatenate([grid, pad], axis=1).tolist()
+        w = np.asarray(cfg[f"controller.rbf.width_{net}"], float)
+        rbf[f"width_{net}"] = float(np.mean(w))
+    rbf.pop("centres", None)
+    rbf.pop("width", None)
+    rbf["nodes"] = n
+    return raw
+
+
+# --------------------------------------------------------------------------- evaluation
+def evaluate(raw: dict, sspec: SweepSpec) -> dict:
+    """Metrics of a config over a scenario set, with its own sign and ``sim.t_final``."""
+    cfg = resolve(raw)
+    res = run_sweep(cfg, sspec, None, progress=False)
+    ok = np.asarray([s == "ok" for s in res.status])
+    e = res.metrics["rms_error_settled"]
+    return {
+        "scenarios": int(len(ok)),
+        "diverged": int((~ok).sum()),
+        "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
+        "rms_error_settled_max": float(np.max(e[ok])) if ok.any() else None,
+        "rms_torque_mean": float(np.mean(res.metrics["rms_torque"][ok])) if ok.any() else None,
+        "torque_variation_mean": float(np.mean(res.metrics["torque_variation"][ok]))
+        if ok.any()
+        else None,
+    }
+
+
+def _tuned_raw(problem: TuneProblem, theta) -> dict:
+    """The evaluation config with the tuned values written in as explicit keys."""
+    raw = copy.deepcopy(problem.raw_eval)
+    vals = problem.config_values(theta)
+    ctrl = raw.setdefault("controller", {})
+    rbf = (
+        ctrl.setdefault("rbf", {})
+        if problem.cfg_eval["controller.kind"] == "adaptive_rbf"
+        else None
+    )
+    cfg = problem.cfg_eval
+    if rbf is not None:
+        for net in NETS:  # write every network explicitly, so the JSON export is complete
+            rbf[f"centres_{net}"] = np.asarray(cfg[f"controller.rbf.centres_{net}"]).tolist()
+            rbf[f"width_{net}"] = np.asarray(cfg[f"controller.rbf.width_{net}"]).tolist()
+            rbf[f"gamma_{net}"] = np.asarray(cfg[f"controller.rbf.gamma_{net}"]).tolist()
+        rbf.pop("centres", None)
+        rbf.pop("width", None)
+    for k, v in vals.items():
+        name = k.split(".")[-1]
+        if k.startswith("controller.rbf."):
+            rbf[name] = v.tolist()
+        else:
+            ctrl[name] = v.tolist()
+    return raw
+
+
+# --------------------------------------------------------------------------- optimisers
+def _optimizer(spec: TuneSpec):
+    import optax
+
+    lr = spec.learning_rate
+    if spec.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(spec.learning_rate, spec.steps)
+    elif spec.schedule == "exponential":
+        lr = optax.exponential_decay(spec.learning_rate, spec.steps, 0.1)
+    opt = getattr(optax, spec.optimizer)(learning_rate=lr)
+    if spec.clip_norm > 0:
+        opt = optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt)
+    return opt
+
+
+_JIT: dict = {}
+COMPILE_MISSES = {"n": 0}  # new programs built (tests check a structure search builds one)
+
+
+def _compiled(problem: TuneProblem):
+    """Jitted loss and value-and-grad, shared by problems of one structure (node counts differ
+    only in traced masks, so a structure search compiles once)."""
+    static = problem.batches["train"][0]
+    key = (
+        repr(sorted((k, repr(v)) for k, v in static.items())),
+        problem.settings,
+        problem.spec.params,
+        problem.spec.centres,
+        problem.spec.weight_torque,
+        problem.spec.weight_variation,
+        problem.spec.divergence_penalty,
+    )
+    mode = gradient_mode(problem)
+    key = (*key, mode)
+    if key not in _JIT:
+        COMPILE_MISSES["n"] += 1
+        loss = problem.loss_fn()
+        if mode == "forward":
+
+            def vg(theta, numeric):
+                # Forward mode: one tangent per parameter, batched with the primal computed
+                # once; cheaper than reverse mode for few parameters here (measured: about 3.5x
+                # against 16x a forward pass, docs/tuning.md).
+                flat, unravel = ravel_pytree(theta)
+                f = lambda x: loss(unravel(x), numeric)  # noqa: E731
+                basis = jnp.eye(flat.size, dtype=flat.dtype)
+                val, jac = jax.vmap(lambda v: jax.jvp(f, (flat,), (v,)), out_axes=(None, 0))(basis)
+                return val, unravel(jac)
+
+        else:
+            vg = jax.value_and_grad(loss)
+        _JIT[key] = (jax.jit(loss), jax.jit(vg), jax.jit(jax.vmap(loss, in_axes=(0, None))))
+    return _JIT[key]
+
+
+FORWARD_MAX_PARAMS = 32
+
+
+def gradient_mode(problem: TuneProblem) -> str:
+    """'forward' or 'reverse': the spec's choice, or by the number of scalar parameters."""
+    if problem.spec.gradient != "auto":
+        return problem.spec.gradient
+    n = sum(int(np.size(v)) for v in problem.theta0.values())
+    return "forward" if n <= FORWARD_MAX_PARAMS else "reverse"
+
+
+def _save_ckpt(path: Path, state: dict) -> None:
+    buf = io.BytesIO()
+    arrays = {k: np.asarray(v) for k, v in state.items() if k != "meta"}
+    arrays["meta"] = np.frombuffer(json.dumps(state["meta"]).encode(), dtype=np.uint8)
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _load_ckpt(path: Path) -> dict:
+    with np.load(path) as z:
+        out = {k: z[k] for k in z.files}
+    out["meta"] = json.loads(bytes(out["meta"]).decode())
+    return out
+
+
+def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, tag: str = ""):
+    """Optimise; returns (best theta, history, best validation loss, timing dict)."""
+    spec = problem.spec
+    loss_j, vg_j, pop_j = _compiled(problem)
+    train, val = problem.batches["train"][1], problem.batches["validate"][1]
+    theta0 = {k: jnp.asarray(v, problem.dtype) for k, v in problem.theta0.items()}
+    flat0, unravel = ravel_pytree(theta0)
+    ckpt_path = out / f"checkpoint{tag}.npz" if out is not None else None
+    h = config_hash(problem.cfg_train, problem.spec.train) + config_hash(
+        problem.cfg_eval, problem.spec.validate
+    )
+    timing: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(loss_j(theta0, train))
+    timing["compile_forward_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(loss_j(theta0, train))
+    timing["forward_s"] = time.perf_counter() - t0
+
+    history: list[dict] = []
+    start = 0
+    best = {"val": math.inf, "flat": np.asarray(flat0)}
+    bad = 0
+    if spec.method == "gradient":
+        opt = _optimizer(spec)
+        opt_state = opt.init(theta0)
+        t0 = time.perf_counter()
+        jax.block_until_ready(vg_j(theta0, train))
+        timing["compile_gradient_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(vg_j(theta0, train))
+        timing["gradient_s"] = time.perf_counter() - t0
+        timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
+        timing["gradient_mode"] = gradient_mode(problem)
+        timing["n_params"] = int(flat0.size)
+        state_leaves, state_def = jax.tree_util.tree_flatten(opt_state)
+        theta = theta0
+    else:
+        try:
+            from evosax.algorithms import CMA_ES
+        except ImportError:
+            raise ConfigError(
+                "tune.method: 'cmaes' needs evosax; install it with: pip install 'ara-jax[es]'"
+            ) from None
+        es = CMA_ES(population_size=spec.population, solution=flat0)
+        es_params = es.default_params.replace(std_init=spec.sigma)
+        key = jax.random.key(spec.seed)
+        key, k0 = jax.random.split(key)
+        es_state = es.init(k0, flat0, es_params)
+        state_leaves, state_def = jax.tree_util.tree_flatten(es_state)
+        ask = jax.jit(es.ask)
+        tell = jax.jit(es.tell)
+        theta = theta0
+
+    if resume and ckpt_path is not None and ckpt_path.exists():
+        ck = _load_ckpt(ckpt_path)
+        if ck["meta"]["hash"] != h:
+            raise ConfigError(
+                f"tune: {ckpt_path} is from a different config; use another --out or delete it"
+            )
+        start = int(ck["meta"]["step"])
+        history = ck["meta"]["history"]
+        best = {"val": float(ck["meta"]["best_val"]), "flat": ck["best_flat"]}
+        bad = int(ck["meta"]["bad"])
+        leaves = [jnp.asarray(ck[f"s{i}"]) for i in range(len(state_leaves))]
+        if spec.method == "gradient":
+            opt_state = jax.tree_util.tree_unflatten(state_def, leaves)
+            theta = unravel(jnp.asarray(ck["flat"]))
+        else:
+            es_state = jax.tree_util.tree_unflatten(state_def, leaves)
+            key = jax.random.wrap_key_data(jnp.asarray(ck["key"]))
+        progress(f"resumed from step {start}")
+
+    t_start = time.perf_counter() - (history[-1]["wall_s"] if history else 0.0)
+    for step in range(start, spec.steps):
+        if spec.method == "gradient":
+            loss, g = vg_j(theta, train)
+            gnorm = float(jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(g))))
+            updates, opt_state = opt.update(g, opt_state, theta)
+            theta = jax.tree_util.tree_map(lambda a, b: a + b, theta, updates)
+            cand = theta
+        else:
+            key, ka, kt = jax.random.split(key, 3)
+            pop, es_state = ask(ka, es_state, es_params)
+            fit = pop_j(jax.vmap(unravel)(pop), train)
+            es_state, _ = tell(kt, pop, fit, es_state, es_params)
+            loss = jnp.min(fit)
+            gnorm = float("nan")
+            cand = unravel(es_state.mean)
+        vloss = float(loss_j(cand, val))
+        flat_c = np.asarray(ravel_pytree(cand)[0])
+        if vloss < best["val"]:
+            best, bad = {"val": vloss, "flat": flat_c}, 0
+        else:
+            bad += 1
+        rec = {
+            "step": step + 1,
+            "train_loss": float(loss),
+            "val_loss": vloss,
+            "grad_norm": gnorm,
+            "wall_s": time.perf_counter() - t_start,
+        }
+        history.append(rec)
+        progress(
+            f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{spec.steps}  "
+            f"train {rec['train_loss']:.6g}  val {vloss:.6g}  |grad| {gnorm:.3g}"
+        )
+        stop = spec.patience > 0 and bad >= spec.patience
+        if ckpt_path is not None and (
+            (step + 1) % spec.checkpoint_every == 0 or stop or step + 1 == spec.steps
+        ):
+            if spec.method == "gradient":
+                leaves, flat_now = jax.tree_util.tree_leaves(opt_state), ravel_pytree(theta)[0]
+                extra = {}
+            else:
+                leaves, flat_now = jax.tree_util.tree_leaves(es_state), es_state.mean
+                extra = {"key": np.asarray(jax.random.key_data(key))}
+            st = {f"s{i}": x for i, x in enumerate(leaves)}
+            st.update(flat=np.asarray(flat_now), best_flat=best["flat"], **extra)
+            st["meta"] = {
+                "hash": h,
+                "step": step + 1,
+                "history": history,
+                "best_val": best["val"],
+                "bad": bad,
+            }
+            _save_ckpt(ckpt_path, st)
+        if stop:
+            progress(f"early stop: validation loss did not improve for {spec.patience} steps")
+            break
+        if _KILL_AFTER and step + 1 - start >= int(_KILL_AFTER):  # test hook: die like kill -9
+            os.kill(os.getpid(), signal.SIGKILL)
+    best_theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(best["flat"])).items()}
+    return best_theta, history, best["val"], timing
+
+
+# --------------------------------------------------------------------------- the command
+def tune(
+    raw: dict, spec: TuneSpec, out: Path | None = None, resume: bool = False, progress=print
+) -> TuneResult:
+    """Tune; with ``out`` write tuned.json, history.csv, tuning.png and the before/after plot."""
+    from .. import __version__
+
+    t0 = time.perf_counter()
+    structure = []
+    if spec.nodes:
+        best = None
+        for n in spec.nodes:
+            prob = TuneProblem(raw, spec, nodes=n)
+            progress(f"structure: {n} nodes")
+            th, hist, bv, timing = _run_method(prob, out, resume, progress, tag=f"_n{n}")
+            structure.append(
+                {
+                    "nodes": n,
+                    "best_val_loss": bv,
+                    "train_loss": hist[-1]["train_loss"],
+                    "steps": len(hist),
+                }
+            )
+            if best is None or bv < best[2]:
+                best = (prob, th, bv, hist, timing)
+        prob, theta, best_val, history, timing = best
+    else:
+        prob = TuneProblem(raw, spec)
+        theta, history, best_val, timing = _run_method(prob, out, resume, progress)
+    wall = time.perf_counter() - t0
+
+    tuned_raw = _tuned_raw(prob, theta)
+    before_raw = copy.deepcopy(raw)
+    before_raw.pop("sweep", None)
+    before_raw.pop("tune", None)
+    progress("evaluating before and after on the train and validation sets ...")
+    metrics = {
+        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in ("train", "validate")},
+        "after": {s: evaluate(tuned_raw, getattr(spec, s)) for s in ("train", "validate")},
+        "loss": {
+            "best_validation": best_val,
+            "first_train": history[0]["train_loss"],
+            "last_train": history[-1]["train_loss"],
+        },
+    }
+    cfg_t = resolve(tuned_raw)
+    prov = {
+        "ara_jax_version": __version__,
+        "jax_version": jax.__version__,
+        "config_sha256": config_hash(resolve(before_raw), spec.train),
+        "method": spec.method,
+        "params": list(spec.params),
+        "steps": len(history),
+        "wall_s": wall,
+        "train": spec.train.to_json(),
+        "validate": spec.validate.to_json(),
+        "timing": timing,
+        "structure": structure or None,
+    }
+    gains = gains_from_config(cfg_t, prov, metrics)
+    res = TuneResult(
+        prob.config_values(theta),
+        tuned_raw,
+        gains,
+        history,
+        best_val,
+        int(cfg_t["controller.rbf.nodes"]) if cfg_t.get("controller.rbf.nodes") else None,
+    )
+    if out is not None:
+        _write_outputs(Path(out), res, spec, structure, before_raw, tuned_raw)
+    return res
+
+
+def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw, tuned_raw):
+    import matplotlib.pyplot as plt
+
+    from ..plots.figures import plot_errors
+    from ..runner import run
+
+    write_gains(out / "tuned.json", res.gains)
+    keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]
+    write_csv(out / "history.csv", keys, [[h[k] for k in keys] for h in res.history])
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    steps = [h["step"] for h in res.history]
+    ax.semilogy(steps, [h["train_loss"] for h in res.history], label="train")
+    ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
+    ax.set_xlabel("step" if spec.method == "gradient" else "generation")
+    ax.set_ylabel("loss")
+    ax.set_title(f"Tuning ({spec.method}): loss")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    save_figure(fig, out / "tuning.png")
+    if structure:
+        write_csv(
+            out / "structure.csv",
+            ["nodes", "best_val_loss", "train_loss", "steps"],
+            [[s["nodes"], s["best_val_loss"], s["train_loss"], s["steps"]] for s in structure],
+        )
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot([s["nodes"] for s in structure], [s["best_val_loss"] for s in structure], "o-")
+        ax.set_xlabel("RBF nodes")
+        ax.set_ylabel("best validation loss")
+        ax.grid(alpha=0.3)
+        save_figure(fig, out / "structure.png")
+    # Before/after tracking on the first validation scenario.
+    v0 = spec.validate.values()[0]
+    sets = [f"{a.key}={float(x)!r}" for a, x in zip(spec.validate.axes, v0)]
+    from ..runner import load_raw
+
+    trs = {}
+    for label, r in (("paper settings", before_raw), ("tuned", tuned_raw)):
+        rr = r
+        for s in sets:
+            from ..config.schema import apply_override, parse_override
+
+            k, v = parse_override(s)
+            rr = apply_override(rr, k, v)
+        trs[label] = run(resolve(rr)).trajectory
+    del load_raw
+    fig = plot_errors(
+        trs,
+        "Validation scenario 0: tracking error before and after tuning",
+        settle_time=float(resolve(before_raw)["sim.settle_time"]),
+    )
+    save_figure(fig, out / "before_after.png")

@@ -1,0 +1,245 @@
+"""Tuning by gradient and CMA-ES, tuned.json (issue: tuning and exported gains)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tomllib
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ara_jax.cli.main import main
+from ara_jax.config.schema import resolve
+from ara_jax.tuning import tune as tune_mod
+from ara_jax.tuning.gains import apply_gains, load_gains
+from ara_jax.tuning.spec import parse_tune
+from ara_jax.tuning.tune import TuneProblem, _compiled, evaluate
+
+TUNE = """
+[sim]
+t_final = 1.0
+settle_time = 0.5
+save_dt = 0.01
+[tune]
+method = "gradient"
+params = ["controller.rbf.width", "controller.rbf.centre_scale", "controller.rbf.gamma_M",
+          "controller.rbf.gamma_C", "controller.rbf.gamma_G"]
+learning_rate = 0.1
+steps = 4
+t_final = 0.5
+checkpoint_every = 2
+[tune.train]
+mode = "random"
+samples = 4
+seed = 1
+[tune.train.axes]
+"plant.payload_mass" = { start = 0.0, stop = 2.0 }
+"disturbance.coulomb" = { start = 15.0, stop = 35.0 }
+[tune.validate]
+mode = "random"
+samples = 2
+seed = 2
+[tune.validate.axes]
+"plant.payload_mass" = { start = 0.0, stop = 2.0 }
+"disturbance.coulomb" = { start = 15.0, stop = 35.0 }
+"""
+
+
+def problem(text, **over):
+    raw = tomllib.loads(text)
+    for k, v in over.items():
+        raw["tune"][k] = v
+    return raw, parse_tune(raw, resolve(raw))
+
+
+@pytest.mark.parametrize("mode", ["forward", "reverse"])
+def test_tuner_gradient_equals_finite_differences(mode):
+    # float64, and a smooth friction sign too: the plant's own sgn(dq) is not differentiable.
+    text = TUNE.replace("settle_time = 0.5", "settle_time = 0.5\nx64 = true").replace(
+        "t_final = 0.5", "t_final = 0.2"
+    )
+    text += "\n[disturbance]\nsign = 'tanh'\nsign_width = 0.2\n"
+    params = ["controller.rbf.width", "controller.rbf.gamma_M", "controller.Kp"]
+    raw, spec = problem(text, params=params, gradient=mode, train_sign_width=0.2)
+    prob = TuneProblem(raw, spec)
+    loss_j, vg_j, _ = _compiled(prob)
+    train = prob.batches["train"][1]
+    th = {k: jnp.asarray(v, jnp.float64) for k, v in prob.theta0.items()}
+    val, g = vg_j(th, train)
+    np.testing.assert_allclose(val, loss_j(th, train), rtol=1e-12)
+    for k in params:
+        for idx in np.ndindex(np.shape(th[k])):
+            h = 1e-5
+            tp = {**th, k: th[k].at[idx].add(h)}
+            tm = {**th, k: th[k].at[idx].add(-h)}
+            fd = (loss_j(tp, train) - loss_j(tm, train)) / (2 * h)
+            np.testing.assert_allclose(g[k][idx], fd, rtol=1e-4, atol=1e-12)
+            assert abs(float(fd)) > 0
+
+
+def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
+    p = tmp_path / "t.toml"
+    p.write_text(TUNE)
+    out = tmp_path / "o"
+    assert main(["tune", str(p), "--out", str(out)]) == 0
+    hist = (out / "history.csv").read_text().splitlines()
+    assert hist[0] == "step,train_loss,val_loss,grad_norm,wall_s"
+    losses = [float(r.split(",")[1]) for r in hist[1:]]
+    assert len(losses) == 4 and losses[-1] < losses[0]
+    doc = load_gains(out / "tuned.json")
+    for f in ("tuning.png", "before_after.png"):
+        assert (out / f).stat().st_size > 1000
+    raw = tomllib.loads(TUNE)
+    spec = parse_tune(raw, resolve(raw))
+    again = evaluate(apply_gains({k: v for k, v in raw.items() if k != "tune"}, doc), spec.validate)
+    reported = doc["metrics"]["after"]["validate"]["rms_error_settled_mean"]
+    np.testing.assert_allclose(again["rms_error_settled_mean"], reported, rtol=1e-6)
+    t = doc["provenance"]["timing"]
+    assert t["gradient_mode"] == "forward" and t["gradient_over_forward"] > 0
+    # Every command takes --gains.
+    assert (
+        main(
+            [
+                "simulate",
+                "--gains",
+                str(out / "tuned.json"),
+                "--set",
+                "sim.t_final=0.2",
+                "--set",
+                "sim.settle_time=0.1",
+                "--out",
+                str(tmp_path / "s"),
+            ]
+        )
+        == 0
+    )
+    cfg = json.loads((tmp_path / "s" / "config.json").read_text())
+    assert cfg["controller.rbf.width_M"] == doc["controller"]["rbf"]["M"]["widths"]
+
+
+def test_resume_after_kill_equals_uninterrupted(tmp_path):
+    """All three runs in fresh processes (this test process runs with x64 on)."""
+    p = tmp_path / "t.toml"
+    p.write_text(TUNE.replace("steps = 4", "steps = 4\nseed = 3"))
+    full, part = tmp_path / "full", tmp_path / "part"
+
+    def cli(out, *extra, **env_extra):
+        env = {**os.environ, "JAX_PLATFORMS": "cpu", **env_extra}
+        cmd = [sys.executable, "-m", "ara_jax", "tune", str(p), "--out", str(out), *extra]
+        return subprocess.run(cmd, env=env, capture_output=True, text=True)
+
+    assert cli(full).returncode == 0
+    r = cli(part, ARA_JAX_TEST_KILL_AFTER_STEPS="2")
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    assert (part / "checkpoint.npz").exists() and not (part / "tuned.json").exists()
+    r = cli(part, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "resumed from step 2" in r.stderr
+    a = json.loads((full / "tuned.json").read_text())
+    b = json.loads((part / "tuned.json").read_text())
+    assert a["controller"] == b["controller"]
+    ha = [r.split(",")[:4] for r in (full / "history.csv").read_text().splitlines()]
+    hb = [r.split(",")[:4] for r in (part / "history.csv").read_text().splitlines()]
+    assert ha == hb
+
+
+def test_cmaes_and_structure_search(tmp_path):
+    pytest.importorskip("evosax")
+    p = tmp_path / "t.toml"
+    p.write_text(
+        TUNE.replace('method = "gradient"', 'method = "cmaes"\npopulation = 4').replace(
+            "steps = 4", "steps = 2"
+        )
+        + "\n[tune.structure]\nnodes = [3, 5]\n"
+    )
+    before = tune_mod.COMPILE_MISSES["n"]
+    assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 0
+    assert tune_mod.COMPILE_MISSES["n"] - before <= 1  # one program for every node count
+    rows = (tmp_path / "o" / "structure.csv").read_text().splitlines()
+    assert rows[0].startswith("nodes,best_val_loss") and len(rows) == 3
+    doc = load_gains(tmp_path / "o" / "tuned.json")
+    n = doc["controller"]["rbf"]["nodes"]
+    assert n in (3, 5) and len(doc["controller"]["rbf"]["M"]["widths"]) == n
+    assert (tmp_path / "o" / "structure.png").exists()
+
+
+def test_export_then_gains_roundtrip(tmp_path):
+    out = tmp_path / "g.json"
+    assert main(["export", "--set", "controller.Kp=[50.0, 60.0]", "--out", str(out)]) == 0
+    doc = load_gains(out)
+    assert doc["controller"]["Kp"] == [50.0, 60.0]
+    assert doc["controller"]["rbf"]["M"]["centres"][0] == [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
+    cfg = resolve(apply_gains({}, doc))
+    assert list(cfg["controller.Kp"]) == [50.0, 60.0]
+
+
+def _good(tmp_path):
+    out = tmp_path / "g.json"
+    assert main(["export", "--out", str(out)]) == 0
+    return json.loads(out.read_text())
+
+
+BAD_GAINS = [
+    (lambda d: d.pop("provenance"), "provenance: missing field"),
+    (lambda d: d.update(extra=1), "extra: unknown field"),
+    (lambda d: d["controller"].pop("Kp"), "controller.Kp: missing field"),
+    (lambda d: d["controller"].update(Kq=[1, 2]), "controller.Kq: unknown field"),
+    (lambda d: d["controller"].update(Kp=[1.0, 2.0, 3.0]), "controller.Kp: expected 2 numbers"),
+    (lambda d: d["controller"].update(K=[1.0, float("nan")]), "controller.K: expected finite"),
+    (lambda d: d["controller"].update(mu=[0.0, 3.0]), "controller.mu: expected values > 0"),
+    (lambda d: d["controller"]["rbf"]["C"].update(widths=[1.0] * 7 + [-1.0]), "rbf.C.widths"),
+    (
+        lambda d: d["controller"]["rbf"]["G"].update(widths=[0.0] * 7),
+        "rbf.G.widths: expected values > 0",
+    ),
+    (lambda d: d["controller"]["rbf"]["M"]["centres"].pop(), "rbf.M.centres"),
+    (lambda d: d.update(version=2), "version: 2 is newer"),
+    (lambda d: d.update(schema="other"), "schema: expected"),
+    (lambda d: d["controller"].update(kind="fuzzy"), "controller.kind"),
+]
+
+
+@pytest.mark.parametrize("mutate,expect", BAD_GAINS)
+def test_malformed_tuned_json_exits_2(tmp_path, capsys, mutate, expect):
+    doc = _good(tmp_path)
+    mutate(doc)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc).replace("NaN", "NaN"))
+    capsys.readouterr()
+    assert main(["simulate", "--gains", str(bad), "--out", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err
+    assert expect in err, err
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
+    "line,expect",
+    [
+        ('params = ["controller.rbf.widht"]', "did you mean controller.rbf.width"),
+        ('method = "sgd"', "tune.method"),
+        ("steps = 0", "tune.steps"),
+        ('optimizer = "nonexistent"', "tune.optimizer"),
+        ("learning_rate = -1.0", "tune.learning_rate"),
+        ("stepz = 3", "tune.stepz: unknown key"),
+    ],
+)
+def test_bad_tune_spec_exits_2(tmp_path, capsys, line, expect):
+    key = line.split(" =")[0]
+    text = "\n".join(r for r in TUNE.splitlines() if not r.startswith(key + " ="))
+    text = text.replace("[tune]\n", f"[tune]\n{line}\n")
+    if key == "params":
+        text = text.replace('          "controller.rbf.gamma_C", "controller.rbf.gamma_G"]\n', "")
+    p = tmp_path / "t.toml"
+    p.write_text(text)
+    assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert expect in capsys.readouterr().err
+
+
+def test_overlapping_sets_refused(tmp_path, capsys):
+    p = tmp_path / "t.toml"
+    p.write_text(TUNE.replace("seed = 2", "seed = 1").replace("samples = 2", "samples = 4"))
+    assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert "disjoint" in capsys.readouterr().err
