@@ -254,9 +254,21 @@ def _free_port():
         return s.getsockname()[1]
 
 
+def _same_results(a_path, b_path, n):
+    a, b = read_csv(a_path), read_csv(b_path)
+    assert len(a) == len(b) == n
+    for ra, rb in zip(a, b):
+        for k in ra:
+            if k == "status":
+                assert ra[k] == rb[k]
+            else:
+                np.testing.assert_allclose(float(ra[k]), float(rb[k]), rtol=1e-9, equal_nan=True)
+
+
 def test_two_processes_equal_one(tmp_path):
     cfg_path = tmp_path / "r.toml"
-    cfg_path.write_text(RANDOM)
+    # float64: each process runs half of every chunk, a different batch size per device.
+    cfg_path.write_text(RANDOM.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
     port = _free_port()
     procs = [
         _sweep_subprocess(
@@ -276,9 +288,10 @@ def test_two_processes_equal_one(tmp_path):
     for p in (*procs, single):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
-    assert (tmp_path / "mp" / "results.csv").read_text() == (
-        tmp_path / "sp" / "results.csv"
-    ).read_text()
+    import json
+
+    assert json.loads((tmp_path / "mp" / "manifest.json").read_text())["processes"] == 2
+    _same_results(tmp_path / "mp" / "results.csv", tmp_path / "sp" / "results.csv", 9)
 
 
 BAD_SPECS = [

@@ -14,6 +14,7 @@ from .simulate import SimSettings as SimSettings
 from .simulate import Trajectory as Trajectory
 from .simulate import simulate as simulate
 from .simulate import simulate_diffeqsolve as simulate_diffeqsolve
+from .simulate import simulate_trajectory as simulate_trajectory
 from .solvers import LeanEuler as LeanEuler
 from .solvers import LeanHeun as LeanHeun
 from .solvers import LeanRK4 as LeanRK4

@@ -40,6 +40,7 @@ __all__ = [
     "Trajectory",
     "SimOutput",
     "simulate",
+    "simulate_trajectory",
     "simulate_diffeqsolve",
     "METRIC_NAMES",
     "DIAGNOSTIC_NAMES",
@@ -264,13 +265,22 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
     if not settings.fixed_step:
         return _simulate_adaptive(scenario, settings)
     # XLA's CPU backend compiles the unbatched scalar program slowly (12 s against 2 s) and runs
-    # it slowly; a batch of one avoids both. Under an outer vmap this is a size-1 axis.
+    # it slowly; a batch of one avoids both. To batch, vmap simulate_trajectory instead: under
+    # an outer vmap this batch of one costs about 30% (measured, docs/benchmarks.md).
     one = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], scenario)
-    out = jax.vmap(lambda s: _simulate_fixed(s, settings, save_trajectory))(one)
+    out = jax.vmap(lambda s: simulate_trajectory(s, settings, save_trajectory))(one)
     return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
-def _simulate_fixed(scenario: Scenario, settings: SimSettings, save_trajectory: bool) -> SimOutput:
+def simulate_trajectory(
+    scenario: Scenario, settings: SimSettings, save_trajectory: bool = True
+) -> SimOutput:
+    """The closed loop of one trajectory, written to be batched with ``jax.vmap``.
+
+    The same result as :func:`simulate`; sweeps and the tuner vmap this function.
+    """
+    if not settings.fixed_step:
+        return _simulate_adaptive(scenario, settings)
     solver = FIXED_STEP[settings.solver]()
     term = diffrax.ODETerm(scalar_field)
     dtype = jnp.result_type(scenario.q0)
@@ -328,19 +338,14 @@ def _simulate_fixed(scenario: Scenario, settings: SimSettings, save_trajectory: 
         tv = tuple(
             acc.tv[k] + where(first, 0.0, jnp.abs(tau_mean[k] - acc.tau_prev[k])) for k in range(2)
         )
-        qd1 = scenario.reference.scalars(t1)[0]
-        e1 = tuple(jnp.abs(qd1[k] - y1[k]) for k in range(2))
-        settled = (n + 1) >= settle_step
+        # |e| over the step from its integral (the solver's quadrature of |e|): no extra
+        # evaluation of the reference per step; within O(dt) of the pointwise maximum.
+        e_step = tuple((quad1[2 + k] - quad0[2 + k]) / dt for k in range(2))
+        settled = n >= settle_step
         max_e = tuple(
-            where(settled, jnp.maximum(acc.max_e_settled[k], e1[k]), acc.max_e_settled[k])
+            where(settled, jnp.maximum(acc.max_e_settled[k], e_step[k]), acc.max_e_settled[k])
             for k in range(2)
         )
-        if settle_step == 0:
-            qd0 = scenario.reference.scalars(t0)[0]
-            max_e = tuple(
-                where(first, jnp.maximum(max_e[k], jnp.abs(qd0[k] - y[k])), max_e[k])
-                for k in range(2)
-            )
         e2_snap = tuple(
             where(n + 1 == settle_step, quad1[k], acc.e2_at_settle[k]) for k in range(2)
         )

@@ -1,7 +1,8 @@
 """``ara-jax demo`` (``make demo``): the main job on the embedded defaults.
 
-It reproduces the paper's section 7 into ``out/``; the sweep and tuning stages follow it where
-those commands exist.
+1. reproduces the paper's section 7 into ``out/`` (Figs. 5-10, summary.md);
+2. runs the payload sweep, adaptive RBF against robust (``out/payload_sweep/``);
+3. runs a short tuning study and writes ``out/tuned.json``.
 """
 
 from __future__ import annotations
@@ -20,3 +21,41 @@ def demo(out: Path, configs: Path, progress=print) -> None:
     reproduce(out, configs, progress=progress)
     progress("== 2. payload sweep: adaptive RBF against robust ==")
     payload_study(out / "payload_sweep", configs.parent / "payload_sweep.toml", progress=progress)
+    progress("== 3. a short tuning run (experiments/tune_paper.toml, shortened) ==")
+    short_tuning(out, configs.parent / "tune_paper.toml", progress=progress)
+
+
+#: The demo's tuning run: the shipped study, cut to a few steps and fewer scenarios so that it
+#: takes about a minute; ``ara-jax tune experiments/tune_paper.toml`` runs it in full.
+SHORT_TUNING = [
+    "tune.steps=6",
+    "tune.train.samples=8",
+    "tune.validate.samples=3",
+    "tune.t_final=2.0",
+    "tune.checkpoint_every=3",
+]
+
+
+def short_tuning(out: Path, config: Path, progress=print) -> None:
+    import shutil
+
+    from ..config.schema import resolve
+    from ..io.files import atomic_write_bytes
+    from ..runner import load_raw
+    from ..tuning.spec import parse_tune
+    from ..tuning.tune import tune
+
+    raw = load_raw(config, SHORT_TUNING)
+    spec = parse_tune(raw, resolve(raw))
+    tdir = out / "tuning"
+    if tdir.exists():
+        shutil.rmtree(tdir)  # a demo starts afresh; ara-jax tune --resume continues a study
+    res = tune(raw, spec, tdir, progress=progress)
+    atomic_write_bytes(out / "tuned.json", (tdir / "tuned.json").read_bytes())
+    m = res.gains["metrics"]
+    progress(
+        "validation settled RMS error (mean over scenarios and joints): "
+        f"paper settings {m['before']['validate']['rms_error_settled_mean']:.5f} rad, "
+        f"tuned {m['after']['validate']['rms_error_settled_mean']:.5f} rad; "
+        f"gains in {out}/tuned.json"
+    )

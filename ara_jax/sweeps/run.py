@@ -28,7 +28,7 @@ from ..config.build import build_scenario, split_config
 from ..config.schema import sim_settings
 from ..io.files import atomic_write_bytes, write_csv, write_json
 from ..runner import config_dtype, config_jsonable
-from ..simulation.simulate import METRIC_NAMES, simulate
+from ..simulation.simulate import METRIC_NAMES, simulate_trajectory
 from .spec import SweepSpec, axis_targets, config_hash
 
 __all__ = ["SweepResult", "run_sweep", "make_chunk_runner", "chunk_numeric", "TRACE_COUNT"]
@@ -95,7 +95,7 @@ def make_chunk_runner(static: dict, settings, dtype, sharding=None):
     def one(numeric):
         TRACE_COUNT["chunk"] += 1  # a side effect at trace time only
         scenario = build_scenario({**static, **numeric}, dtype)
-        return simulate(scenario, settings, False).metrics
+        return simulate_trajectory(scenario, settings, False).metrics
 
     fn = jax.vmap(one)
     if sharding is None:
@@ -279,7 +279,9 @@ def run_sweep(
         single = jax.jit(
             jax.vmap(
                 lambda num: (
-                    simulate(build_scenario({**static, **num}, dtype), settings, True).trajectory
+                    simulate_trajectory(
+                        build_scenario({**static, **num}, dtype), settings, True
+                    ).trajectory
                 )
             )
         )

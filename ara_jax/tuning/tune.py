@@ -33,7 +33,7 @@ from ..config.build import build_scenario
 from ..config.schema import resolve, sim_settings
 from ..io.files import atomic_write_bytes, save_figure, write_csv
 from ..runner import config_dtype
-from ..simulation.simulate import simulate
+from ..simulation.simulate import simulate_trajectory
 from ..sweeps.run import _base_numeric, chunk_numeric, run_sweep
 from ..sweeps.spec import SweepSpec, axis_targets, config_hash
 from .gains import gains_from_config, write_gains
@@ -150,7 +150,9 @@ class TuneProblem:
         decode = self.decode
 
         def one(numeric):
-            m = simulate(build_scenario({**static, **numeric}, dtype), settings, False).metrics
+            m = simulate_trajectory(
+                build_scenario({**static, **numeric}, dtype), settings, False
+            ).metrics
             e2 = jnp.sum(m.rms_error**2) * T
             tau2 = jnp.sum(m.rms_torque**2) * T
             tv = jnp.sum(m.torque_variation) * T
