@@ -277,8 +277,8 @@ def _compiled(problem: TuneProblem):
 
             def vg(theta, numeric):
                 # Forward mode: one tangent per parameter, batched with the primal computed
-                # once; cheaper than reverse mode for few parameters here (measured: about 3.5x
-                # against 16x a forward pass, docs/tuning.md).
+                # once; cheaper than reverse mode for few parameters here (measured: 4.6x
+                # against 15-18x a forward pass, docs/tuning.md).
                 flat, unravel = ravel_pytree(theta)
                 f = lambda x: loss(unravel(x), numeric)  # noqa: E731
                 basis = jnp.eye(flat.size, dtype=flat.dtype)
