@@ -323,33 +323,21 @@ def run_bench_command(args, progress=print) -> int:
             + json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()})
         )
 
-    for B in args.scaling or []:
-        run, num, _ = sweep_path(B, T)
+    def scaling(B, x64):
+        run, num, _ = sweep_path(B, T, x64=x64)
         _, wall, comp = _time_compiled(run, num)
+        dtype = "float64" if x64 else "float32"
+        rate = B * n_steps / wall
         report["scaling"].append(
-            {
-                "B": B,
-                "dtype": "float32",
-                "steps_per_s": B * n_steps / wall,
-                "compile_s": comp,
-                "wall_s": wall,
-            }
+            {"B": B, "dtype": dtype, "steps_per_s": rate, "compile_s": comp, "wall_s": wall}
         )
-        progress(f"scaling B = {B}: {B * n_steps / wall:.3g} steps/s, compile {comp:.1f} s")
-    if args.x64:
+        progress(f"{dtype} B = {B}: {rate:.3g} steps/s, compile {comp:.1f} s")
+
+    for B in args.scaling or []:
+        scaling(B, False)
+    if args.x64:  # last: it switches JAX to x64 for the rest of the process
         for B in batches:
-            run, num, _ = sweep_path(B, T, x64=True)
-            _, wall, comp = _time_compiled(run, num)
-            report["scaling"].append(
-                {
-                    "B": B,
-                    "dtype": "float64",
-                    "steps_per_s": B * n_steps / wall,
-                    "compile_s": comp,
-                    "wall_s": wall,
-                }
-            )
-            progress(f"float64 B = {B}: {B * n_steps / wall:.3g} steps/s, compile {comp:.1f} s")
+            scaling(B, True)
 
     from ..io.files import atomic_write_text, write_json
 

@@ -330,12 +330,16 @@ def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, 
     )
     timing: dict[str, float] = {}
 
-    t0 = time.perf_counter()
-    jax.block_until_ready(loss_j(theta0, train))
-    timing["compile_forward_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(loss_j(theta0, train))
-    timing["forward_s"] = time.perf_counter() - t0
+    def clock(fn):
+        """(first call, second call) wall times: compile plus run, then run."""
+        out = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(theta0, train))
+            out.append(time.perf_counter() - t0)
+        return out
+
+    timing["compile_forward_s"], timing["forward_s"] = clock(loss_j)
 
     history: list[dict] = []
     start = 0
@@ -344,12 +348,7 @@ def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, 
     if spec.method == "gradient":
         opt = _optimizer(spec)
         opt_state = opt.init(theta0)
-        t0 = time.perf_counter()
-        jax.block_until_ready(vg_j(theta0, train))
-        timing["compile_gradient_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        jax.block_until_ready(vg_j(theta0, train))
-        timing["gradient_s"] = time.perf_counter() - t0
+        timing["compile_gradient_s"], timing["gradient_s"] = clock(vg_j)
         timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
         timing["gradient_mode"] = gradient_mode(problem)
         timing["n_params"] = int(flat0.size)
