@@ -56,6 +56,8 @@ def _compare(results):
     vmax = np.nanmax([np.nanmax(z[2]) for z in zs.values()])
     for ax, name in zip(axes[:2], names):
         xs, ys, Z, bad = zs[name]
+        hx = (xs[-1] - xs[0]) / max(len(xs) - 1, 1) / 2  # cells centred on the grid values
+        hy = (ys[-1] - ys[0]) / max(len(ys) - 1, 1) / 2
         im = ax.imshow(
             Z,
             origin="lower",
@@ -63,7 +65,7 @@ def _compare(results):
             vmin=0,
             vmax=vmax,
             cmap="viridis",
-            extent=(xs[0], xs[-1], ys[0], ys[-1]),
+            extent=(xs[0] - hx, xs[-1] + hx, ys[0] - hy, ys[-1] + hy),
         )
         bb, aa = np.nonzero(bad)
         if len(aa):
