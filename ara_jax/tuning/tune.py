@@ -422,7 +422,8 @@ def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, 
         history.append(rec)
         progress(
             f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{spec.steps}  "
-            f"train {rec['train_loss']:.6g}  val {vloss:.6g}  |grad| {gnorm:.3g}"
+            f"train {rec['train_loss']:.6g}  val {vloss:.6g}"
+            + (f"  |grad| {gnorm:.3g}" if spec.method == "gradient" else "")
         )
         stop = spec.patience > 0 and bad >= spec.patience
         if ckpt_path is not None and (
