@@ -25,7 +25,7 @@ from ..simulation.closed_loop import Disturbance, HoverMotion, Scenario
 from ..simulation.reference import SineReference
 from .schema import numeric_keys
 
-__all__ = ["build_scenario", "split_config", "merge_config", "build_plant"]
+__all__ = ["build_scenario", "split_config", "build_plant"]
 
 
 def split_config(cfg: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -38,10 +38,6 @@ def split_config(cfg: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
         else:
             static[k] = v
     return static, numeric
-
-
-def merge_config(static: dict, numeric: dict) -> dict:
-    return {**static, **numeric}
 
 
 def build_plant(cfg: dict, prefix: str, dtype) -> AbstractPlant:

@@ -199,10 +199,9 @@ def plain_diffrax(B: int, t_final: float, dt: float = 2e-4, dtype=None):
 # --------------------------------------------------------------------------- 1. ara-jax
 def sweep_path(B: int, t_final: float, settle: float = 0.0, x64: bool = False):
     """ara-jax's compiled chunk runner over B scenarios; returns (run, numeric batch, cfg)."""
-    import jax
     import jax.numpy as jnp
 
-    from ..config.schema import resolve
+    from ..config.schema import resolve, sim_settings
     from ..runner import config_dtype
     from .run import _base_numeric, chunk_numeric, make_chunk_runner
     from .spec import axis_targets
@@ -211,14 +210,11 @@ def sweep_path(B: int, t_final: float, settle: float = 0.0, x64: bool = False):
         {"sim": {"t_final": t_final, "save_dt": t_final, "settle_time": settle, "x64": x64}}
     )
     dtype = config_dtype(cfg)
-    from ..config.schema import sim_settings
-
     targets = [axis_targets("plant.payload_mass", cfg)]
     static, base = _base_numeric(cfg, targets)
     numeric = chunk_numeric(base, targets, payloads(B)[:, None])
     numeric = {k: jnp.asarray(v, dtype) for k, v in numeric.items()}
     run = make_chunk_runner(static, sim_settings(cfg), dtype)
-    del jax
     return run, numeric, cfg
 
 

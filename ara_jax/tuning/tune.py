@@ -559,20 +559,14 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
         ax.grid(alpha=0.3)
         save_figure(fig, out / "structure.png")
     # Before/after tracking on the first validation scenario.
-    v0 = spec.validate.values()[0]
-    sets = [f"{a.key}={float(x)!r}" for a, x in zip(spec.validate.axes, v0)]
-    from ..runner import load_raw
+    from ..config.schema import apply_override
 
+    v0 = spec.validate.values()[0]
     trs = {}
     for label, r in (("paper settings", before_raw), ("tuned", tuned_raw)):
-        rr = r
-        for s in sets:
-            from ..config.schema import apply_override, parse_override
-
-            k, v = parse_override(s)
-            rr = apply_override(rr, k, v)
-        trs[label] = run(resolve(rr)).trajectory
-    del load_raw
+        for a, x in zip(spec.validate.axes, v0):
+            r = apply_override(r, a.key, float(x))
+        trs[label] = run(resolve(r)).trajectory
     fig = plot_errors(
         trs,
         "Validation scenario 0: tracking error before and after tuning",
