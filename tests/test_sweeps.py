@@ -61,6 +61,12 @@ def load(text):
     return raw, cfg, parse_sweep(raw, cfg)
 
 
+def single_run(*overrides):
+    """Metrics of one single run (`ara-jax simulate` path) at the SIM horizon, in float64."""
+    base = ["sim.t_final=0.3", "sim.save_dt=0.01", "sim.settle_time=0.1", "sim.x64=true"]
+    return run(load_config(None, [*base, *overrides]), save_trajectory=False).metrics
+
+
 def read_csv(path):
     with open(path) as f:
         return list(csv.DictReader(f))
@@ -99,21 +105,11 @@ def test_rows_equal_single_runs(tmp_path):
     assert len(rows) == 12
     for i in (0, 5, 11):
         mass, coul, width = spec.values()[i]
-        single = run(
-            load_config(
-                None,
-                [
-                    "sim.t_final=0.3",
-                    "sim.save_dt=0.01",
-                    "sim.settle_time=0.1",
-                    "sim.x64=true",
-                    f"plant.payload_mass={mass}",
-                    f"disturbance.coulomb=[25.0, {coul}]",
-                    f"controller.rbf.width={width}",
-                ],
-            ),
-            save_trajectory=False,
-        ).metrics
+        single = single_run(
+            f"plant.payload_mass={mass}",
+            f"disturbance.coulomb=[25.0, {coul}]",
+            f"controller.rbf.width={width}",
+        )
         for name in ("rms_error", "rms_error_settled", "max_abs_torque", "torque_variation"):
             for j in range(2):
                 np.testing.assert_allclose(
@@ -129,21 +125,9 @@ def test_nodes_axis_masks_nodes():
     res = run_sweep(cfg, spec, None, progress=False)
     v = spec.values()
     i = int(np.argmax(v[:, 2] == 3.0))
-    single = run(
-        load_config(
-            None,
-            [
-                "sim.t_final=0.3",
-                "sim.save_dt=0.01",
-                "sim.settle_time=0.1",
-                "sim.x64=true",
-                f"plant.payload_mass={v[i, 0]}",
-                f"controller.Kp={v[i, 1]}",
-                "controller.rbf.nodes=3",
-            ],
-        ),
-        save_trajectory=False,
-    ).metrics
+    single = single_run(
+        f"plant.payload_mass={v[i, 0]}", f"controller.Kp={v[i, 1]}", "controller.rbf.nodes=3"
+    )
     np.testing.assert_allclose(res.metrics["rms_error"][i], single["rms_error"], rtol=1e-9)
     j = int(np.argmax(v[:, 2] == 7.0))
     assert abs(res.metrics["rms_error"][j, 0] - res.metrics["rms_error"][i, 0]) > 0

@@ -132,6 +132,16 @@ def cmd_export(args) -> int:
     return export_command(args)
 
 
+def _config_arguments(s: argparse.ArgumentParser, optional: bool) -> None:
+    """CONFIG, --set and --gains: how every config-reading command names its scenario."""
+    if optional:
+        s.add_argument("config", nargs="?", help="TOML config (default: the paper's section 7.2)")
+    else:
+        s.add_argument("config", help="TOML config")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    s.add_argument("--gains", help="tuned.json whose gains replace the config's")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ara-jax",
@@ -143,9 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="run one closed loop from a TOML config")
-    s.add_argument("config", nargs="?", help="TOML config (default: the paper's section 7.2)")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
-    s.add_argument("--gains", help="tuned.json whose gains replace the config's")
+    _config_arguments(s, optional=True)
     s.add_argument("--out", default="out/simulate", help="output folder")
     s.set_defaults(func=cmd_simulate)
 
@@ -163,9 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("sweep", help="run a batched sweep over scenarios")
-    s.add_argument("config")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE")
-    s.add_argument("--gains")
+    _config_arguments(s, optional=False)
     s.add_argument("--out", default="out/sweep")
     s.add_argument("--coordinator", help="HOST:PORT of process 0 (multi-process runs)")
     s.add_argument("--num-processes", type=int)
@@ -183,17 +189,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("tune", help="tune RBF structure and gains (optax or CMA-ES)")
-    s.add_argument("config")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE")
-    s.add_argument("--gains")
+    _config_arguments(s, optional=False)
     s.add_argument("--out", default="out/tune")
     s.add_argument("--resume", action="store_true")
     s.set_defaults(func=cmd_tune)
 
     s = sub.add_parser("export", help="write the gains of a config as tuned.json")
-    s.add_argument("config", nargs="?")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE")
-    s.add_argument("--gains")
+    _config_arguments(s, optional=True)
     s.add_argument("--out", default="out/tuned.json")
     s.set_defaults(func=cmd_export)
     return p
