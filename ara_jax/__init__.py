@@ -27,5 +27,6 @@ from .runner import run as run
 from .simulation import Scenario as Scenario
 from .simulation import SimSettings as SimSettings
 from .simulation import simulate as simulate
+from .simulation import simulate_batch as simulate_batch
 from .simulation import simulate_trajectory as simulate_trajectory
 from .tuning.gains import load_gains as load_gains

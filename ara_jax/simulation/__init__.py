@@ -1,5 +1,6 @@
 """Closed-loop simulation on diffrax."""
 
+from .adjoint import fixed_step_loop as fixed_step_loop
 from .closed_loop import Disturbance as Disturbance
 from .closed_loop import HoverMotion as HoverMotion
 from .closed_loop import LoopState as LoopState
@@ -13,6 +14,7 @@ from .simulate import SimOutput as SimOutput
 from .simulate import SimSettings as SimSettings
 from .simulate import Trajectory as Trajectory
 from .simulate import simulate as simulate
+from .simulate import simulate_batch as simulate_batch
 from .simulate import simulate_diffeqsolve as simulate_diffeqsolve
 from .simulate import simulate_trajectory as simulate_trajectory
 from .solvers import LeanEuler as LeanEuler

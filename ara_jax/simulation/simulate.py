@@ -3,10 +3,14 @@
 The fixed-step loop is an outer ``lax.scan`` over save intervals with an inner ``fori_loop`` over
 solver steps (``solver.step`` of a diffrax solver). Metrics accumulate inside the loop, so memory
 does not grow with the number of steps; the inner loop is rematerialised (``jax.checkpoint``) so
-reverse-mode gradients keep only one state per save interval: a checkpointed adjoint.
+reverse-mode gradients keep one state per save interval, but every step's residuals within an
+interval (with one interval over the whole run that is every step's: 608 MiB for 16 scenarios of
+3 s). :func:`simulate_batch` with ``adjoint="discrete"`` runs the same step through the discrete
+adjoint of :mod:`ara_jax.simulation.adjoint` instead: ~2 sqrt(steps) states, 1.6x faster.
 
-One trajectory, unbatched; batch scenarios with ``jax.vmap``. :class:`SimSettings` is static
-(hashable): changing it recompiles, changing any scenario value does not.
+One trajectory, unbatched; batch scenarios with ``jax.vmap`` (or :func:`simulate_batch`).
+:class:`SimSettings` is static (hashable): changing it recompiles, changing any scenario value
+does not.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from jaxtyping import Array
 
 from ..controllers.base import AbstractController
 from ..model.dynamics import mcg
+from .adjoint import block_length, fixed_step_loop
 from .closed_loop import (
     LoopState,
     Quadrature,
@@ -41,6 +46,8 @@ __all__ = [
     "SimOutput",
     "simulate",
     "simulate_trajectory",
+    "simulate_batch",
+    "ADJOINTS",
     "simulate_diffeqsolve",
     "METRIC_NAMES",
     "DIAGNOSTIC_NAMES",
@@ -272,27 +279,10 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
     return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
-def simulate_trajectory(
-    scenario: Scenario, settings: SimSettings, save_trajectory: bool = True
-) -> SimOutput:
-    """The closed loop of one trajectory, written to be batched with ``jax.vmap``.
-
-    The same result as :func:`simulate`; sweeps and the tuner vmap this function.
-    """
-    if not settings.fixed_step:
-        return _simulate_adaptive(scenario, settings)
-    solver = FIXED_STEP[settings.solver]()
-    term = diffrax.ODETerm(scalar_field)
+def _loop_start(scenario: Scenario, settings: SimSettings):
+    """The flat initial carry ``(y0, acc0)`` and the prepared scenario of one trajectory."""
     dtype = jnp.result_type(scenario.q0)
-    dt = jnp.asarray(settings.dt, dtype)
-    hold = settings.hold_steps
-    sampled = hold > 0
-    template = _initial_state(scenario)
-    y0 = flat_state(template)
-    n_ctrl = len(y0) - 12
-    full = scenario  # diagnostics at save points use the array form
-    scenario = prepare(scenario)
-    ctrl = scenario.controller
+    y0 = flat_state(_initial_state(scenario))
     zero = jnp.zeros((), dtype)
     z2 = (zero, zero)
     acc0 = _Acc(
@@ -306,14 +296,33 @@ def simulate_trajectory(
         nonfinite=jnp.asarray(False),
         tau_hold=z2,
     )
+    return (y0, acc0), prepare(scenario)
+
+
+def _finish(settings: SimSettings, scenario: Scenario, carry) -> Metrics:
+    yT, accT = carry
+    stack2 = lambda x: jnp.stack(x) if isinstance(x, tuple) else x  # noqa: E731
+    accT = _Acc(*(stack2(x) for x in accT))
+    return _finalize(settings, loop_state(yT, _initial_state(scenario)), accT)
+
+
+def _make_step(settings: SimSettings, n_ctrl: int, dtype):
+    """``step(n, carry, scenario) -> carry``: one solver step of one trajectory and the
+    metrics' accumulators, on the flat carry of :func:`_loop_start`. Pure; closes over static
+    values only (so it can go through :func:`~ara_jax.simulation.adjoint.fixed_step_loop`)."""
+    solver = FIXED_STEP[settings.solver]()
+    term = diffrax.ODETerm(scalar_field)
+    dt = jnp.asarray(settings.dt, dtype)
+    hold = settings.hold_steps
+    sampled = hold > 0
     settle_step = settings.settle_step
     where = jnp.where
 
-    def control_update(n, t0, y, acc):
+    def control_update(n, t0, y, acc, scen):
         """Sampled control: at a sample instant, new torque and one Euler step of its state."""
         s = y[4 : 4 + n_ctrl]
-        tau, ds = ctrl.scalar_call(
-            t0, (y[0], y[1]), (y[2], y[3]), scenario.reference.scalars(t0), s
+        tau, ds = scen.controller.scalar_call(
+            t0, (y[0], y[1]), (y[2], y[3]), scen.reference.scalars(t0), s
         )
         Tc = dt * hold
         now = (n % hold) == 0
@@ -322,15 +331,16 @@ def simulate_trajectory(
         tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.tau_hold))
         return y, acc._replace(tau_hold=tau_hold)
 
-    def one_step(n, carry):
+    def one_step(n, carry, scen):
+        """One solver step and the metrics' accumulators; pure in (n, carry, scen)."""
         y, acc = carry
         t0 = n.astype(dtype) * dt
         t1 = t0 + dt
         if sampled:
-            y, acc = control_update(n, t0, y, acc)
-            args = (scenario, acc.tau_hold)
+            y, acc = control_update(n, t0, y, acc, scen)
+            args = (scen, acc.tau_hold)
         else:
-            args = (scenario, None)
+            args = (scen, None)
         y1, *_ = solver.step(term, t0, t1, y, args, None, False)
         quad0, quad1 = y[-8:], y1[-8:]
         tau_mean = tuple((quad1[4 + k] - quad0[4 + k]) / dt for k in range(2))
@@ -373,13 +383,39 @@ def simulate_trajectory(
         new = jax.tree_util.tree_map(lambda a, b: where(acc.diverged, a, b), acc, new)
         return y_next, new
 
+    return one_step
+
+
+def simulate_trajectory(
+    scenario: Scenario, settings: SimSettings, save_trajectory: bool = True
+) -> SimOutput:
+    """The closed loop of one trajectory, written to be batched with ``jax.vmap``.
+
+    The same result as :func:`simulate`; sweeps vmap this function. Reverse-mode gradients go
+    through JAX's transpose of the loop, checkpointed per save interval; for gradients of a
+    batch's metrics, :func:`simulate_batch` with ``adjoint="discrete"`` is 1.6x faster and its
+    memory grows as sqrt(steps) instead of with every step's residuals (docs/tuning.md).
+    """
+    if not settings.fixed_step:
+        return _simulate_adaptive(scenario, settings)
+    (y0, acc0), prepared = _loop_start(scenario, settings)
+    template = _initial_state(scenario)
+    dtype = jnp.result_type(scenario.q0)
+    dt = jnp.asarray(settings.dt, dtype)
+    n_ctrl = len(y0) - 12
+    hold = settings.hold_steps
+    sampled = hold > 0
+    where = jnp.where
+    one_step = _make_step(settings, n_ctrl, dtype)
+    full, scenario = scenario, prepared  # diagnostics at save points use the array form
+    ctrl = scenario.controller
     every = settings.save_every
 
     @jax.checkpoint
     def segment_body(carry, k):
         n0 = k * every
         # A static trip count, so reverse mode differentiates it (as a scan).
-        return jax.lax.fori_loop(0, every, lambda i, c: one_step(n0 + i, c), carry)
+        return jax.lax.fori_loop(0, every, lambda i, c: one_step(n0 + i, c, scenario), carry)
 
     def instant_tau(t, y, acc, n):
         s = y[4 : 4 + n_ctrl]
@@ -400,16 +436,44 @@ def simulate_trajectory(
         return carry, row(n * dt, y, acc, n)
 
     ks = jnp.arange(settings.n_save)
-    (yT, accT), rows = jax.lax.scan(segment, (y0, acc0), ks)
-    stack2 = lambda x: jnp.stack(x) if isinstance(x, tuple) else x  # noqa: E731
-    accT = _Acc(*(stack2(x) for x in accT))
-    metrics = _finalize(settings, loop_state(yT, template), accT)
+    carryT, rows = jax.lax.scan(segment, (y0, acc0), ks)
+    metrics = _finish(settings, full, carryT)
     if not save_trajectory:
         return SimOutput(metrics, None)
     row0 = row(jnp.zeros((), dtype), y0, acc0, 0)
     cat = [jnp.concatenate([r0[None], r], axis=0) for r0, r in zip(row0, rows)]
     t = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     return SimOutput(metrics, Trajectory(t, *cat))
+
+
+ADJOINTS = ("checkpoint", "discrete")
+
+
+def simulate_batch(
+    scenarios: Scenario, settings: SimSettings, adjoint: str = "checkpoint"
+) -> Metrics:
+    """Metrics of a batch of scenarios: every leaf of ``scenarios`` has a leading axis B.
+
+    ``adjoint`` says how reverse-mode gradients go through the fixed-step loop (values are the
+    same either way):
+
+    * ``"checkpoint"``: ``vmap`` of :func:`simulate_trajectory` (JAX's transpose of the loop,
+      one state kept per save interval); forward mode (``jax.jvp``) works too.
+    * ``"discrete"``: the discrete adjoint of :mod:`ara_jax.simulation.adjoint` run on the whole
+      batch at once (the step is ``vmap`` of the one-trajectory step), about ``2 sqrt(steps)``
+      states of memory; reverse mode only. The tuner's reverse-mode gradients use it.
+    """
+    if adjoint not in ADJOINTS:
+        raise ValueError(f"adjoint: expected one of {ADJOINTS}, got {adjoint!r}")
+    if adjoint == "checkpoint" or not settings.fixed_step:
+        return jax.vmap(lambda s: simulate_trajectory(s, settings, False).metrics)(scenarios)
+    carry0, prepared = jax.vmap(lambda s: _loop_start(s, settings))(scenarios)
+    y0 = carry0[0]
+    step = _make_step(settings, len(y0) - 12, y0[0].dtype)
+    step_b = jax.vmap(step, in_axes=(None, 0, 0))
+    n = settings.n_steps
+    carryT = fixed_step_loop(step_b, carry0, prepared, n, block_length(n))
+    return jax.vmap(lambda s, c: _finish(settings, s, c))(scenarios, carryT)
 
 
 def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
