@@ -27,16 +27,10 @@ from jax.flatten_util import ravel_pytree
 
 from ara_jax.config.schema import resolve
 from ara_jax.runner import load_raw
-from ara_jax.tuning.spec import parse_tune
+from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
 from ara_jax.tuning.tune import TuneProblem, _compiled, _optimizer
 
-FIVE = [
-    "controller.rbf.width",
-    "controller.rbf.centre_scale",
-    "controller.rbf.gamma_M",
-    "controller.rbf.gamma_C",
-    "controller.rbf.gamma_G",
-]
+FIVE = list(PROBE_PARAMS)
 PER_NODE = [
     *(f"controller.rbf.centres_{n}" for n in "MCG"),
     *(f"controller.rbf.width_{n}" for n in "MCG"),

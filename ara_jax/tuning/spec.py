@@ -23,7 +23,7 @@
     centres = "free"               # or "ordered" (increasing along the nodes, per input)
     population = 16                # CMA-ES
     sigma = 0.3                    # CMA-ES initial step in the unconstrained parameters
-    gradient = "auto"              # forward mode up to 32 parameters, else reverse (checkpointed)
+    gradient = "auto"              # forward mode for few parameters, else reverse (adjoint)
 
     [tune.train]                   # two scenario sets in the sweep's syntax, disjoint
     mode = "random"
@@ -48,7 +48,16 @@ import numpy as np
 from .._errors import ConfigError
 from ..sweeps.spec import SweepSpec, parse_sweep
 
-__all__ = ["TuneSpec", "parse_tune", "PARAM_KEYS"]
+__all__ = ["TuneSpec", "parse_tune", "PARAM_KEYS", "PROBE_PARAMS"]
+
+# The tuning issue's 5-parameter probe problem: one width, one centre scale, the three gammas.
+PROBE_PARAMS = (
+    "controller.rbf.width",
+    "controller.rbf.centre_scale",
+    "controller.rbf.gamma_M",
+    "controller.rbf.gamma_C",
+    "controller.rbf.gamma_G",
+)
 
 #: Tunable keys: (kind, doc). Positive quantities are tuned through their logarithm.
 PARAM_KEYS = {

@@ -7,8 +7,10 @@ Both methods minimise the same loss over the same batched scenario sets::
 with a finite ``divergence_penalty`` in place of a diverged scenario's terms. Training runs on
 ``[tune.train]`` with the smooth ``train_sign``; early stopping watches the same loss on
 ``[tune.validate]``; the before/after metrics use the controller's own sign and the full
-``sim.t_final``. Gradients go through the closed loop's checkpointed fixed-step loop (one state
-kept per save interval, the steps in between recomputed), so memory does not grow with steps.
+``sim.t_final``. Gradients: forward mode (one tangent per parameter) for few parameters; reverse
+mode through the discrete adjoint of the fixed-step loop (:func:`simulate_batch` with
+``adjoint="discrete"``: about ``2 sqrt(steps)`` states of memory, where JAX's transpose of the
+loop kept every step's residuals, 608 MiB for the shipped study's 16 scenarios of 3 s).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from ..config.build import build_scenario
 from ..config.schema import resolve, sim_settings
 from ..io.files import atomic_write_bytes, save_figure, write_csv
 from ..runner import config_dtype
-from ..simulation.simulate import simulate_trajectory
+from ..simulation.simulate import simulate_batch
 from ..sweeps.run import _base_numeric, chunk_numeric, run_sweep
 from ..sweeps.spec import SweepSpec, axis_targets, config_hash
 from .gains import gains_from_config, write_gains
@@ -142,17 +144,17 @@ class TuneProblem:
         num = chunk_numeric(base, targets, sspec.values())
         return static, {k: jnp.asarray(v, self.dtype) for k, v in num.items()}
 
-    def loss_fn(self):
-        """``loss(theta, numeric_batch)``: the mean loss over a batch (pure, jittable)."""
+    def loss_fn(self, adjoint: str = "checkpoint"):
+        """``loss(theta, numeric_batch)``: the mean loss over a batch (pure, jittable).
+
+        ``adjoint``: how reverse mode differentiates the loop (:func:`simulate_batch`).
+        """
         static = self.batches["train"][0]
         spec, settings, dtype = self.spec, self.settings, self.dtype
         T = settings.t_final
         decode = self.decode
 
-        def one(numeric):
-            m = simulate_trajectory(
-                build_scenario({**static, **numeric}, dtype), settings, False
-            ).metrics
+        def per_scenario(m):
             e2 = jnp.sum(m.rms_error**2) * T
             tau2 = jnp.sum(m.rms_torque**2) * T
             tv = jnp.sum(m.torque_variation) * T
@@ -165,7 +167,8 @@ class TuneProblem:
             batch = dict(numeric)
             for k, v in over.items():
                 batch[k] = jnp.broadcast_to(jnp.asarray(v, dtype), (B, *jnp.shape(v)))
-            return jnp.mean(jax.vmap(one)(batch))
+            scenarios = jax.vmap(lambda n: build_scenario({**static, **n}, dtype))(batch)
+            return jnp.mean(jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint)))
 
         return loss
 
@@ -274,32 +277,46 @@ def _compiled(problem: TuneProblem):
         COMPILE_MISSES["n"] += 1
         loss = problem.loss_fn()
         if mode == "forward":
-
-            def vg(theta, numeric):
-                # Forward mode: one tangent per parameter, batched with the primal computed
-                # once; cheaper than reverse mode for few parameters here (measured: 4.6x
-                # against 15-18x a forward pass, docs/tuning.md).
-                flat, unravel = ravel_pytree(theta)
-                f = lambda x: loss(unravel(x), numeric)  # noqa: E731
-                basis = jnp.eye(flat.size, dtype=flat.dtype)
-                val, jac = jax.vmap(lambda v: jax.jvp(f, (flat,), (v,)), out_axes=(None, 0))(basis)
-                return val, unravel(jac)
-
+            vg = forward_value_and_grad(loss)
         else:
-            vg = jax.value_and_grad(loss)
+            vg = jax.value_and_grad(problem.loss_fn("discrete"))
         _JIT[key] = (jax.jit(loss), jax.jit(vg), jax.jit(jax.vmap(loss, in_axes=(0, None))))
     return _JIT[key]
 
 
-FORWARD_MAX_PARAMS = 32
+# Measured crossovers (experiments/gradient_cost.py, 2-core CPU, docs/tuning.md): forward mode
+# costs about 1 + 0.75 k forward passes for k parameters on 16 scenarios and 1 + 1.9 k on 256;
+# the discrete adjoint 11x and 5.3x whatever k. So forward mode up to 12 parameters on small
+# training sets, up to 2 on large ones.
+def forward_value_and_grad(loss):
+    """``(value, gradient)`` of ``loss(theta, numeric)`` by forward mode: one tangent per scalar
+    parameter, batched, with the primal computed once. Cheaper than reverse mode for few
+    parameters on small batches (measured: 4.7x against 11x a forward pass for 5 parameters,
+    docs/tuning.md)."""
+
+    def vg(theta, numeric):
+        flat, unravel = ravel_pytree(theta)
+        f = lambda x: loss(unravel(x), numeric)  # noqa: E731
+        basis = jnp.eye(flat.size, dtype=flat.dtype)
+        val, jac = jax.vmap(lambda v: jax.jvp(f, (flat,), (v,)), out_axes=(None, 0))(basis)
+        return val, unravel(jac)
+
+    return vg
+
+
+FORWARD_MAX_PARAMS = {"small": 12, "large": 2}
+SMALL_BATCH = 64
 
 
 def gradient_mode(problem: TuneProblem) -> str:
-    """'forward' or 'reverse': the spec's choice, or by the number of scalar parameters."""
+    """'forward' or 'reverse': the spec's choice, or by the number of scalar parameters and the
+    size of the training set (the measured crossovers above)."""
     if problem.spec.gradient != "auto":
         return problem.spec.gradient
     n = sum(int(np.size(v)) for v in problem.theta0.values())
-    return "forward" if n <= FORWARD_MAX_PARAMS else "reverse"
+    b = int(next(iter(problem.batches["train"][1].values())).shape[0])
+    limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
+    return "forward" if n <= limit else "reverse"
 
 
 def _save_ckpt(path: Path, state: dict) -> None:

@@ -1,0 +1,102 @@
+"""Cost of one gradient of the tuning loss against one forward pass, side by side in one run.
+
+For the training set of experiments/tune_paper.toml (16 scenarios of 3 s by default) and two
+parameter sets (5: width, centre scale and the three gammas; 80: per-node centres, widths and
+gammas), times the forward pass and each way of computing its gradient:
+
+* forward mode (one tangent per parameter, batched; what ``gradient = "forward"`` runs),
+* reverse mode through JAX's transpose of the checkpointed loop (``adjoint="checkpoint"``),
+* reverse mode through the discrete adjoint (``adjoint="discrete"``; ``gradient = "reverse"``),
+
+and reports the ratio to the forward pass, the compile time, and XLA's temporary buffer size of
+each compiled program (``memory_analysis``; how memory grows with the number of steps).
+
+    python experiments/gradient_cost.py [--samples 16] [--t-final 3.0] [--out out/gradient_cost]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+
+from ara_jax.runner import load_raw
+from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
+from ara_jax.tuning.tune import TuneProblem, forward_value_and_grad
+
+FIVE = list(PROBE_PARAMS)
+
+
+def measure(fn, theta, batch, repeats=3):
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(theta, batch).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(theta, batch))
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(theta, batch))
+        runs.append(time.perf_counter() - t0)
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+    return {"run_s": min(runs), "compile_s": compile_s, "temp_bytes": temp}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--t-final", type=float, default=3.0)
+    ap.add_argument("--out", default="out/gradient_cost")
+    args = ap.parse_args(argv)
+    raw = load_raw(Path(__file__).with_name("tune_paper.toml"))
+    raw["tune"]["method"] = "gradient"
+    raw["tune"]["t_final"] = args.t_final
+    raw["tune"]["train"]["samples"] = args.samples
+    rows = []
+    for name, params in (("5", FIVE), ("80", None)):
+        r = copy.deepcopy(raw)
+        if params:
+            r["tune"]["params"] = params
+        prob = TuneProblem(r, parse_tune(r))
+        batch = prob.batches["train"][1]
+        theta = {k: jnp.asarray(v, prob.dtype) for k, v in prob.theta0.items()}
+        n = int(ravel_pytree(theta)[0].size)
+        fwd = measure(prob.loss_fn(), theta, batch)
+        ways = {}
+        if n <= 32:
+            ways["forward mode"] = forward_value_and_grad(prob.loss_fn())
+        ways["reverse, checkpoint"] = jax.value_and_grad(prob.loss_fn("checkpoint"))
+        ways["reverse, discrete adjoint"] = jax.value_and_grad(prob.loss_fn("discrete"))
+        rows.append({"problem": name, "params": n, "way": "forward pass", **fwd, "ratio": 1.0})
+        print(f"{n} params: forward pass {fwd['run_s']:.3f} s", flush=True)
+        for way, fn in ways.items():
+            m = measure(fn, theta, batch)
+            m["ratio"] = m["run_s"] / fwd["run_s"]
+            rows.append({"problem": name, "params": n, "way": way, **m})
+            print(
+                f"{n} params: {way}: {m['run_s']:.3f} s = {m['ratio']:.2f}x forward, "
+                f"compile {m['compile_s']:.1f} s, temp {m['temp_bytes'] / 2**20:.1f} MiB",
+                flush=True,
+            )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "samples": args.samples,
+        "t_final": args.t_final,
+        "machine": platform.processor() or platform.machine(),
+        "jax": jax.__version__,
+        "devices": str(jax.devices()),
+    }
+    (out / "gradient_cost.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    print(f"wrote {out / 'gradient_cost.json'}")
+
+
+if __name__ == "__main__":
+    main()
