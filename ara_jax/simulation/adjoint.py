@@ -2,11 +2,11 @@
 
 ``carry_{n+1} = step(n, carry_n, params)`` for ``n = 0 .. N-1``. Reverse mode through JAX's own
 transpose of this loop stores every step's residuals (hundreds of small per-step arrays for the
-closed loop), which XLA's CPU backend runs at 13-18x the forward pass (docs/tuning.md). Here the
-forward pass keeps only the carry at the start of each block of ``B`` steps; the backward pass
-walks the blocks in reverse, recomputes the block's carries (``B`` of them), and then walks its
-steps in reverse, pulling the cotangent back through one step at a time with ``jax.vjp`` of that
-step alone::
+closed loop: 608 MiB for the tuner's 16 scenarios of 3 s) and ran at 18x the forward pass on two
+CPU cores; this adjoint at 11x, with 1.3 MiB (docs/tuning.md). Here the forward pass keeps only
+the carry at the start of each block of ``B`` steps; the backward pass walks the blocks in
+reverse, recomputes the block's carries (``B`` of them), and then walks its steps in reverse,
+pulling the cotangent back through one step at a time with ``jax.vjp`` of that step alone::
 
     lambda_n = (d step / d carry_n)^T lambda_{n+1},   g += (d step / d params)^T lambda_{n+1}
 
@@ -53,9 +53,8 @@ def _forward(step, carry0, params, n_steps, block):
     return c, (starts, c_tail)
 
 
-def _zero_cotangent(x):
-    if eqx.is_inexact_array(x):
-        return jnp.zeros_like(x)
+def _float0(x):
+    """The (zero) cotangent of a non-differentiable leaf: flags, step counters."""
     return np.zeros(np.shape(x), dtype=jax.dtypes.float0)
 
 
@@ -126,7 +125,7 @@ def _bwd(step, n_steps, block, res, ct):
         leaves_t, treedef = jax.tree_util.tree_flatten(template)
         got_leaves = jax.tree_util.tree_leaves(got)
         it = iter(got_leaves)
-        out = [next(it) if eqx.is_inexact_array(x) else _zero_cotangent(x) for x in leaves_t]
+        out = [next(it) if eqx.is_inexact_array(x) else _float0(x) for x in leaves_t]
         return jax.tree_util.tree_unflatten(treedef, out)
 
     return fill(carry0, lam), fill(params, g)
