@@ -76,8 +76,9 @@ ADAPTIVE = {
 }
 
 
-def test_simulate_batch_equals_single_runs():
-    scen, settings = _batch(ADAPTIVE, [0.0, 1.3])
+@pytest.mark.parametrize("extra", [{}, {"controller.control_rate_hz": 500.0}])
+def test_simulate_batch_equals_single_runs(extra):
+    scen, settings = _batch({**ADAPTIVE, **extra}, [0.0, 1.3])
     m = jax.jit(lambda s: simulate_batch(s, settings, "discrete"))(scen)
     for i in range(2):
         one = jax.tree_util.tree_map(lambda x, i=i: x[i], scen)
