@@ -105,11 +105,11 @@ def fixed_step_loop(step, carry0, params, n_steps: int, block: int):
 
 def _fwd(step, carry0, params, n_steps, block):
     cT, (starts, c_tail) = _forward(step, carry0, params, n_steps, block)
-    return cT, (starts, c_tail, params, carry0)
+    return cT, (starts, c_tail, params)
 
 
 def _bwd(step, n_steps, block, res, ct):
-    starts, c_tail, params, carry0 = res
+    starts, c_tail, params = res
     n_full, tail = divmod(n_steps, block)
     lam = eqx.filter(ct, eqx.is_inexact_array)  # drops the float0 cotangents of flags
     g = jax.tree_util.tree_map(jnp.zeros_like, eqx.filter(params, eqx.is_inexact_array))
@@ -128,7 +128,7 @@ def _bwd(step, n_steps, block, res, ct):
         out = [next(it) if eqx.is_inexact_array(x) else _float0(x) for x in leaves_t]
         return jax.tree_util.tree_unflatten(treedef, out)
 
-    return fill(carry0, lam), fill(params, g)
+    return fill(c_tail, lam), fill(params, g)  # c_tail: any carry serves as the template
 
 
 fixed_step_loop.defvjp(_fwd, _bwd)
