@@ -14,7 +14,7 @@ import pytest
 from ara_jax.cli.main import main
 from ara_jax.config.schema import resolve
 from ara_jax.tuning import tune as tune_mod
-from ara_jax.tuning.gains import apply_gains, load_gains
+from ara_jax.tuning.gains import apply_gains, gains_from_config, load_gains, write_gains
 from ara_jax.tuning.spec import parse_tune
 from ara_jax.tuning.tune import TuneProblem, _compiled, evaluate
 
@@ -243,3 +243,18 @@ def test_overlapping_sets_refused(tmp_path, capsys):
     p.write_text(TUNE.replace("seed = 2", "seed = 1").replace("samples = 2", "samples = 4"))
     assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 2
     assert "disjoint" in capsys.readouterr().err
+
+
+def test_structure_winner_below_the_maximum_exports_its_nodes(tmp_path):
+    """A structure search whose best count is not the largest: widths and centres of the
+    padded maximum are cut to the active nodes, and the document loads back."""
+    raw, _ = problem(TUNE + "\n[tune.structure]\nnodes = [3, 5]\n")
+    spec = parse_tune(raw, resolve(raw))
+    prob = TuneProblem(raw, spec, nodes=3)
+    doc = gains_from_config(resolve(tune_mod._tuned_raw(prob, prob.theta0)))
+    rbf = doc["controller"]["rbf"]
+    assert rbf["nodes"] == 3
+    for net in "MCG":
+        assert len(rbf[net]["widths"]) == 3 and all(len(r) == 3 for r in rbf[net]["centres"])
+    write_gains(tmp_path / "g.json", doc)
+    assert load_gains(tmp_path / "g.json")["controller"]["rbf"] == rbf

@@ -63,10 +63,12 @@ def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict |
         n = int(round(float(nodes))) if nodes is not None else nmax
         rbf: dict[str, Any] = {"nodes": n}
         for net in NETS:
-            cen = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)[:, :n]
+            cen = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)
+            # One width per configured node (a number broadcasts); the active ones are exported.
             wid = np.broadcast_to(
                 np.asarray(cfg[f"controller.rbf.width_{net}"], float), (cen.shape[1],)
             )
+            cen = cen[:, :n]
             gam = np.broadcast_to(np.asarray(cfg[f"controller.rbf.gamma_{net}"], float), (2,))
             rbf[net] = {"centres": cen.tolist(), "widths": wid[:n].tolist(), "gamma": gam.tolist()}
         c["rbf"] = rbf
