@@ -166,6 +166,33 @@ def test_cmaes_and_structure_search(tmp_path):
     assert (tmp_path / "o" / "structure.png").exists()
 
 
+@pytest.mark.parametrize("method", ["gradient", "cmaes"])
+def test_batched_structure_search_equals_each_count_alone(method):
+    """Node counts tuned as one batch give each count's own run: same losses, same best gains."""
+    if method == "cmaes":
+        pytest.importorskip("evosax")
+    text = TUNE.replace("settle_time = 0.5", "settle_time = 0.5\nx64 = true").replace(
+        "t_final = 0.5", "t_final = 0.2"
+    )
+    over = {"steps": 3, "method": method, "gradient": "reverse", "population": 4}
+    raw, _ = problem(text + "\n[tune.structure]\nnodes = [3, 5]\n", **over)
+    spec = parse_tune(raw, resolve(raw))
+    probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
+    together, timing = tune_mod._run_method(probs, None, False, lambda s: None)
+    assert timing["problems_batched"] == 2
+    for prob, (theta, hist, best) in zip(probs, together):
+        ((theta1, hist1, best1),), _ = tune_mod._run_method([prob], None, False, lambda s: None)
+        for key in ("train_loss", "val_loss", "grad_norm"):
+            np.testing.assert_allclose(
+                [h[key] for h in hist], [h[key] for h in hist1], rtol=1e-9, equal_nan=True
+            )
+        np.testing.assert_allclose(best, best1, rtol=1e-9)
+        for k in theta:
+            np.testing.assert_allclose(theta[k], theta1[k], rtol=1e-9, atol=1e-12)
+    # The two counts did differ: the test would not pass with one run copied twice.
+    assert together[0][2] != together[1][2]
+
+
 def test_export_then_gains_roundtrip(tmp_path):
     out = tmp_path / "g.json"
     assert main(["export", "--set", "controller.Kp=[50.0, 60.0]", "--out", str(out)]) == 0
@@ -243,6 +270,22 @@ def test_overlapping_sets_refused(tmp_path, capsys):
     p.write_text(TUNE.replace("seed = 2", "seed = 1").replace("samples = 2", "samples = 4"))
     assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 2
     assert "disjoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "table,expect",
+    [
+        ('nodes = [3, 5]\nbatched = "yes"', "tune.structure.batched: expected true or false"),
+        ("nodes = [0, 5]", "tune.structure.nodes: expected a list of integers >= 1"),
+        ("nodes = [3]\nnodez = 2", "tune.structure: expected a table"),
+    ],
+)
+def test_bad_structure_table_exits_2(tmp_path, capsys, table, expect):
+    p = tmp_path / "t.toml"
+    p.write_text(TUNE + f"\n[tune.structure]\n{table}\n")
+    assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert expect in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_structure_winner_below_the_maximum_exports_its_nodes(tmp_path):

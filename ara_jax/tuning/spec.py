@@ -37,6 +37,7 @@
 
     [tune.structure]
     nodes = [3, 5, 7, 9, 11]       # tune each node count (a mask over the maximum)
+    batched = true                 # all counts as one batch (false: one after another)
 """
 
 from __future__ import annotations
@@ -124,6 +125,7 @@ class TuneSpec:
     sigma: float = 0.3
     gradient: str = "auto"
     nodes: tuple[int, ...] | None = None
+    structure_batched: bool = True
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -247,11 +249,15 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                     "tune.validate: shares scenarios with tune.train; the sets must be disjoint"
                 )
     nodes = None
+    batched = True
     st = t.get("structure")
     if st is not None:
-        if not isinstance(st, dict) or set(st) - {"nodes"}:
-            p.append("tune.structure: expected a table with nodes = [..]")
+        if not isinstance(st, dict) or set(st) - {"nodes", "batched"}:
+            p.append("tune.structure: expected a table with nodes = [..] (and batched = true)")
         else:
+            batched = st.get("batched", True)
+            if not isinstance(batched, bool):
+                p.append(f"tune.structure.batched: expected true or false, got {batched!r}")
             nodes = st.get("nodes")
             if not (
                 isinstance(nodes, list)
@@ -270,5 +276,6 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         train=sets["train"],
         validate=sets["validate"],
         nodes=tuple(nodes) if nodes else None,
+        structure_batched=bool(batched),
         **vals,
     )

@@ -18,7 +18,6 @@ from __future__ import annotations
 import copy
 import io
 import json
-import math
 import os
 import signal
 import time
@@ -258,10 +257,16 @@ _JIT: dict = {}
 COMPILE_MISSES = {"n": 0}  # new programs built (tests check a structure search builds one)
 
 
-def _compiled(problem: TuneProblem):
-    """Jitted loss and value-and-grad, shared by problems of one structure (node counts differ
-    only in traced masks, so a structure search compiles once)."""
+def _compiled(problem: TuneProblem, n_stacked: int = 1, stacked: bool = False):
+    """Jitted ``(loss, value_and_grad, population loss)``, shared by problems of one structure
+    (node counts differ only in traced masks, so a structure search compiles once).
+
+    ``stacked``: the three take a leading axis over ``n_stacked`` problems (the parameters and
+    scenario sets of that many node counts, evaluated as one batch); the population loss then
+    maps ``(K, P, ...)`` parameters to ``(K, P)`` losses.
+    """
     static = problem.batches["train"][0]
+    mode = gradient_mode(problem, n_stacked)
     key = (
         repr(sorted((k, repr(v)) for k, v in static.items())),
         problem.settings,
@@ -270,9 +275,8 @@ def _compiled(problem: TuneProblem):
         problem.spec.weight_torque,
         problem.spec.weight_variation,
         problem.spec.divergence_penalty,
+        mode,
     )
-    mode = gradient_mode(problem)
-    key = (*key, mode)
     if key not in _JIT:
         COMPILE_MISSES["n"] += 1
         loss = problem.loss_fn()
@@ -280,8 +284,36 @@ def _compiled(problem: TuneProblem):
             vg = forward_value_and_grad(loss)
         else:
             vg = jax.value_and_grad(problem.loss_fn("discrete"))
-        _JIT[key] = (jax.jit(loss), jax.jit(vg), jax.jit(jax.vmap(loss, in_axes=(0, None))))
-    return _JIT[key]
+        raw = (loss, vg, jax.vmap(loss, in_axes=(0, None)))
+        _JIT[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": None}
+    entry = _JIT[key]
+    if not stacked:
+        return entry["one"]
+    if n_stacked == 1:
+        return tuple(_lift(f, (0, 0), 1, j) for f, j in zip(entry["raw"], entry["one"]))
+    if entry["stacked"] is None:
+        entry["stacked"] = tuple(_lift(f, (0, 0), n_stacked) for f in entry["raw"])
+    return entry["stacked"]
+
+
+def _lift(fn, in_axes, k: int, jitted=None):
+    """``fn`` over a leading axis of ``k`` problems (``in_axes`` as for ``jax.vmap``): jitted
+    ``vmap`` for ``k > 1``; for ``k = 1``, ``fn`` itself (``jitted``, or jitted here) on the
+    arguments without that axis, its outputs given it back. One program without the batch axis
+    compiles faster (14 s against 19 s for the shipped study's reverse-mode gradient) and
+    keeps a plain run's arithmetic exactly as it was."""
+    if k > 1:
+        return jax.jit(jax.vmap(fn, in_axes=in_axes))
+    jf = jitted or jax.jit(fn)
+
+    def one(*args):
+        args = [
+            a if ax is None else jax.tree_util.tree_map(lambda x: x[0], a)
+            for a, ax in zip(args, in_axes)
+        ]
+        return jax.tree_util.tree_map(lambda x: x[None], jf(*args))
+
+    return one
 
 
 # Measured crossovers (experiments/gradient_cost.py, 2-core CPU, docs/tuning.md): forward mode
@@ -308,13 +340,14 @@ FORWARD_MAX_PARAMS = {"small": 12, "large": 2}
 SMALL_BATCH = 64
 
 
-def gradient_mode(problem: TuneProblem) -> str:
+def gradient_mode(problem: TuneProblem, n_stacked: int = 1) -> str:
     """'forward' or 'reverse': the spec's choice, or by the number of scalar parameters and the
-    size of the training set (the measured crossovers above)."""
+    number of scenarios evaluated together (the training set times ``n_stacked`` node counts
+    batched; the measured crossovers above)."""
     if problem.spec.gradient != "auto":
         return problem.spec.gradient
     n = sum(int(np.size(v)) for v in problem.theta0.values())
-    b = int(next(iter(problem.batches["train"][1].values())).shape[0])
+    b = n_stacked * int(next(iter(problem.batches["train"][1].values())).shape[0])
     limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
     return "forward" if n <= limit else "reverse"
 
@@ -334,18 +367,51 @@ def _load_ckpt(path: Path) -> dict:
     return out
 
 
-def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, tag: str = ""):
-    """Optimise; returns (best theta, history, best validation loss, timing dict)."""
-    spec = problem.spec
-    loss_j, vg_j, pop_j = _compiled(problem)
-    train, val = problem.batches["train"][1], problem.batches["validate"][1]
-    theta0 = {k: jnp.asarray(v, problem.dtype) for k, v in problem.theta0.items()}
-    flat0, unravel = ravel_pytree(theta0)
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def _run_method(
+    problems: list[TuneProblem],
+    out: Path | None,
+    resume: bool,
+    progress,
+    tag: str = "",
+    labels: list[str] | None = None,
+):
+    """Optimise ``K = len(problems)`` problems of one structure as one batch: K = 1 for a plain
+    run, one per node count for a structure search. Each problem keeps its own parameters,
+    optimiser state, validation history and early stopping (a stopped problem is no longer
+    recorded; the batch goes on while any is active); their losses and gradients are one
+    vmapped program over K x (scenarios), which on small training sets costs little more than
+    one (docs/tuning.md). Each result is the problem's own run, as if tuned alone: to rounding
+    for the gradient; CMA-ES samples from the same seed, equal in float64, while in float32 the
+    populations drift apart once the covariance adapts (tests, docs/tuning.md).
+
+    Returns ``([(best theta, history, best validation loss)] per problem, timing dict)``.
+    """
+    spec, first, K = problems[0].spec, problems[0], len(problems)
+    labels = labels or [""] * K
+    static = {
+        repr(sorted((k, repr(v)) for k, v in p.batches["train"][0].items())) for p in problems
+    }
+    if len(static) != 1:  # node counts differ only in numeric masks; anything else is a bug
+        raise RuntimeError("tune: problems batched together must share their structure")
+    loss_j, vg_j, pop_j = _compiled(first, K, stacked=True)
+    train = _stack([p.batches["train"][1] for p in problems])
+    val = _stack([p.batches["validate"][1] for p in problems])
+    theta0s = [{k: jnp.asarray(v, first.dtype) for k, v in p.theta0.items()} for p in problems]
+    theta0 = _stack(theta0s)
+    unravel = ravel_pytree(theta0s[0])[1]
+    ravel_k = jax.vmap(lambda t: ravel_pytree(t)[0])
+    unravel_k = jax.vmap(unravel)
+    flat0 = ravel_k(theta0)  # (K, P)
     ckpt_path = out / f"checkpoint{tag}.npz" if out is not None else None
-    h = config_hash(problem.cfg_train, problem.spec.train) + config_hash(
-        problem.cfg_eval, problem.spec.validate
+    h = "".join(
+        config_hash(p.cfg_train, spec.train) + config_hash(p.cfg_eval, spec.validate)
+        for p in problems
     )
-    timing: dict[str, float] = {}
+    timing: dict[str, Any] = {"problems_batched": K}
 
     def clock(fn):
         """(first call, second call) wall times: compile plus run, then run."""
@@ -358,17 +424,20 @@ def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, 
 
     timing["compile_forward_s"], timing["forward_s"] = clock(loss_j)
 
-    history: list[dict] = []
+    histories: list[list[dict]] = [[] for _ in range(K)]
     start = 0
-    best = {"val": math.inf, "flat": np.asarray(flat0)}
-    bad = 0
+    best_val = np.full(K, np.inf)
+    best_flat = np.array(flat0)  # a writable copy
+    bad = np.zeros(K, int)
+    active = np.ones(K, bool)
     if spec.method == "gradient":
         opt = _optimizer(spec)
-        opt_state = opt.init(theta0)
+        opt_state = jax.vmap(opt.init)(theta0)
+        update = jax.vmap(opt.update) if K > 1 else _lift(opt.update, (0, 0, 0), 1, opt.update)
         timing["compile_gradient_s"], timing["gradient_s"] = clock(vg_j)
         timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
-        timing["gradient_mode"] = gradient_mode(problem)
-        timing["n_params"] = int(flat0.size)
+        timing["gradient_mode"] = gradient_mode(first, K)
+        timing["n_params"] = int(flat0.shape[1])
         state_leaves, state_def = jax.tree_util.tree_flatten(opt_state)
         theta = theta0
     else:
@@ -378,15 +447,15 @@ def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, 
             raise ConfigError(
                 "tune.method: 'cmaes' needs evosax; install it with: pip install 'ara-jax[es]'"
             ) from None
-        es = CMA_ES(population_size=spec.population, solution=flat0)
+        es = CMA_ES(population_size=spec.population, solution=flat0[0])
         es_params = es.default_params.replace(std_init=spec.sigma)
-        key = jax.random.key(spec.seed)
+        key = jax.random.key(spec.seed)  # one stream for all problems: each as if tuned alone
         key, k0 = jax.random.split(key)
-        es_state = es.init(k0, flat0, es_params)
+        es_state = jax.vmap(es.init, in_axes=(None, 0, None))(k0, flat0, es_params)
         state_leaves, state_def = jax.tree_util.tree_flatten(es_state)
-        ask = jax.jit(es.ask)
-        tell = jax.jit(es.tell)
-        theta = theta0
+        ask = _lift(es.ask, (None, 0, None), K)
+        tell = _lift(es.tell, (None, 0, 0, 0, None), K)
+        unravel_pop = jax.vmap(unravel_k)
 
     if resume and ckpt_path is not None and ckpt_path.exists():
         ck = _load_ckpt(ckpt_path)
@@ -394,81 +463,108 @@ def _run_method(problem: TuneProblem, out: Path | None, resume: bool, progress, 
             raise ConfigError(
                 f"tune: {ckpt_path} is from a different config; use another --out or delete it"
             )
-        start = int(ck["meta"]["step"])
-        history = ck["meta"]["history"]
-        best = {"val": float(ck["meta"]["best_val"]), "flat": ck["best_flat"]}
-        bad = int(ck["meta"]["bad"])
+        meta = ck["meta"]
+        start, histories = int(meta["step"]), meta["histories"]
+        best_val, bad = np.asarray(meta["best_val"], float), np.asarray(meta["bad"], int)
+        active, best_flat = np.asarray(meta["active"], bool), np.array(ck["best_flat"])
         leaves = [jnp.asarray(ck[f"s{i}"]) for i in range(len(state_leaves))]
         if spec.method == "gradient":
             opt_state = jax.tree_util.tree_unflatten(state_def, leaves)
-            theta = unravel(jnp.asarray(ck["flat"]))
+            theta = unravel_k(jnp.asarray(ck["flat"]))
         else:
             es_state = jax.tree_util.tree_unflatten(state_def, leaves)
             key = jax.random.wrap_key_data(jnp.asarray(ck["key"]))
         progress(f"resumed from step {start}")
 
-    t_start = time.perf_counter() - (history[-1]["wall_s"] if history else 0.0)
+    last = [hist[-1]["wall_s"] for hist in histories if hist]
+    t_start = time.perf_counter() - (max(last) if last else 0.0)
     for step in range(start, spec.steps):
+        if not active.any():
+            break
         if spec.method == "gradient":
             loss, g = vg_j(theta, train)
-            gnorm = float(jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(g))))
-            updates, opt_state = opt.update(g, opt_state, theta)
+            sq = [jnp.sum(x**2, axis=tuple(range(1, x.ndim))) for x in jax.tree_util.tree_leaves(g)]
+            gnorm = np.asarray(jnp.sqrt(sum(sq)), float)
+            updates, opt_state = update(g, opt_state, theta)
             theta = jax.tree_util.tree_map(lambda a, b: a + b, theta, updates)
             cand = theta
         else:
             key, ka, kt = jax.random.split(key, 3)
             pop, es_state = ask(ka, es_state, es_params)
-            fit = pop_j(jax.vmap(unravel)(pop), train)
+            fit = pop_j(unravel_pop(pop), train)  # (K, population)
             es_state, _ = tell(kt, pop, fit, es_state, es_params)
-            loss = jnp.min(fit)
-            gnorm = float("nan")
-            cand = unravel(es_state.mean)
-        vloss = float(loss_j(cand, val))
-        flat_c = np.asarray(ravel_pytree(cand)[0])
-        if vloss < best["val"]:
-            best, bad = {"val": vloss, "flat": flat_c}, 0
+            loss = jnp.min(fit, axis=1)
+            gnorm = np.full(K, np.nan)
+            cand = unravel_k(es_state.mean)
+        loss = np.asarray(loss, float)
+        vloss = np.asarray(loss_j(cand, val), float)
+        flat_c = np.asarray(ravel_k(cand))
+        wall = time.perf_counter() - t_start
+        stopped = []
+        for k in np.flatnonzero(active):
+            if vloss[k] < best_val[k]:
+                best_val[k], best_flat[k], bad[k] = vloss[k], flat_c[k], 0
+            else:
+                bad[k] += 1
+            histories[k].append(
+                {
+                    "step": step + 1,
+                    "train_loss": float(loss[k]),
+                    "val_loss": float(vloss[k]),
+                    "grad_norm": float(gnorm[k]),
+                    "wall_s": wall,
+                }
+            )
+            if spec.patience > 0 and bad[k] >= spec.patience:
+                stopped.append(k)
+        grad = spec.method == "gradient"
+        if K == 1:
+            progress(
+                f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{spec.steps}  "
+                f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
+                + (f"  |grad| {gnorm[0]:.3g}" if grad else "")
+            )
         else:
-            bad += 1
-        rec = {
-            "step": step + 1,
-            "train_loss": float(loss),
-            "val_loss": vloss,
-            "grad_norm": gnorm,
-            "wall_s": time.perf_counter() - t_start,
-        }
-        history.append(rec)
-        progress(
-            f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{spec.steps}  "
-            f"train {rec['train_loss']:.6g}  val {vloss:.6g}"
-            + (f"  |grad| {gnorm:.3g}" if spec.method == "gradient" else "")
-        )
-        stop = spec.patience > 0 and bad >= spec.patience
+            progress(
+                f"step {step + 1}/{spec.steps}  val "
+                + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(active))
+            )
+        for k in stopped:
+            active[k] = False
+            progress(
+                f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did not "
+                f"improve for {spec.patience} steps"
+            )
         if ckpt_path is not None and (
-            (step + 1) % spec.checkpoint_every == 0 or stop or step + 1 == spec.steps
+            (step + 1) % spec.checkpoint_every == 0 or stopped or step + 1 == spec.steps
         ):
-            if spec.method == "gradient":
-                leaves, flat_now = jax.tree_util.tree_leaves(opt_state), ravel_pytree(theta)[0]
-                extra = {}
+            if grad:
+                leaves, flat_now, extra = jax.tree_util.tree_leaves(opt_state), ravel_k(theta), {}
             else:
                 leaves, flat_now = jax.tree_util.tree_leaves(es_state), es_state.mean
                 extra = {"key": np.asarray(jax.random.key_data(key))}
             st = {f"s{i}": x for i, x in enumerate(leaves)}
-            st.update(flat=np.asarray(flat_now), best_flat=best["flat"], **extra)
+            st.update(flat=np.asarray(flat_now), best_flat=best_flat, **extra)
             st["meta"] = {
                 "hash": h,
                 "step": step + 1,
-                "history": history,
-                "best_val": best["val"],
-                "bad": bad,
+                "histories": histories,
+                "best_val": best_val.tolist(),
+                "bad": bad.tolist(),
+                "active": active.tolist(),
             }
             _save_ckpt(ckpt_path, st)
-        if stop:
-            progress(f"early stop: validation loss did not improve for {spec.patience} steps")
-            break
         if _KILL_AFTER and step + 1 - start >= int(_KILL_AFTER):  # test hook: die like kill -9
             os.kill(os.getpid(), signal.SIGKILL)
-    best_theta = {k: np.asarray(v) for k, v in unravel(jnp.asarray(best["flat"])).items()}
-    return best_theta, history, best["val"], timing
+    results = [
+        (
+            {k: np.asarray(v) for k, v in unravel(jnp.asarray(best_flat[i])).items()},
+            histories[i],
+            float(best_val[i]),
+        )
+        for i in range(K)
+    ]
+    return results, timing
 
 
 # --------------------------------------------------------------------------- the command
@@ -481,11 +577,18 @@ def tune(
     t0 = time.perf_counter()
     structure = []
     if spec.nodes:
-        best = None
-        for n in spec.nodes:
-            prob = TuneProblem(raw, spec, nodes=n)
-            progress(f"structure: {n} nodes")
-            th, hist, bv, timing = _run_method(prob, out, resume, progress, tag=f"_n{n}")
+        probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
+        if spec.structure_batched:
+            progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
+            labels = [f"n={n}" for n in spec.nodes]
+            runs, timing = _run_method(probs, out, resume, progress, labels=labels)
+        else:
+            runs = []
+            for n, prob in zip(spec.nodes, probs):
+                progress(f"structure: {n} nodes")
+                (run_n,), timing = _run_method([prob], out, resume, progress, tag=f"_n{n}")
+                runs.append(run_n)
+        for n, (_, hist, bv) in zip(spec.nodes, runs):
             structure.append(
                 {
                     "nodes": n,
@@ -494,12 +597,11 @@ def tune(
                     "steps": len(hist),
                 }
             )
-            if best is None or bv < best[2]:
-                best = (prob, th, bv, hist, timing)
-        prob, theta, best_val, history, timing = best
+        i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
+        prob, (theta, history, best_val) = probs[i], runs[i]
     else:
         prob = TuneProblem(raw, spec)
-        theta, history, best_val, timing = _run_method(prob, out, resume, progress)
+        ((theta, history, best_val),), timing = _run_method([prob], out, resume, progress)
     wall = time.perf_counter() - t0
 
     tuned_raw = _tuned_raw(prob, theta)
