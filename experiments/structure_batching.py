@@ -5,8 +5,9 @@ and ``[tune.structure] nodes = [3, 5, 7, 9, 11]``, runs the same few optimiser s
 twice in one process: all counts as one vmapped batch (``batched = true``, the default) and each
 count alone in turn (``batched = false``), for the gradient (reverse mode, per-node parameters)
 and for CMA-ES. Reports the wall time of the steps and of the whole search (compilation
-included), their ratio, and the largest difference between the two runs' validation losses
-(the batched run is each count's own run; tests check it to 1e-9 in float64).
+included), their ratio, the gradient's compile time (with its first call),
+and the largest difference between the two runs' validation losses (the batched run is each
+count's own run; tests check it to 1e-9 in float64).
 
     python experiments/structure_batching.py [--steps 4] [--out out/structure_batching]
 """
@@ -37,12 +38,19 @@ def search(raw, batched: bool):
     quiet = lambda s: None  # noqa: E731
     t0 = time.perf_counter()
     if batched:
-        runs, _ = _run_method(probs, None, False, quiet)
+        runs, timing = _run_method(probs, None, False, quiet)
         steps_s = max(h[-1]["wall_s"] for _, h, _ in runs)
     else:
-        runs = [_run_method([p], None, False, quiet)[0][0] for p in probs]
+        outs = [_run_method([p], None, False, quiet) for p in probs]
+        runs, timing = [o[0][0] for o in outs], outs[0][1]  # the first count compiles
         steps_s = sum(h[-1]["wall_s"] for _, h, _ in runs)
-    return {"total_s": time.perf_counter() - t0, "steps_s": steps_s, "val": [b for *_, b in runs]}
+    compile_s = timing.get("compile_gradient_s")  # the gradient's compile + first call
+    return {
+        "total_s": time.perf_counter() - t0,
+        "steps_s": steps_s,
+        "compile_s": compile_s,
+        "val": [b for *_, b in runs],
+    }
 
 
 def main(argv=None):
@@ -70,13 +78,21 @@ def main(argv=None):
             "batched_total_s": bat["total_s"],
             "total_speedup": seq["total_s"] / bat["total_s"],
             "max_rel_val_difference": diff,
+            "sequential_compile_s": seq["compile_s"],
+            "batched_compile_s": bat["compile_s"],
         }
         rows.append(row)
         print(
             f"{method}: steps {seq['steps_s']:.1f} s one after another, {bat['steps_s']:.1f} s "
             f"batched ({row['steps_speedup']:.2f}x); whole search {seq['total_s']:.1f} s vs "
             f"{bat['total_s']:.1f} s ({row['total_speedup']:.2f}x); validation losses equal "
-            f"to {diff:.1e}",
+            f"to {diff:.1e}"
+            + (
+                f"; gradient compile + first call {seq['compile_s']:.1f} s alone, "
+                f"{bat['compile_s']:.1f} s batched"
+                if method == "gradient"
+                else ""
+            ),
             flush=True,
         )
     out = Path(args.out)

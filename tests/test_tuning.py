@@ -1,5 +1,6 @@
 """Tuning by gradient and CMA-ES, tuned.json (issue: tuning and exported gains)."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -167,7 +168,7 @@ def test_cmaes_and_structure_search(tmp_path):
 
 
 @pytest.mark.parametrize("method", ["gradient", "cmaes"])
-def test_batched_structure_search_equals_each_count_alone(method):
+def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     """Node counts tuned as one batch give each count's own run: same losses, same best gains."""
     if method == "cmaes":
         pytest.importorskip("evosax")
@@ -191,6 +192,15 @@ def test_batched_structure_search_equals_each_count_alone(method):
             np.testing.assert_allclose(theta[k], theta1[k], rtol=1e-9, atol=1e-12)
     # The two counts did differ: the test would not pass with one run copied twice.
     assert together[0][2] != together[1][2]
+    if method == "gradient":  # resume the batch: 2 steps, then on to 3 = 3 steps at once
+        short = [TuneProblem(raw, dataclasses.replace(spec, steps=2), nodes=n) for n in spec.nodes]
+        tune_mod._run_method(short, tmp_path, False, lambda s: None)
+        said = []
+        resumed, _ = tune_mod._run_method(probs, tmp_path, True, said.append)
+        assert "resumed from step 2" in said
+        for (th_a, h_a, b_a), (th_b, h_b, b_b) in zip(together, resumed):
+            assert [h["val_loss"] for h in h_a] == [h["val_loss"] for h in h_b] and b_a == b_b
+            assert all(np.array_equal(th_a[k], th_b[k]) for k in th_a)
 
 
 def test_export_then_gains_roundtrip(tmp_path):

@@ -464,6 +464,10 @@ def _run_method(
                 f"tune: {ckpt_path} is from a different config; use another --out or delete it"
             )
         meta = ck["meta"]
+        if "histories" not in meta:
+            raise ConfigError(
+                f"tune: {ckpt_path} was written by an older ara-jax; delete it or use another --out"
+            )
         start, histories = int(meta["step"]), meta["histories"]
         best_val, bad = np.asarray(meta["best_val"], float), np.asarray(meta["bad"], int)
         active, best_flat = np.asarray(meta["active"], bool), np.array(ck["best_flat"])
