@@ -480,12 +480,13 @@ def _run_method(
             key = jax.random.wrap_key_data(jnp.asarray(ck["key"]))
         progress(f"resumed from step {start}")
 
+    grad = spec.method == "gradient"
     last = [hist[-1]["wall_s"] for hist in histories if hist]
     t_start = time.perf_counter() - (max(last) if last else 0.0)
     for step in range(start, spec.steps):
         if not active.any():
             break
-        if spec.method == "gradient":
+        if grad:
             loss, g = vg_j(theta, train)
             sq = [jnp.sum(x**2, axis=tuple(range(1, x.ndim))) for x in jax.tree_util.tree_leaves(g)]
             gnorm = np.asarray(jnp.sqrt(sum(sq)), float)
@@ -521,7 +522,6 @@ def _run_method(
             )
             if spec.patience > 0 and bad[k] >= spec.patience:
                 stopped.append(k)
-        grad = spec.method == "gradient"
         if K == 1:
             progress(
                 f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{spec.steps}  "
