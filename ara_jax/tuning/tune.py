@@ -257,16 +257,16 @@ _JIT: dict = {}
 COMPILE_MISSES = {"n": 0}  # new programs built (tests check a structure search builds one)
 
 
-def _compiled(problem: TuneProblem, n_stacked: int = 1, stacked: bool = False):
+def _compiled(problem: TuneProblem, stacked: int | None = None):
     """Jitted ``(loss, value_and_grad, population loss)``, shared by problems of one structure
     (node counts differ only in traced masks, so a structure search compiles once).
 
-    ``stacked``: the three take a leading axis over ``n_stacked`` problems (the parameters and
-    scenario sets of that many node counts, evaluated as one batch); the population loss then
-    maps ``(K, P, ...)`` parameters to ``(K, P)`` losses.
+    ``stacked = K``: the three take a leading axis over K problems (the parameters and scenario
+    sets of K node counts, evaluated as one batch); the population loss then maps
+    ``(K, P, ...)`` parameters to ``(K, P)`` losses.
     """
     static = problem.batches["train"][0]
-    mode = gradient_mode(problem, n_stacked)
+    mode = gradient_mode(problem, stacked or 1)
     key = (
         repr(sorted((k, repr(v)) for k, v in static.items())),
         problem.settings,
@@ -287,12 +287,12 @@ def _compiled(problem: TuneProblem, n_stacked: int = 1, stacked: bool = False):
         raw = (loss, vg, jax.vmap(loss, in_axes=(0, None)))
         _JIT[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": None}
     entry = _JIT[key]
-    if not stacked:
+    if stacked is None:
         return entry["one"]
-    if n_stacked == 1:
+    if stacked == 1:
         return tuple(_lift(f, (0, 0), 1, j) for f, j in zip(entry["raw"], entry["one"]))
     if entry["stacked"] is None:
-        entry["stacked"] = tuple(_lift(f, (0, 0), n_stacked) for f in entry["raw"])
+        entry["stacked"] = tuple(_lift(f, (0, 0), stacked) for f in entry["raw"])
     return entry["stacked"]
 
 
@@ -397,7 +397,7 @@ def _run_method(
     }
     if len(static) != 1:  # node counts differ only in numeric masks; anything else is a bug
         raise RuntimeError("tune: problems batched together must share their structure")
-    loss_j, vg_j, pop_j = _compiled(first, K, stacked=True)
+    loss_j, vg_j, pop_j = _compiled(first, stacked=K)
     train = _stack([p.batches["train"][1] for p in problems])
     val = _stack([p.batches["validate"][1] for p in problems])
     theta0s = [{k: jnp.asarray(v, first.dtype) for k, v in p.theta0.items()} for p in problems]
