@@ -9,6 +9,7 @@ from .closed_loop import vector_field as vector_field
 from .reference import SineReference as SineReference
 from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
 from .simulate import METRIC_NAMES as METRIC_NAMES
+from .simulate import PRECISIONS as PRECISIONS
 from .simulate import Metrics as Metrics
 from .simulate import SimOutput as SimOutput
 from .simulate import SimSettings as SimSettings
@@ -17,6 +18,7 @@ from .simulate import simulate as simulate
 from .simulate import simulate_batch as simulate_batch
 from .simulate import simulate_diffeqsolve as simulate_diffeqsolve
 from .simulate import simulate_trajectory as simulate_trajectory
+from .solvers import Compensated as Compensated
 from .solvers import LeanEuler as LeanEuler
 from .solvers import LeanHeun as LeanHeun
 from .solvers import LeanRK4 as LeanRK4

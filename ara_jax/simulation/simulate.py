@@ -37,7 +37,7 @@ from .closed_loop import (
     scalar_field,
     vector_field,
 )
-from .solvers import ADAPTIVE, FIXED_STEP
+from .solvers import ADAPTIVE, FIXED_STEP, Compensated, compensated_add, two_sum_add
 
 __all__ = [
     "SimSettings",
@@ -51,7 +51,14 @@ __all__ = [
     "simulate_diffeqsolve",
     "METRIC_NAMES",
     "DIAGNOSTIC_NAMES",
+    "PRECISIONS",
 ]
+
+#: ``sim.precision``: the arithmetic of a run. ``"float32"`` plain single precision (fast; its
+#: state drifts by one rounding per step: an approximation, docs/precision.md); ``"compensated"``
+#: float32 arithmetic with the state and the metric integrals accumulated by compensated (two-sum)
+#: summation (the default: agrees with float64 to ~1e-4 relative); ``"float64"`` double precision.
+PRECISIONS = ("float32", "compensated", "float64")
 
 METRIC_NAMES = (
     "rms_error",
@@ -80,8 +87,9 @@ class SimSettings:
     ``t_final`` s, ``dt`` s (the step of fixed-step solvers, the first step of adaptive ones),
     ``solver`` (euler, heun, rk4; tsit5, dopri5, dopri8 adaptive), ``save_dt`` s (a multiple of dt
     dividing t_final), ``settle_time`` s, ``control_rate_hz`` (0 continuous; else 1/(rate dt) a
-    whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s, and the
-    adaptive solver's ``rtol``/``atol``.
+    whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s, the
+    adaptive solver's ``rtol``/``atol``, and ``precision`` (one of :data:`PRECISIONS`; the
+    scenario must be built in :attr:`dtype`).
     """
 
     t_final: float = 10.0
@@ -95,8 +103,14 @@ class SimSettings:
     rtol: float = 1e-6
     atol: float = 1e-8
     max_steps: int = 1_000_000
+    precision: str = "compensated"
 
     def __post_init__(self):
+        if self.precision not in PRECISIONS:
+            raise ValueError(
+                f"sim.precision: expected one of {', '.join(map(repr, PRECISIONS))}, "
+                f"got {self.precision!r}"
+            )
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"sim.dt: expected a finite value > 0, got {self.dt}")
         if not (self.t_final > 0 and math.isfinite(self.t_final)):
@@ -155,6 +169,23 @@ class SimSettings:
     def fixed_step(self) -> bool:
         return self.solver in FIXED_STEP
 
+    @property
+    def dtype(self):
+        """The dtype every array of the run is built in: float64 for ``"float64"``, else float32."""
+        return jnp.float64 if self.precision == "float64" else jnp.float32
+
+    @property
+    def compensated(self) -> bool:
+        return self.precision == "compensated"
+
+    def check_dtype(self, dtype) -> None:
+        """Raise unless a scenario of ``dtype`` is what this precision runs (no silent casts)."""
+        if jnp.dtype(dtype) != jnp.dtype(self.dtype):
+            raise ValueError(
+                f"sim.precision: {self.precision!r} runs {jnp.dtype(self.dtype).name} scenarios, "
+                f"got one built in {jnp.dtype(dtype).name}"
+            )
+
 
 def _whole(x: float, key: str, what: str) -> None:
     if abs(x - round(x)) > 1e-6 * max(1.0, abs(x)) or round(x) < 1:
@@ -199,15 +230,22 @@ class SimOutput(NamedTuple):
 
 
 class _Acc(NamedTuple):
+    """The metrics' accumulators (2-tuples per joint in the loop, (2,) arrays once finished).
+
+    ``tv`` and ``e2_settled`` are running sums (compensated with ``tv_lo``, ``e2_settled_lo``
+    at ``precision = "compensated"``, zero otherwise)."""
+
     tau_prev: Array
     tv: Array
     max_tau: Array
     max_e_settled: Array
-    e2_at_settle: Array
+    e2_settled: Array
     diverged: Array
     t_diverged: Array
     nonfinite: Array
     tau_hold: Array
+    tv_lo: Array
+    e2_settled_lo: Array
 
 
 def _fro(A):
@@ -242,20 +280,21 @@ def _row(scenario, t, y, tau):
     return (y.q, y.dq, ref.qd, ref.dqd, tau, diagnostics(scenario, t, y))
 
 
-def _finalize(settings: SimSettings, y: LoopState, acc: _Acc) -> Metrics:
+def _finalize(settings: SimSettings, quad: Quadrature, acc: _Acc) -> Metrics:
+    """Metrics from the final quadratures (hi and lo parts already summed) and accumulators."""
     T = settings.t_final
     Ts = T - settings.settle_time
-    nan = jnp.full_like(y.q, jnp.nan)
+    nan = jnp.full_like(quad.e2, jnp.nan)
     div = acc.diverged
     pick = lambda x: jnp.where(div, nan, x)  # noqa: E731 - a diverged run reports no numbers
     return Metrics(
-        rms_error=pick(jnp.sqrt(y.quad.e2 / T)),
-        rms_error_settled=pick(jnp.sqrt(jnp.maximum(y.quad.e2 - acc.e2_at_settle, 0.0) / Ts)),
+        rms_error=pick(jnp.sqrt(quad.e2 / T)),
+        rms_error_settled=pick(jnp.sqrt(jnp.maximum(acc.e2_settled + acc.e2_settled_lo, 0.0) / Ts)),
         max_abs_error_settled=pick(acc.max_e_settled),
-        iae=pick(y.quad.ae),
+        iae=pick(quad.ae),
         max_abs_torque=pick(acc.max_tau),
-        rms_torque=pick(jnp.sqrt(y.quad.tau2 / T)),
-        torque_variation=pick(acc.tv / T),
+        rms_torque=pick(jnp.sqrt(quad.tau2 / T)),
+        torque_variation=pick((acc.tv + acc.tv_lo) / T),
         diverged=div,
         t_diverged=acc.t_diverged,
         nonfinite=acc.nonfinite,
@@ -269,6 +308,7 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
     adaptive ones go through ``diffrax.diffeqsolve`` (for reference runs with smooth sign
     functions; metrics that are not integrals then come from the saved samples).
     """
+    settings.check_dtype(jnp.result_type(scenario.q0))
     if not settings.fixed_step:
         return _simulate_adaptive(scenario, settings)
     # XLA's CPU backend compiles the unbatched scalar program slowly (12 s against 2 s) and runs
@@ -280,45 +320,67 @@ def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = 
 
 
 def _loop_start(scenario: Scenario, settings: SimSettings):
-    """The flat initial carry ``(y0, acc0)`` and the prepared scenario of one trajectory."""
+    """The flat initial carry ``(y0, lo0, acc0)`` and the prepared scenario of one trajectory.
+
+    ``lo0`` is the compensation of every state (zeros) at ``precision = "compensated"``, else
+    ``()``."""
     dtype = jnp.result_type(scenario.q0)
+    settings.check_dtype(dtype)
     y0 = flat_state(_initial_state(scenario))
     zero = jnp.zeros((), dtype)
     z2 = (zero, zero)
+    lo0 = tuple(jnp.zeros((), dtype) for _ in y0) if settings.compensated else ()
     acc0 = _Acc(
         tau_prev=z2,
         tv=z2,
         max_tau=z2,
         max_e_settled=z2,
-        e2_at_settle=z2,
+        e2_settled=z2,
         diverged=jnp.asarray(False),
         t_diverged=jnp.asarray(jnp.nan, dtype),
         nonfinite=jnp.asarray(False),
         tau_hold=z2,
+        tv_lo=z2,
+        e2_settled_lo=z2,
     )
-    return (y0, acc0), prepare(scenario)
+    return (y0, lo0, acc0), prepare(scenario)
 
 
 def _finish(settings: SimSettings, scenario: Scenario, carry) -> Metrics:
-    yT, accT = carry
+    yT, loT, accT = carry
+    if loT:  # the compensated state's value, rounded once
+        yT = tuple(a + b for a, b in zip(yT, loT))
     stack2 = lambda x: jnp.stack(x) if isinstance(x, tuple) else x  # noqa: E731
     accT = _Acc(*(stack2(x) for x in accT))
-    return _finalize(settings, loop_state(yT, _initial_state(scenario)), accT)
+    return _finalize(settings, loop_state(yT, _initial_state(scenario)).quad, accT)
 
 
 def _make_step(settings: SimSettings, n_ctrl: int, dtype):
     """``step(n, carry, scenario) -> carry``: one solver step of one trajectory and the
-    metrics' accumulators, on the flat carry of :func:`_loop_start`. Pure; closes over static
-    values only (so it can go through :func:`~ara_jax.simulation.adjoint.fixed_step_loop`)."""
-    solver = FIXED_STEP[settings.solver]()
+    metrics' accumulators, on the flat carry ``(y, lo, acc)`` of :func:`_loop_start`. Pure;
+    closes over static values only (so it can go through
+    :func:`~ara_jax.simulation.adjoint.fixed_step_loop`).
+
+    The solver's increment ``dy`` is added to the state by compensated summation at
+    ``precision = "compensated"`` (``lo`` the compensation), plainly otherwise. The torque and
+    |e| over the step come from ``dy`` itself (the quadratures' increments divided by dt), never
+    from the difference of two large running integrals, which in float32 loses digits.
+    """
+    solver = FIXED_STEP[settings.solver](dt=settings.dt)
     term = diffrax.ODETerm(scalar_field)
     dt = jnp.asarray(settings.dt, dtype)
     hold = settings.hold_steps
     sampled = hold > 0
     settle_step = settings.settle_step
+    comp = settings.compensated
     where = jnp.where
+    zero = jnp.zeros((), dtype)  # not a Python 0.0: jnp.where would make it a float64 constant
 
-    def control_update(n, t0, y, acc, scen):
+    def add(x, x_lo, dx):
+        """``x + dx``: compensated ``(x', lo')``, or plain ``(x + dx, x_lo)``."""
+        return two_sum_add(x, x_lo, dx) if comp else (x + dx, x_lo)
+
+    def control_update(n, t0, y, lo, acc, scen):
         """Sampled control: at a sample instant, new torque and one Euler step of its state."""
         s = y[4 : 4 + n_ctrl]
         tau, ds = scen.controller.scalar_call(
@@ -326,40 +388,55 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
         )
         Tc = dt * hold
         now = (n % hold) == 0
-        s_new = tuple(where(now, a + Tc * d, a) for a, d in zip(s, ds))
-        y = (*y[:4], *s_new, *y[4 + n_ctrl :])
+        s_lo = lo[4 : 4 + n_ctrl] if comp else (None,) * n_ctrl
+        new = [add(a, a_lo, Tc * d) for a, a_lo, d in zip(s, s_lo, ds)]
+        y = (*y[:4], *(where(now, x, a) for (x, _), a in zip(new, s)), *y[4 + n_ctrl :])
+        if comp:
+            s_lo = tuple(where(now, x_lo, a) for (_, x_lo), a in zip(new, s_lo))
+            lo = (*lo[:4], *s_lo, *lo[4 + n_ctrl :])
         tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.tau_hold))
-        return y, acc._replace(tau_hold=tau_hold)
+        return y, lo, acc._replace(tau_hold=tau_hold)
 
     def one_step(n, carry, scen):
         """One solver step and the metrics' accumulators; pure in (n, carry, scen)."""
-        y, acc = carry
+        y, lo, acc = carry
         t0 = n.astype(dtype) * dt
         t1 = t0 + dt
         if sampled:
-            y, acc = control_update(n, t0, y, acc, scen)
+            y, lo, acc = control_update(n, t0, y, lo, acc, scen)
             args = (scen, acc.tau_hold)
         else:
             args = (scen, None)
-        y1, *_ = solver.step(term, t0, t1, y, args, None, False)
-        quad0, quad1 = y[-8:], y1[-8:]
-        tau_mean = tuple((quad1[4 + k] - quad0[4 + k]) / dt for k in range(2))
+        dy = solver.increment(term, t0, t1, y, args)
+        if comp:
+            y1, lo1 = compensated_add(y, lo, dy)
+        else:
+            y1, lo1 = tuple(a + b for a, b in zip(y, dy)), lo
+        dquad = dy[-8:]  # the step's increments of the integrals of e^2, |e|, tau, tau^2
+        tau_mean = tuple(dquad[4 + k] / dt for k in range(2))
         first = n == 0
-        tv = tuple(
-            acc.tv[k] + where(first, 0.0, jnp.abs(tau_mean[k] - acc.tau_prev[k])) for k in range(2)
-        )
+        tv = [
+            add(
+                acc.tv[k],
+                acc.tv_lo[k],
+                where(first, zero, jnp.abs(tau_mean[k] - acc.tau_prev[k])),
+            )
+            for k in range(2)
+        ]
         # |e| over the step from its integral (the solver's quadrature of |e|): no extra
         # evaluation of the reference per step; within O(dt) of the pointwise maximum.
-        e_step = tuple((quad1[2 + k] - quad0[2 + k]) / dt for k in range(2))
+        e_step = tuple(dquad[2 + k] / dt for k in range(2))
         settled = n >= settle_step
         max_e = tuple(
             where(settled, jnp.maximum(acc.max_e_settled[k], e_step[k]), acc.max_e_settled[k])
             for k in range(2)
         )
-        e2_snap = tuple(
-            where(n + 1 == settle_step, quad1[k], acc.e2_at_settle[k]) for k in range(2)
-        )
+        e2s = [
+            add(acc.e2_settled[k], acc.e2_settled_lo[k], where(settled, dquad[k], zero))
+            for k in range(2)
+        ]
         # q, dq and the torque integral: a blow-up of the controller state shows in the torque.
+        quad1 = y1[-8:]
         watch = (*y1[:4], quad1[4], quad1[5])
         finite = jnp.all(jnp.isfinite(jnp.stack(watch)))
         out = jnp.maximum(jnp.abs(y1[0]), jnp.abs(y1[1])) > settings.q_bound
@@ -369,19 +446,22 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
         diverged = acc.diverged | bad
         # A diverged run is frozen at its last good state, so nothing downstream turns into NaN.
         y_next = tuple(where(diverged, a, b) for a, b in zip(y, y1))
+        lo_next = tuple(where(diverged, a, b) for a, b in zip(lo, lo1))
         new = _Acc(
             tau_prev=tau_mean,
-            tv=tv,
+            tv=tuple(x for x, _ in tv),
             max_tau=tuple(jnp.maximum(acc.max_tau[k], jnp.abs(tau_mean[k])) for k in range(2)),
             max_e_settled=max_e,
-            e2_at_settle=e2_snap,
+            e2_settled=tuple(x for x, _ in e2s),
             diverged=diverged,
             t_diverged=where(newly, t1, acc.t_diverged),
             nonfinite=acc.nonfinite | (newly & ~finite),
             tau_hold=acc.tau_hold,
+            tv_lo=tuple(x for _, x in tv),
+            e2_settled_lo=tuple(x for _, x in e2s),
         )
         new = jax.tree_util.tree_map(lambda a, b: where(acc.diverged, a, b), acc, new)
-        return y_next, new
+        return y_next, lo_next, new
 
     return one_step
 
@@ -396,9 +476,11 @@ def simulate_trajectory(
     batch's metrics, :func:`simulate_batch` with ``adjoint="discrete"`` is 1.6x faster and its
     memory grows as sqrt(steps) instead of with every step's residuals (docs/tuning.md).
     """
+    settings.check_dtype(jnp.result_type(scenario.q0))
     if not settings.fixed_step:
         return _simulate_adaptive(scenario, settings)
-    (y0, acc0), prepared = _loop_start(scenario, settings)
+    carry0, prepared = _loop_start(scenario, settings)
+    y0, _, acc0 = carry0
     template = _initial_state(scenario)
     dtype = jnp.result_type(scenario.q0)
     dt = jnp.asarray(settings.dt, dtype)
@@ -431,12 +513,12 @@ def simulate_trajectory(
         carry = segment_body(carry, k)
         if not save_trajectory:
             return carry, None
-        y, acc = carry
+        y, _, acc = carry
         n = (k + 1) * every
         return carry, row(n * dt, y, acc, n)
 
     ks = jnp.arange(settings.n_save)
-    carryT, rows = jax.lax.scan(segment, (y0, acc0), ks)
+    carryT, rows = jax.lax.scan(segment, carry0, ks)
     metrics = _finish(settings, full, carryT)
     if not save_trajectory:
         return SimOutput(metrics, None)
@@ -483,9 +565,9 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         ADAPTIVE[settings.solver](),
-        0.0,
-        settings.t_final,
-        settings.dt,
+        jnp.asarray(0.0, dtype),
+        jnp.asarray(settings.t_final, dtype),
+        jnp.asarray(settings.dt, dtype),
         y0,
         args=(scenario, None),
         saveat=diffrax.SaveAt(ts=ts),
@@ -510,18 +592,21 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
     i_settle = jnp.argmax(settled)
     tau = traj.tau
     finite = jnp.all(jnp.isfinite(traj.q)) & (sol.result == diffrax.RESULTS.successful)
+    zero2 = jnp.zeros_like(tau[-1])
     acc = _Acc(
         tau_prev=tau[-1],
         tv=jnp.sum(jnp.abs(jnp.diff(tau, axis=0)), axis=0),
         max_tau=jnp.max(jnp.abs(tau), axis=0),
         max_e_settled=jnp.max(jnp.where(settled[:, None], e, 0.0), axis=0),
-        e2_at_settle=ys.quad.e2[i_settle],
+        e2_settled=ys.quad.e2[-1] - ys.quad.e2[i_settle],
         diverged=~finite,
         t_diverged=jnp.where(finite, jnp.nan, ts[-1]),
         nonfinite=~jnp.all(jnp.isfinite(traj.q)),
         tau_hold=tau[-1],
+        tv_lo=zero2,
+        e2_settled_lo=zero2,
     )
-    return SimOutput(_finalize(settings, yT, acc), traj)
+    return SimOutput(_finalize(settings, yT.quad, acc), traj)
 
 
 def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):
@@ -530,15 +615,18 @@ def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):
     Returns the saved states at the save times. Used to check ara-jax's loop against diffrax and
     as the benchmark's "plain diffrax" path.
     """
-    solver = FIXED_STEP[settings.solver]()
+    solver = FIXED_STEP[settings.solver](dt=settings.dt)
+    if settings.compensated:
+        solver = Compensated(solver)
     dtype = jnp.result_type(scenario.q0)
+    settings.check_dtype(dtype)
     ts = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         solver,
-        0.0,
-        settings.t_final,
-        settings.dt,
+        jnp.asarray(0.0, dtype),
+        jnp.asarray(settings.t_final, dtype),
+        jnp.asarray(settings.dt, dtype),
         _initial_state(scenario),
         args=(scenario, None),
         saveat=diffrax.SaveAt(ts=ts),
