@@ -1,4 +1,14 @@
-"""ara-jax: adaptive robust control of an aerial robot arm, in JAX."""
+"""ara-jax: adaptive robust control of an aerial robot arm, in JAX.
+
+Importing ara_jax enables JAX's 64-bit mode once, for the whole process: float32 and float64
+programs then share the process, each array built with an explicit dtype (``sim.precision``
+chooses which; nothing switches the mode later).
+"""
+
+# ruff: noqa: E402 - x64 is enabled before any module of the package builds an array
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
 

@@ -80,11 +80,9 @@ def load_config(path=None, overrides: Sequence[str] = (), gains=None) -> dict:
 
 
 def config_dtype(cfg: dict):
-    """float64 where ``sim.x64`` (enabling JAX's x64 mode), else float32."""
-    if cfg.get("sim.x64"):
-        jax.config.update("jax_enable_x64", True)
-        return jnp.float64
-    return jnp.float32
+    """The dtype a config's arrays are built in: float64 at ``sim.precision = "float64"``, else
+    float32 (x64 is enabled once, when ``ara_jax`` is imported; nothing here changes it)."""
+    return jnp.float64 if cfg["sim.precision"] == "float64" else jnp.float32
 
 
 def metrics_dict(metrics) -> dict[str, Any]:
@@ -143,6 +141,7 @@ def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = ""
         "controller": cfg["controller.kind"],
         "plant": cfg["plant.model"],
         "solver": cfg["sim.solver"],
+        "precision": cfg["sim.precision"],
         "dt": cfg["sim.dt"],
         "t_final": cfg["sim.t_final"],
         "settle_time": cfg["sim.settle_time"],

@@ -81,7 +81,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "solver": "heun",
         "save_dt": 0.01,
         "settle_time": 2.0,
-        "x64": False,
+        "precision": "compensated",
         "q_bound": 50.0,
         "dq_bound": 1000.0,
         "rtol": 1e-6,
@@ -194,7 +194,14 @@ SCHEMA.update(
         ),
         "sim.save_dt": Field("float", numeric=False, **POS),
         "sim.settle_time": Field("float", numeric=False, **NONNEG),
-        "sim.x64": Field("bool", numeric=False),
+        "sim.precision": Field(
+            "str",
+            choices=("float32", "compensated", "float64"),
+            numeric=False,
+            doc="float32 (plain, an approximation), compensated (float32 arithmetic with "
+            "compensated accumulation: the default) or float64",
+        ),
+        "sim.x64": Field("bool", numeric=False, doc="alias: true is precision = 'float64'"),
         "sim.q_bound": Field("float", numeric=False, **POS),
         "sim.dq_bound": Field("float", numeric=False, **POS),
         "sim.rtol": Field("float", numeric=False, **POS),
@@ -524,6 +531,7 @@ def resolve(raw: dict) -> dict[str, Any]:
             if isinstance(v, list):
                 v = np.asarray(v, dtype=np.float64)
             out[key] = v
+    _resolve_precision(values, out, problems)
     Kp = np.asarray(out["controller.Kp"])
     out["controller.Kd"] = values.get("controller.Kd", 2.0 * np.sqrt(Kp))
     out.update(_resolve_rbf(values, problems))
@@ -544,6 +552,22 @@ def resolve(raw: dict) -> dict[str, Any]:
     return out
 
 
+def _resolve_precision(values: dict, out: dict, problems: list[str]) -> None:
+    """``sim.x64`` is the old spelling of ``sim.precision = "float64"``: ``true`` selects it (and
+    conflicts with any other precision given beside it); ``false`` leaves the precision as it is.
+    The resolved config keeps ``sim.x64`` as the derived flag ``precision == "float64"``."""
+    if values.get("sim.x64"):
+        given = values.get("sim.precision")
+        if given is not None and given != "float64":
+            problems.append(
+                f"sim.x64: true means sim.precision = 'float64', but sim.precision = {given!r} "
+                "is given too; keep one (sim.precision)"
+            )
+        else:
+            out["sim.precision"] = "float64"
+    out["sim.x64"] = out["sim.precision"] == "float64"
+
+
 def sim_settings(cfg: dict, cls=None):
     """The static :class:`~ara_jax.simulation.SimSettings` of a resolved config."""
     if cls is None:
@@ -559,4 +583,5 @@ def sim_settings(cfg: dict, cls=None):
         dq_bound=float(cfg["sim.dq_bound"]),
         rtol=float(cfg["sim.rtol"]),
         atol=float(cfg["sim.atol"]),
+        precision=str(cfg["sim.precision"]),
     )

@@ -628,6 +628,7 @@ def tune(
         "jax_version": jax.__version__,
         "config_sha256": config_hash(resolve(before_raw), spec.train),
         "method": spec.method,
+        "precision": cfg_t["sim.precision"],
         "params": list(spec.params),
         "steps": len(history),
         "wall_s": wall,
