@@ -89,18 +89,44 @@ def _base_numeric(cfg: dict, targets) -> tuple[dict, dict]:
     return static, numeric
 
 
-def make_chunk_runner(static: dict, settings, dtype, sharding=None):
-    """A jitted ``numeric batch -> metrics batch`` for this sweep's structure."""
+#: Bytes of one lane vector of the group kernel: XLA's CPU runtime runs a loop body's kernels
+#: one after another (no scheduling overhead) only while every buffer is at most 512 bytes.
+GROUP_BYTES = 512
+
+
+def group_width(dtype) -> int:
+    """Scenarios per group of the sweep kernel: 128 in float32, 64 in float64 (512 bytes)."""
+    return GROUP_BYTES // np.dtype(dtype).itemsize
+
+
+def make_chunk_runner(static: dict, settings, dtype, mesh=None):
+    """A jitted ``numeric batch -> metrics batch`` for this sweep's structure.
+
+    The batch (a multiple of ``group_width(dtype)`` per device) is mapped in groups of a fixed
+    width, each group ``vmap`` of the one-trajectory simulation. Every scenario is so computed by
+    the same kernel, whatever the chunk size, the number of devices or processes: results do not
+    depend on how a sweep is split (bit for bit, on one machine, jaxlib and flags). With ``mesh``
+    the groups are spread over its devices (``shard_map`` along the scenario axis).
+    """
+    g = group_width(dtype)
 
     def one(numeric):
         TRACE_COUNT["chunk"] += 1  # a side effect at trace time only
         scenario = build_scenario({**static, **numeric}, dtype)
         return simulate_trajectory(scenario, settings, False).metrics
 
-    fn = jax.vmap(one)
-    if sharding is None:
-        return jax.jit(fn)
-    return jax.jit(fn, in_shardings=sharding, out_shardings=sharding)
+    group = jax.vmap(one)
+
+    def grouped(numeric):
+        shaped = jax.tree_util.tree_map(lambda x: x.reshape(-1, g, *x.shape[1:]), numeric)
+        out = jax.lax.map(group, shaped)
+        return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), out)
+
+    if mesh is not None:
+        spec = PartitionSpec("scenarios")
+        # check_vma off: the loop carries start from constants, which are not per-device values.
+        grouped = jax.shard_map(grouped, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+    return jax.jit(grouped)
 
 
 class Progress:
@@ -179,11 +205,12 @@ def run_sweep(
 
     devices = mesh_devices if mesh_devices is not None else jax.devices()
     n_dev = len(devices)
-    chunk = int(math.ceil(min(spec.chunk_size, max(n, 1)) / n_dev) * n_dev)
+    lanes = n_dev * group_width(dtype)  # a chunk is whole groups on every device
+    chunk = int(math.ceil(min(spec.chunk_size, max(n, 1)) / lanes) * lanes)
     n_chunks = int(math.ceil(n / chunk))
     mesh = Mesh(np.asarray(devices), ("scenarios",))
     sharding = NamedSharding(mesh, PartitionSpec("scenarios"))
-    runner = make_chunk_runner(static, settings, dtype, sharding)
+    runner = make_chunk_runner(static, settings, dtype, mesh)
     multi = jax.process_count() > 1
     writer = jax.process_index() == 0
 
@@ -322,6 +349,8 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
             "sweep": spec.to_json(),
             "config_sha256": h,
             "scenarios": int(res.values.shape[0]),
+            "precision": cfg["sim.precision"],
+            "group_width": group_width(config_dtype(cfg)),
             "status_counts": counts,
             "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
             "devices": [str(d) for d in devices],
