@@ -1,9 +1,9 @@
 """Batched sweeps: chunks of scenarios, vmapped and sharded over every device, resumable.
 
 The scenario parameters are traced inputs of one compiled program, so the whole sweep compiles once
-whatever the number of chunks (the last chunk is padded). Each chunk is ``vmap`` of the
-single-trajectory simulation, sharded along the scenario axis over ``jax.devices()`` (all processes'
-devices in a multi-process run). Only metrics leave the device, so memory is bounded by
+whatever the number of chunks (the last chunk is padded). Each chunk is split over
+``jax.devices()`` (all processes' devices in a multi-process run); every device maps its share in
+fixed-width groups, each ``vmap`` of the single-trajectory simulation. Only metrics leave the device, so memory is bounded by
 ``chunk_size``; each finished chunk is written atomically and skipped when the same command runs
 again.
 """
@@ -21,7 +21,6 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._errors import ConfigError
 from ..config.build import build_scenario, split_config
@@ -99,14 +98,15 @@ def group_width(dtype) -> int:
     return GROUP_BYTES // np.dtype(dtype).itemsize
 
 
-def make_chunk_runner(static: dict, settings, dtype, mesh=None):
+def make_chunk_runner(static: dict, settings, dtype):
     """A jitted ``numeric batch -> metrics batch`` for this sweep's structure.
 
-    The batch (a multiple of ``group_width(dtype)`` per device) is mapped in groups of a fixed
-    width, each group ``vmap`` of the one-trajectory simulation. Every scenario is so computed by
-    the same kernel, whatever the chunk size, the number of devices or processes: results do not
-    depend on how a sweep is split (bit for bit, on one machine, jaxlib and flags). With ``mesh``
-    the groups are spread over its devices (``shard_map`` along the scenario axis).
+    The batch (each device's share of it) is padded to whole groups of a fixed width and mapped
+    group by group, each group ``vmap`` of the one-trajectory simulation. Every scenario is so
+    computed by the same kernel, in a lane of the same vector code, whatever the chunk size, the
+    number of devices or processes: results do not depend on how a sweep is split (bit for bit,
+    on one machine, jaxlib and flags). One program for one device: :func:`run_sweep` calls it
+    on every device's share of a chunk (the same executable code on each).
     """
     g = group_width(dtype)
 
@@ -118,14 +118,17 @@ def make_chunk_runner(static: dict, settings, dtype, mesh=None):
     group = jax.vmap(one)
 
     def grouped(numeric):
-        shaped = jax.tree_util.tree_map(lambda x: x.reshape(-1, g, *x.shape[1:]), numeric)
-        out = jax.lax.map(group, shaped)
-        return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), out)
+        n = jax.tree_util.tree_leaves(numeric)[0].shape[0]
+        pad = -n % g  # padded with copies of its last scenario: the kernel sees whole groups
 
-    if mesh is not None:
-        spec = PartitionSpec("scenarios")
-        # check_vma off: the loop carries start from constants, which are not per-device values.
-        grouped = jax.shard_map(grouped, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+        def shape(x):
+            if pad:
+                x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
+            return x.reshape(-1, g, *x.shape[1:])
+
+        out = jax.lax.map(group, jax.tree_util.tree_map(shape, numeric))
+        return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:])[:n], out)
+
     return jax.jit(grouped)
 
 
@@ -205,13 +208,14 @@ def run_sweep(
 
     devices = mesh_devices if mesh_devices is not None else jax.devices()
     n_dev = len(devices)
-    lanes = n_dev * group_width(dtype)  # a chunk is whole groups on every device
-    chunk = int(math.ceil(min(spec.chunk_size, max(n, 1)) / lanes) * lanes)
+    chunk = int(math.ceil(min(spec.chunk_size, max(n, 1)) / n_dev) * n_dev)
     n_chunks = int(math.ceil(n / chunk))
-    mesh = Mesh(np.asarray(devices), ("scenarios",))
-    sharding = NamedSharding(mesh, PartitionSpec("scenarios"))
-    runner = make_chunk_runner(static, settings, dtype, mesh)
+    runner = make_chunk_runner(static, settings, dtype)
     multi = jax.process_count() > 1
+    # Each device runs the same one-device program on its share of every chunk (not one SPMD
+    # program partitioned over devices, whose code XLA specialises to the partition).
+    share = chunk // n_dev
+    mine = [(i, d) for i, d in enumerate(devices) if d.process_index == jax.process_index()]
     writer = jax.process_index() == 0
 
     chunk_dir = None
@@ -259,14 +263,13 @@ def run_sweep(
         idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
         numeric = chunk_numeric(base, targets, values[idx])
         numeric = {k: v.astype(np.dtype(dtype)) for k, v in numeric.items()}
-        if multi:
-            numeric = {
-                k: jax.make_array_from_callback(v.shape, sharding, lambda i, v=v: v[i])
-                for k, v in numeric.items()
-            }
-        else:
-            numeric = jax.device_put(numeric, sharding)
-        m = runner(numeric)
+        outs = [  # dispatched asynchronously: the devices run at once
+            runner(
+                jax.device_put({k: v[i * share : (i + 1) * share] for k, v in numeric.items()}, d)
+            )
+            for i, d in mine
+        ]
+        m = jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(a) for a in x]), *outs)
         if multi:
             from jax.experimental import multihost_utils
 
