@@ -22,6 +22,11 @@ def nested(flat: dict) -> dict:
 
 
 def make(flat: dict | None = None, dtype=jnp.float64, short=True):
+    """(cfg, scenario, settings); the precision follows ``dtype`` unless ``flat`` names one
+    (float64, or the default compensated float32)."""
     base = {"sim.t_final": 0.4, "sim.save_dt": 0.02, "sim.settle_time": 0.2} if short else {}
-    cfg = resolve(nested({**base, **(flat or {})}))
+    flat = dict(flat or {})
+    if "sim.precision" not in flat:
+        flat["sim.precision"] = "float64" if dtype == jnp.float64 else "compensated"
+    cfg = resolve(nested({**base, **flat}))
     return cfg, build_scenario(cfg, dtype), sim_settings(cfg)

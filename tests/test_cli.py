@@ -115,6 +115,8 @@ BAD = [
     ("[base]\nmotion = 'hover'\n", "base.motion", "physical"),
     ("[sim]\nsolver = 'rk45'\n", "sim.solver", "'heun'"),
     ("[sim]\nx64 = 1\n", "sim.x64", "true or false"),
+    ("[sim]\nprecision = 'half'\n", "sim.precision", "'compensated'"),
+    ("[sim]\nx64 = true\nprecision = 'float32'\n", "sim.x64", "keep one"),
     ("[simm]\nt_final = 1.0\n", "simm", "did you mean sim"),
     ("[initial]\nq = 'zero'\n", "initial.q", "2 finite numbers"),
 ]

@@ -117,10 +117,12 @@ def test_vmap_equals_single_runs():
             np.testing.assert_allclose(b[i], a, rtol=1e-9, atol=1e-11)
 
 
-def test_float32_agrees_with_float64():
-    _, sc64, st = make({"controller.sign": "tanh", "disturbance.sign": "tanh"}, dtype=jnp.float64)
-    _, sc32, _ = make({"controller.sign": "tanh", "disturbance.sign": "tanh"}, dtype=jnp.float32)
-    o64, o32 = SIM(sc64, st, True), SIM(sc32, st, True)
+@pytest.mark.parametrize("precision", ["float32", "compensated"])
+def test_float32_agrees_with_float64(precision):
+    smooth = {"controller.sign": "tanh", "disturbance.sign": "tanh"}
+    _, sc64, st = make(smooth, dtype=jnp.float64)
+    _, sc32, st32 = make({**smooth, "sim.precision": precision}, dtype=jnp.float32)
+    o64, o32 = SIM(sc64, st, True), SIM(sc32, st32, True)
     assert o32.trajectory.q.dtype == jnp.float32
     np.testing.assert_allclose(o32.trajectory.q, o64.trajectory.q, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(o32.trajectory.tau, o64.trajectory.tau, rtol=1e-3, atol=1e-3)

@@ -17,11 +17,14 @@ from ara_jax.sweeps import run as sweep_run
 from ara_jax.sweeps.run import run_sweep
 from ara_jax.sweeps.spec import parse_sweep
 
+# Plain float32 where a test is not about precision: its programs compile in half the time of
+# the compensated default's; the split-independence tests below name each precision.
 SIM = """
 [sim]
 t_final = 0.3
 save_dt = 0.01
 settle_time = 0.1
+precision = "float32"
 """
 
 GRID = (
@@ -99,7 +102,7 @@ def test_random_scenarios_seeded():
 
 def test_rows_equal_single_runs(tmp_path):
     """float64, so that vmap's different fusion cannot hide a real difference."""
-    raw, cfg, spec = load(GRID.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    raw, cfg, spec = load(GRID.replace('precision = "float32"', 'precision = "float64"'))
     res = run_sweep(cfg, spec, tmp_path / "s", progress=False)
     rows = read_csv(tmp_path / "s" / "results.csv")
     assert len(rows) == 12
@@ -121,7 +124,7 @@ def test_rows_equal_single_runs(tmp_path):
 
 
 def test_nodes_axis_masks_nodes():
-    raw, cfg, spec = load(RANDOM.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    raw, cfg, spec = load(RANDOM.replace('precision = "float32"', 'precision = "float64"'))
     res = run_sweep(cfg, spec, None, progress=False)
     v = spec.values()
     i = int(np.argmax(v[:, 2] == 3.0))
@@ -206,10 +209,22 @@ def _sweep_subprocess(cfg_path, out, env_extra, *extra):
     )
 
 
-def test_sharding_over_4_devices_equals_one(tmp_path):
+PRECISIONS = [
+    "compensated",
+    pytest.param("float32", marks=pytest.mark.slow),
+    pytest.param("float64", marks=pytest.mark.slow),
+]
+
+
+def _with_precision(precision):
+    return RANDOM.replace('precision = "float32"', f'precision = "{precision}"')
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_sharding_over_4_devices_equals_one(tmp_path, precision):
+    """The same results.csv, bit for bit, on 1 and on 4 host devices (the group kernel)."""
     cfg_path = tmp_path / "r.toml"
-    # float64: a different batch per device must not change a result beyond rounding.
-    cfg_path.write_text(RANDOM.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    cfg_path.write_text(_with_precision(precision))
     one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ""})
     four = _sweep_subprocess(
         cfg_path, tmp_path / "four", {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
@@ -221,15 +236,8 @@ def test_sharding_over_4_devices_equals_one(tmp_path):
 
     man = json.loads((tmp_path / "four" / "manifest.json").read_text())
     assert len(man["devices"]) == 4
-    a = read_csv(tmp_path / "one" / "results.csv")
-    b = read_csv(tmp_path / "four" / "results.csv")
-    assert len(a) == len(b) == 9
-    for ra, rb in zip(a, b):
-        for k in ra:
-            if k == "status":
-                assert ra[k] == rb[k]
-            else:
-                np.testing.assert_allclose(float(ra[k]), float(rb[k]), rtol=1e-9, equal_nan=True)
+    assert man["precision"] == precision
+    _same_results(tmp_path / "one" / "results.csv", tmp_path / "four" / "results.csv", 9)
 
 
 def _free_port():
@@ -239,20 +247,17 @@ def _free_port():
 
 
 def _same_results(a_path, b_path, n):
+    """Two results.csv files hold the same n rows, byte for byte."""
     a, b = read_csv(a_path), read_csv(b_path)
     assert len(a) == len(b) == n
-    for ra, rb in zip(a, b):
-        for k in ra:
-            if k == "status":
-                assert ra[k] == rb[k]
-            else:
-                np.testing.assert_allclose(float(ra[k]), float(rb[k]), rtol=1e-9, equal_nan=True)
+    assert a_path.read_bytes() == b_path.read_bytes()
 
 
-def test_two_processes_equal_one(tmp_path):
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_two_processes_equal_one(tmp_path, precision):
+    """Each process runs half of every chunk; results.csv is the same, bit for bit."""
     cfg_path = tmp_path / "r.toml"
-    # float64: each process runs half of every chunk, a different batch size per device.
-    cfg_path.write_text(RANDOM.replace("settle_time = 0.1", "settle_time = 0.1\nx64 = true"))
+    cfg_path.write_text(_with_precision(precision))
     port = _free_port()
     procs = [
         _sweep_subprocess(
