@@ -12,12 +12,12 @@ $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 
-$(STAMP_RUN): pyproject.toml | $(VENV)/bin/python
-	$(PY) -m pip install -q -e ".[es]"
+$(STAMP_RUN): pyproject.toml constraints.txt | $(VENV)/bin/python
+	$(PY) -m pip install -q -c constraints.txt -e ".[es]"
 	touch $@
 
-$(STAMP_TEST): pyproject.toml | $(VENV)/bin/python
-	$(PY) -m pip install -q -e ".[test,es]"
+$(STAMP_TEST): pyproject.toml constraints.txt | $(VENV)/bin/python
+	$(PY) -m pip install -q -c constraints.txt -e ".[test,es]"
 	touch $@ $(STAMP_RUN)
 
 demo: $(STAMP_RUN)
