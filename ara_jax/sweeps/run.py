@@ -3,9 +3,9 @@
 The scenario parameters are traced inputs of one compiled program, so the whole sweep compiles once
 whatever the number of chunks (the last chunk is padded). Each chunk is split over
 ``jax.devices()`` (all processes' devices in a multi-process run); every device maps its share in
-fixed-width groups, each ``vmap`` of the single-trajectory simulation. Only metrics leave the device, so memory is bounded by
-``chunk_size``; each finished chunk is written atomically and skipped when the same command runs
-again.
+fixed-width groups, each ``vmap`` of the single-trajectory simulation. Only metrics leave the
+device, so memory is bounded by ``chunk_size``; each finished chunk is written atomically and
+skipped when the same command runs again.
 """
 
 from __future__ import annotations
