@@ -10,6 +10,8 @@ import pytest
 from ara_jax.cli.main import main
 
 SHORT = ["--set", "sim.t_final=0.2", "--set", "sim.save_dt=0.01", "--set", "sim.settle_time=0.1"]
+# Plain float32 where a test is about the command line, not precision (half the compile time).
+SHORT += ["--set", "sim.precision=float32"]
 
 
 def write(tmp_path, text, name="c.toml"):

@@ -19,11 +19,13 @@ from ara_jax.tuning.gains import apply_gains, gains_from_config, load_gains, wri
 from ara_jax.tuning.spec import parse_tune
 from ara_jax.tuning.tune import TuneProblem, _compiled, evaluate
 
+# Plain float32 where a test is not about precision (half the compile time of the default).
 TUNE = """
 [sim]
 t_final = 1.0
 settle_time = 0.5
 save_dt = 0.01
+precision = "float32"
 [tune]
 method = "gradient"
 params = ["controller.rbf.width", "controller.rbf.centre_scale", "controller.rbf.gamma_M",
@@ -59,7 +61,7 @@ def problem(text, **over):
 @pytest.mark.parametrize("mode", ["forward", "reverse"])
 def test_tuner_gradient_equals_finite_differences(mode):
     # float64, and a smooth friction sign too: the plant's own sgn(dq) is not differentiable.
-    text = TUNE.replace("settle_time = 0.5", "settle_time = 0.5\nx64 = true").replace(
+    text = TUNE.replace('precision = "float32"', "x64 = true").replace(
         "t_final = 0.5", "t_final = 0.2"
     )
     text += "\n[disturbance]\nsign = 'tanh'\nsign_width = 0.2\n"
@@ -172,7 +174,7 @@ def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     """Node counts tuned as one batch give each count's own run: same losses, same best gains."""
     if method == "cmaes":
         pytest.importorskip("evosax")
-    text = TUNE.replace("settle_time = 0.5", "settle_time = 0.5\nx64 = true").replace(
+    text = TUNE.replace('precision = "float32"', "x64 = true").replace(
         "t_final = 0.5", "t_final = 0.2"
     )
     over = {"steps": 3, "method": method, "gradient": "reverse", "population": 4}
