@@ -112,6 +112,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--skip-errors", action="store_true")
+    ap.add_argument("--skip-throughput", action="store_true")
     args = ap.parse_args()
     print(f"CPU: {cpu_model()}, {os.cpu_count()} cores; jax {jax.__version__}")
     if not args.skip_errors:
@@ -121,6 +122,8 @@ def main():
         print("|---|---|---|---|")
         for name, p, de, worst, where in errors():
             print(f"| {name} | {p} | {de:.2g} | {worst:.2g} ({where}) |")
+    if args.skip_throughput:
+        return
     tp = throughput(args.batch)
     print(f"\n| precision | sweep trajectory-steps/s ({args.batch} scenarios) | vs float32 |")
     print("|---|---|---|")
