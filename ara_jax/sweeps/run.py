@@ -164,6 +164,19 @@ class Progress:
             print(msg, file=self.stream, flush=True)
 
 
+def _lanes(numeric: dict, start: int, share: int, first: int, width: int) -> dict:
+    """Rows ``start : start + share`` of a chunk placed at lanes ``first mod g ...`` of a batch of
+    ``width`` (a multiple of the group width g), the other lanes copies of the first row."""
+    out = {}
+    for k, v in numeric.items():
+        rows = v[start : start + share]
+        off = first % group_width(v.dtype)
+        full = np.broadcast_to(rows[:1], (width, *rows.shape[1:])).copy()
+        full[off : off + share] = rows
+        out[k] = full
+    return out
+
+
 def _status(diverged, nonfinite) -> list[str]:
     return [
         "non-finite" if nf else ("diverged" if d else "ok") for d, nf in zip(diverged, nonfinite)
@@ -215,6 +228,12 @@ def run_sweep(
     # Each device runs the same one-device program on its share of every chunk (not one SPMD
     # program partitioned over devices, whose code XLA specialises to the partition).
     share = chunk // n_dev
+    # Scenario i always runs in lane i mod g of a group (on the floating base the lane's position
+    # changed a float32 result by one rounding): a share starting off a group boundary is shifted
+    # into place, which needs one group more unless every share starts on a boundary.
+    g_w = group_width(dtype)
+    aligned = chunk % g_w == 0 and share % g_w == 0
+    width = share if aligned else (-(-(share + g_w - 1) // g_w)) * g_w
     mine = [(i, d) for i, d in enumerate(devices) if d.process_index == jax.process_index()]
     writer = jax.process_index() == 0
 
@@ -264,12 +283,18 @@ def run_sweep(
         numeric = chunk_numeric(base, targets, values[idx])
         numeric = {k: v.astype(np.dtype(dtype)) for k, v in numeric.items()}
         outs = [  # dispatched asynchronously: the devices run at once
-            runner(
-                jax.device_put({k: v[i * share : (i + 1) * share] for k, v in numeric.items()}, d)
-            )
+            runner(jax.device_put(_lanes(numeric, i * share, share, lo + i * share, width), d))
             for i, d in mine
         ]
-        m = jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(a) for a in x]), *outs)
+        m = jax.tree_util.tree_map(
+            lambda *x: np.concatenate(
+                [
+                    np.asarray(a)[(lo + i * share) % g_w : (lo + i * share) % g_w + share]
+                    for a, (i, _) in zip(x, mine)
+                ]  # fmt: skip
+            ),
+            *outs,
+        )
         if multi:
             from jax.experimental import multihost_utils
 
