@@ -10,14 +10,13 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-__version__ = "0.1.0"
-
 from . import dynamics as dynamics
 from . import kinematics as kinematics
 from . import presets as presets
 from ._errors import AraError as AraError
 from ._errors import ConfigError as ConfigError
 from ._errors import ParameterError as ParameterError
+from ._version import __version__ as __version__
 from .config import build_scenario as build_scenario
 from .controllers import AdaptiveRBFController as AdaptiveRBFController
 from .controllers import ComputedTorqueController as ComputedTorqueController
