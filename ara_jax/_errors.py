@@ -31,3 +31,9 @@ class ConfigError(AraError, ValueError):
             problems = [problems]
         self.problems = list(problems)
         super().__init__("\n".join(self.problems))
+
+
+class AraNotice(UserWarning):
+    """Input changed or left unused what the config said (gains switching the controller kind,
+    a table the chosen controller does not read). Issued with :func:`warnings.warn`; the CLI
+    prints each as one ``ara-jax: notice:`` line on stderr."""

@@ -11,6 +11,7 @@ This is what ``ara-jax simulate`` does, callable from Python::
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -19,9 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import ConfigError
+from ._errors import AraNotice, ConfigError
 from .config.build import build_scenario
 from .config.schema import (
+    DEFAULT_CONFIG,
     SCHEMA,
     _suggest,
     apply_override,
@@ -30,7 +32,13 @@ from .config.schema import (
     resolve,
     sim_settings,
 )
-from .simulation.simulate import DIAGNOSTIC_NAMES, METRIC_NAMES, SimOutput, simulate
+from .simulation.simulate import (
+    DIAGNOSTIC_NAMES,
+    METRIC_NAMES,
+    METRIC_UNITS,
+    SimOutput,
+    simulate,
+)
 
 __all__ = [
     "load_config",
@@ -65,12 +73,36 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
             problems.append(f"{base_key}: unknown key{_suggest(base_key)}")
             continue
         raw = apply_override(raw, key, value)
+    kind = raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
+    for text in overrides:
+        key = parse_override(text)[0].split("[", 1)[0]
+        if key.startswith("controller.rbf.") and kind != "adaptive_rbf":
+            problems.append(
+                f"{key}: only the adaptive_rbf controller reads it, and controller.kind is "
+                f"{kind!r} (set controller.kind='adaptive_rbf' too, or drop this --set)"
+            )
     if problems:
         raise ConfigError(problems)
     if gains is not None:
         from .tuning.gains import apply_gains, load_gains
 
-        raw = apply_gains(raw, load_gains(gains) if not isinstance(gains, dict) else gains)
+        doc = load_gains(gains) if not isinstance(gains, dict) else gains
+        new_kind = doc["controller"]["kind"]
+        if new_kind != kind:
+            warnings.warn(
+                f"--gains: the gains are of controller.kind {new_kind!r}, which replaces the "
+                f"config's {kind!r}",
+                AraNotice,
+                stacklevel=2,
+            )
+        raw = apply_gains(raw, doc)
+    kind = raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
+    if kind != "adaptive_rbf" and raw.get("controller", {}).get("rbf"):
+        warnings.warn(
+            f"controller.rbf: unused, controller.kind is {kind!r} (only adaptive_rbf reads it)",
+            AraNotice,
+            stacklevel=2,
+        )
     return raw
 
 
@@ -130,11 +162,11 @@ def run(cfg: dict, save_trajectory: bool = True) -> RunResult:
 
 def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = "") -> list[Path]:
     """Write metrics.json, trajectory.csv, config.json and the figures of one run."""
-    from . import __version__
-    from .io.files import save_figure, write_csv, write_json
+    from ._version import __version__
+    from .io.files import mark_out_dir, save_figure, write_csv, write_json
     from .plots import figures as figs
 
-    out_dir = Path(out_dir)
+    out_dir = mark_out_dir(out_dir)
     written = []
     meta = {
         "ara_jax_version": __version__,
@@ -147,7 +179,9 @@ def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = ""
         "settle_time": cfg["sim.settle_time"],
         "wall_s": result.wall_s,
     }
-    written.append(write_json(out_dir / "metrics.json", {**result.metrics, "run": meta}))
+    units = {k: METRIC_UNITS[k] for k in (*METRIC_NAMES, "t_diverged")}
+    doc = {**result.metrics, "units": units, "run": meta}
+    written.append(write_json(out_dir / "metrics.json", doc))
     written.append(write_json(out_dir / "config.json", config_jsonable(cfg)))
     if result.trajectory is not None:
         header, table = trajectory_table(result.trajectory)

@@ -9,6 +9,9 @@ import pytest
 
 from ara_jax.cli.main import main
 
+# One pytest-xdist worker runs this group: its tests share compiled programs in-process.
+pytestmark = pytest.mark.xdist_group("cli")
+
 SHORT = ["--set", "sim.t_final=0.2", "--set", "sim.save_dt=0.01", "--set", "sim.settle_time=0.1"]
 # Plain float32 where a test is about the command line, not precision (half the compile time).
 SHORT += ["--set", "sim.precision=float32"]
@@ -124,6 +127,7 @@ BAD = [
 ]
 
 
+@pytest.mark.check
 @pytest.mark.parametrize("text,key,expect", BAD)
 def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, text, key, expect):
     path = write(tmp_path, text)
@@ -136,6 +140,7 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, text, key, expect):
     assert not out.exists()
 
 
+@pytest.mark.check
 def test_validate_reports_every_problem(tmp_path, capsys):
     path = write(tmp_path, "[controller]\nKp = [1.0]\nKi = [-1.0, 1.0]\n[sim]\ndtt = 1.0\n")
     assert main(["validate", path]) == 2
@@ -143,6 +148,7 @@ def test_validate_reports_every_problem(tmp_path, capsys):
     assert "controller.Kp" in err and "controller.Ki" in err and "sim.dtt" in err
 
 
+@pytest.mark.check
 def test_validate_ok(tmp_path, capsys):
     from ara_jax.cli.main import find_configs_dir
 
@@ -151,6 +157,7 @@ def test_validate_ok(tmp_path, capsys):
     assert capsys.readouterr().out.count(": ok") == 2
 
 
+@pytest.mark.check
 def test_bad_set_and_files(tmp_path, capsys):
     assert main(["simulate", "--set", "controller.kpp=3", "--out", str(tmp_path)]) == 2
     assert "controller.kpp" in capsys.readouterr().err
@@ -162,6 +169,7 @@ def test_bad_set_and_files(tmp_path, capsys):
     assert "invalid TOML" in capsys.readouterr().err
 
 
+@pytest.mark.check
 def test_subprocess_exit_status_and_no_traceback(tmp_path):
     path = write(tmp_path, "[controller]\nKp = [1.0, -2.0]\n")
     r = subprocess.run(

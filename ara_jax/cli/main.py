@@ -9,9 +9,11 @@ import argparse
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
-from .._errors import AraError
+from .._errors import AraError, AraNotice
+from ..io.files import os_error_text, prepare_out_dir
 
 EXIT_BAD_INPUT = 2
 
@@ -72,7 +74,7 @@ def cmd_simulate(args) -> int:
     from ..runner import load_config, run, write_run
 
     cfg = load_config(args.config, args.set or (), args.gains)
-    out = Path(args.out)
+    out = prepare_out_dir(args.out, force=args.force)
     _progress(
         f"simulating {cfg['controller.kind']} on the {cfg['plant.model']} plant "
         f"({cfg['sim.t_final']:g} s, {cfg['sim.solver']}, dt = {cfg['sim.dt']:g}) ..."
@@ -86,25 +88,31 @@ def cmd_simulate(args) -> int:
 
 
 def _print_metrics(m: dict) -> None:
+    from ..simulation.simulate import METRIC_UNITS
+
     if m["diverged"]:
         print(f"DIVERGED at t = {m['t_diverged']} s: no metrics are reported")
         return
+    print(f"  {'metric':24s} {'joint 1':>12s} {'joint 2':>12s}  unit")
     for k, v in m.items():
         if isinstance(v, list):
-            print(f"  {k:24s} {v[0]:12.6g} {v[1]:12.6g}")
+            print(f"  {k:24s} {v[0]:12.6g} {v[1]:12.6g}  {METRIC_UNITS.get(k, '')}")
 
 
 def cmd_reproduce(args) -> int:
     from ..studies.reproduce import reproduce
 
-    reproduce(Path(args.out), find_configs_dir(args.configs), progress=_progress)
+    configs = find_configs_dir(args.configs)
+    out = prepare_out_dir(args.out, force=args.force)
+    reproduce(out, configs, progress=_progress)
     return 0
 
 
 def cmd_demo(args) -> int:
     from ..studies.demo import demo
 
-    demo(Path(args.out), find_configs_dir(None), progress=_progress)
+    out = prepare_out_dir(args.out, force=args.force)
+    demo(out, find_configs_dir(None), progress=_progress)
     return 0
 
 
@@ -138,67 +146,131 @@ def _config_arguments(s: argparse.ArgumentParser, optional: bool) -> None:
         s.add_argument("config", nargs="?", help="TOML config (default: the paper's section 7.2)")
     else:
         s.add_argument("config", help="TOML config")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
-    s.add_argument("--gains", help="tuned.json whose gains replace the config's")
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config key, value in TOML syntax (repeatable)",
+    )
+    s.add_argument(
+        "--gains", metavar="TUNED_JSON", help="tuned.json whose gains replace the config's"
+    )
+
+
+def _out_argument(s: argparse.ArgumentParser, default: str, what: str = "output folder") -> None:
+    s.add_argument("--out", default=default, metavar="PATH", help=what)
+    s.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a folder (or replace a file) that ara-jax did not create",
+    )
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """--help lists each option's default (argparse's formatter, without 'default: None')."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ara-jax",
         description="Adaptive robust control of an aerial robot arm (Al-Darraji et al. 2021).",
+        formatter_class=_Help,
     )
-    from .. import __version__
+    from .._version import __version__
 
     p.add_argument("--version", action="version", version=f"ara-jax {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("simulate", help="run one closed loop from a TOML config")
+    def command(name, help):
+        return sub.add_parser(name, help=help, description=help, formatter_class=_Help)
+
+    s = command("simulate", "run one closed loop from a TOML config")
     _config_arguments(s, optional=True)
-    s.add_argument("--out", default="out/simulate", help="output folder")
+    _out_argument(s, "out/simulate", "output folder (metrics.json, trajectory.csv, figures)")
     s.set_defaults(func=cmd_simulate)
 
-    s = sub.add_parser("reproduce", help="reproduce the paper's section 7 (Figs. 5-10)")
-    s.add_argument("--out", default="out/reproduce")
-    s.add_argument("--configs", help="folder with paper_7_1.toml and paper_7_2.toml")
+    s = command("reproduce", "reproduce the paper's section 7 (Figs. 5-10)")
+    _out_argument(s, "out/reproduce", "output folder (figures, summary.md, summary.json)")
+    s.add_argument(
+        "--configs",
+        metavar="FOLDER",
+        help="folder with paper_7_1.toml and paper_7_2.toml (default: experiments/configs)",
+    )
     s.set_defaults(func=cmd_reproduce)
 
-    s = sub.add_parser("validate", help="check config files and report every problem")
-    s.add_argument("files", nargs="+")
+    s = command("validate", "check config files and report every problem")
+    s.add_argument("files", nargs="+", help="TOML configs")
     s.set_defaults(func=cmd_validate)
 
-    s = sub.add_parser("demo", help="the main job on the embedded defaults (make demo)")
-    s.add_argument("--out", default="out")
+    s = command("demo", "the main job on the embedded defaults (make demo)")
+    _out_argument(s, "out", "output folder (reproduction, payload sweep, tuning, tuned.json)")
     s.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("sweep", help="run a batched sweep over scenarios")
+    s = command("sweep", "run a batched sweep over scenarios")
     _config_arguments(s, optional=False)
-    s.add_argument("--out", default="out/sweep")
-    s.add_argument("--coordinator", help="HOST:PORT of process 0 (multi-process runs)")
-    s.add_argument("--num-processes", type=int)
-    s.add_argument("--process-id", type=int)
-    s.add_argument("--no-plots", action="store_true")
+    _out_argument(s, "out/sweep", "output folder (results.csv, manifest.json, chunks/, plots)")
+    s.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address (multi-process)")
+    s.add_argument(
+        "--num-processes", type=int, metavar="N", help="processes in a multi-process run"
+    )
+    s.add_argument("--process-id", type=int, metavar="I", help="this process's index, 0 to N-1")
+    s.add_argument("--no-plots", action="store_true", help="write results.csv only, no figures")
+    s.add_argument(
+        "--metric",
+        default="rms_error_settled",
+        metavar="NAME",
+        help="the results.csv metric the figures show (any metric, without its _1/_2)",
+    )
     s.set_defaults(func=cmd_sweep)
 
-    s = sub.add_parser("bench", help="throughput of the sweep path against NumPy and plain diffrax")
-    s.add_argument("--batch", type=int, action="append", help="batch sizes (default 4096)")
-    s.add_argument("--t-final", type=float, default=1.0)
+    s = command("bench", "throughput of the sweep path against NumPy and plain diffrax")
+    s.add_argument(
+        "--batch", type=int, action="append", metavar="B", help="batch sizes (default 4096)"
+    )
+    s.add_argument("--t-final", type=float, default=1.0, metavar="S", help="horizon, s")
     s.add_argument("--x64", action="store_true", help="also measure float64")
     s.add_argument("--skip-plain", action="store_true", help="skip the plain diffeqsolve path")
-    s.add_argument("--scaling", type=int, action="append", help="batch sizes for the scaling table")
-    s.add_argument("--out", default="out/bench")
+    s.add_argument(
+        "--scaling",
+        type=int,
+        action="append",
+        metavar="B",
+        help="batch sizes, scaling table",
+    )
+    _out_argument(s, "out/bench", "output folder (bench.json, bench.md)")
     s.set_defaults(func=cmd_bench)
 
-    s = sub.add_parser("tune", help="tune RBF structure and gains (optax or CMA-ES)")
+    s = command("tune", "tune RBF structure and gains (optax or CMA-ES)")
     _config_arguments(s, optional=False)
-    s.add_argument("--out", default="out/tune")
-    s.add_argument("--resume", action="store_true")
+    _out_argument(s, "out/tune", "output folder (tuned.json, history.csv, checkpoints, figures)")
+    s.add_argument(
+        "--resume", action="store_true", help="continue from the checkpoint in --out, if any"
+    )
     s.set_defaults(func=cmd_tune)
 
-    s = sub.add_parser("export", help="write the gains of a config as tuned.json")
+    s = command("export", "write the gains of a config as tuned.json")
     _config_arguments(s, optional=True)
-    s.add_argument("--out", default="out/tuned.json")
+    s.add_argument(
+        "--out", metavar="FILE", help="write the document to FILE (default: print it on stdout)"
+    )
+    s.add_argument("--force", action="store_true", help="replace FILE if it exists")
     s.set_defaults(func=cmd_export)
     return p
+
+
+def _show_notice(message, category, filename, lineno, file=None, line=None):
+    if issubclass(category, AraNotice):
+        print(f"ara-jax: notice: {message}", file=sys.stderr, flush=True)
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
+
+
+_default_showwarning = warnings.showwarning
 
 
 def main(argv=None) -> int:
@@ -206,10 +278,17 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", AraNotice)
+            warnings.showwarning = _show_notice
+            return int(args.func(args) or 0)
     except AraError as e:
         problems = getattr(e, "problems", None) or [str(e)]
         return _err(problems)
+    except OSError as e:
+        # A file-system problem the checks before the run could not foresee (a disk filling, a
+        # folder removed under us): one line, and what was finished stays on disk.
+        return _err(os_error_text(e))
     except KeyboardInterrupt:
         print("ara-jax: interrupted; finished files are kept", file=sys.stderr)
         return 130

@@ -33,7 +33,7 @@ __all__ = [
 
 PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
 
-#: The embedded defaults: the paper's section 7.2 (READING.md).
+#: The embedded defaults: the paper's section 7.2 (docs/paper.md).
 DEFAULT_CONFIG: dict[str, Any] = {
     "plant": {"model": "lumped", "preset": "paper_7_2", "payload_mass": 0.0},
     "disturbance": {
@@ -209,6 +209,49 @@ SCHEMA.update(
     }
 )
 
+_PLANT_UNITS = {
+    "payload_mass": "kg",
+    "payload_izz": "kg m^2",
+    "m": "kg",
+    "l": "m",
+    "w": "m",
+    "h": "m",
+    "lc": "m",
+    "g": "m/s^2",
+    "mount": "m",
+}
+#: The physical unit of each numeric key that has one (sweep axes, plots, manifest.json).
+UNITS: dict[str, str] = {
+    **{f"plant.{k}": u for k, u in _PLANT_UNITS.items()},
+    **{f"controller.model.{k}": u for k, u in _PLANT_UNITS.items()},
+    "disturbance.coulomb": "N m",
+    "disturbance.viscous": "N m s/rad",
+    "base.euler_amplitude": "rad",
+    "base.euler_frequency_hz": "Hz",
+    "base.position_amplitude": "m",
+    "base.position_frequency_hz": "Hz",
+    "controller.control_rate_hz": "Hz",
+    "reference.amplitude": "rad",
+    "reference.frequency_hz": "Hz",
+    "reference.phase": "rad",
+    "reference.offset": "rad",
+    "initial.q": "rad",
+    "initial.dq": "rad/s",
+    "sim.t_final": "s",
+    "sim.dt": "s",
+    "sim.save_dt": "s",
+    "sim.settle_time": "s",
+    "sim.q_bound": "rad",
+    "sim.dq_bound": "rad/s",
+}
+
+
+def key_unit(key: str) -> str:
+    """The unit of a config key (``plant.payload_mass`` -> ``kg``; an indexed key such as
+    ``disturbance.coulomb[1]`` has its vector's unit); "" where it has none or none is known."""
+    return UNITS.get(key.split("[", 1)[0], "")
+
+
 #: Tables whose contents other modules validate (sweeps, tuning).
 EXTERNAL_TABLES = ("sweep", "tune")
 
@@ -216,12 +259,14 @@ EXTERNAL_TABLES = ("sweep", "tune")
 # --------------------------------------------------------------------------- raw handling
 def load_toml(path: str | Path) -> dict:
     """Read a TOML file; a syntax error is a ConfigError naming the file."""
+    from ..io.files import read_bytes
+
     path = Path(path)
+    data = read_bytes(path, "config")
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a text file ({e.reason})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from None
 

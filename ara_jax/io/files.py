@@ -1,6 +1,12 @@
 """Output files, written atomically: a temporary file in the same folder, then ``os.replace``.
 
-An interrupted run therefore never leaves a half-written file under the final name.
+An interrupted run therefore never leaves a half-written file under the final name. Files are
+created with the process umask (0644 under the usual umask 022), as ``open`` would create them.
+
+Output locations are checked before any computation (``prepare_out_dir``, ``check_out_file``):
+a folder is reused only if it is new, empty or written by ara-jax (it holds ``MARKER``), and an
+existing file is replaced only when the user asked for it (``--force``). Every file-system
+problem becomes one :class:`OutputError` line naming the option and the path.
 """
 
 from __future__ import annotations
@@ -10,13 +16,22 @@ import io
 import json
 import math
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._errors import AraError
+
 __all__ = [
+    "MARKER",
+    "OutputError",
+    "os_error_text",
+    "prepare_out_dir",
+    "mark_out_dir",
+    "check_out_file",
+    "read_bytes",
     "atomic_write_bytes",
     "atomic_write_text",
     "write_json",
@@ -26,10 +41,117 @@ __all__ = [
 ]
 
 
+MARKER = ".ara-jax"
+"""The empty file that marks a folder as ara-jax's output, so a later run may write into it."""
+
+# Records that earlier versions wrote before the marker existed: a folder holding one of them
+# is ara-jax's too.
+_RECORDS = ("metrics.json", "manifest.json", "sweep_state.json", "tuned.json", "summary.json")
+
+
+class OutputError(AraError):
+    """An output or input path that cannot be used; the message names the option and the path."""
+
+
+def os_error_text(e: OSError) -> str:
+    """``'path': reason`` in words, for one error line."""
+    reason = e.strerror or type(e).__name__
+    if isinstance(e, IsADirectoryError):
+        reason = "is a folder, expected a file"
+    elif isinstance(e, NotADirectoryError):
+        reason = "a part of this path is a file, expected a folder"
+    elif isinstance(e, PermissionError):
+        reason = "permission denied"
+    name = e.filename if e.filename is not None else ""
+    return f"'{name}': {reason}" if name else reason
+
+
+def read_bytes(path: str | Path, field: str) -> bytes:
+    """A user's input file; a missing file, a folder or an unreadable path is one OutputError."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{field}: '{path}' is a folder, expected a file")
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise OutputError(f"{field}: '{path}': no such file") from None
+    except OSError as e:
+        raise OutputError(f"{field}: {os_error_text(e)}") from None
+
+
+def _is_ours(folder: Path) -> bool:
+    if (folder / MARKER).exists() or not any(folder.iterdir()):
+        return True
+    return any((folder / r).is_file() for r in _RECORDS) or any(folder.glob("checkpoint*.npz"))
+
+
+def mark_out_dir(path: str | Path) -> Path:
+    """Create ``path`` (and parents) and mark it as ara-jax's output folder; the library's
+    writers (a run, a sweep, a tuning run) call it, so that the CLI may later write there."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    (path / MARKER).touch()
+    return path
+
+
+def prepare_out_dir(path: str | Path, field: str = "--out", force: bool = False) -> Path:
+    """Check (before any computation) that ``path`` can be ara-jax's output folder, create it
+    and mark it. Refused, as one OutputError: an existing file; a path that cannot be created
+    or written; an existing folder with other files in it, unless ``force``."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{field}: '{path}' is a file, expected a folder (or a new path)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{field}: cannot create the folder: {os_error_text(e)}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise OutputError(f"{field}: '{path}': permission denied (cannot write there)")
+    if not _is_ours(path) and not force:
+        raise OutputError(
+            f"{field}: '{path}' holds files that ara-jax did not write; "
+            "choose another folder or pass --force to write into it"
+        )
+    try:
+        mark_out_dir(path)
+    except OSError as e:
+        raise OutputError(f"{field}: {os_error_text(e)}") from None
+    return path
+
+
+def check_out_file(path: str | Path, field: str = "--out", force: bool = False) -> Path:
+    """Check (before any computation) that ``path`` may be written as a file: not a folder, its
+    folder creatable and writable, and not an existing file unless ``force``."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{field}: '{path}' is a folder, expected a file name")
+    if path.exists() and not force:
+        raise OutputError(f"{field}: '{path}' exists; pass --force to replace it")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{field}: cannot create the folder: {os_error_text(e)}") from None
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{field}: '{path.parent}': permission denied (cannot write there)")
+    return path
+
+
+def _create_temp(folder: Path, name: str) -> tuple[int, str]:
+    """A new temporary file beside the target, created like ``open(..., "w")`` would (mode 0666
+    less the umask; ``tempfile.mkstemp`` would make it 0600)."""
+    for _ in range(100):
+        tmp = str(folder / f".{name}.{secrets.token_hex(6)}.tmp")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {folder / name}")
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_temp(path.parent, path.name)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

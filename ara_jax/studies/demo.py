@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..io.files import mark_out_dir
 from .payload import payload_study
 from .reproduce import reproduce
 
@@ -16,7 +17,7 @@ __all__ = ["demo"]
 
 
 def demo(out: Path, configs: Path, progress=print) -> None:
-    out = Path(out)
+    out = mark_out_dir(out)
     progress("== 1. reproduction of the paper's section 7 ==")
     reproduce(out, configs, progress=progress)
     progress("== 2. payload sweep: adaptive RBF against robust ==")

@@ -6,12 +6,14 @@ controller on Table 2's arm as its calculated model, then draws both side by sid
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .._errors import AraNotice
 from ..config.schema import resolve
-from ..io.files import atomic_write_text, save_figure
+from ..io.files import atomic_write_text, mark_out_dir, save_figure
 from ..runner import load_raw
 from ..sweeps.cli import sweep_plots
 from ..sweeps.run import run_sweep
@@ -22,10 +24,13 @@ __all__ = ["payload_study"]
 
 
 def payload_study(out: Path, config: Path, overrides=(), progress=print) -> dict:
-    out = Path(out)
+    out = mark_out_dir(out)
     results = {}
     for name, extra in (("adaptive_rbf", []), ("robust", ROBUST_ON_7_2)):
-        raw = load_raw(config, [*overrides, *extra])
+        with warnings.catch_warnings():
+            # The robust sweep reuses the adaptive one's file: its RBF table is unused on purpose.
+            warnings.simplefilter("ignore", AraNotice)
+            raw = load_raw(config, [*overrides, *extra])
         cfg = resolve(raw)
         spec = parse_sweep(raw, cfg)
         progress(f"payload sweep, {name}: {spec.size} scenarios of {cfg['sim.t_final']:g} s ...")

@@ -1,4 +1,4 @@
-"""``ara-jax reproduce``: the paper's section 7 (READING.md), Figs. 5-10 and a metrics table.
+"""``ara-jax reproduce``: the paper's section 7 (docs/paper.md), Figs. 5-10 and a metrics table.
 
 Three runs: 7.1 (robust controller, Table 2 arm, model 0.9 x true, 15 sgn(dq)); 7.2 (adaptive RBF
 controller on the high-uncertainty lumped plant, 25 sgn(dq)); and the robust controller on 7.2's
@@ -7,9 +7,11 @@ plant with Table 2's arm as its calculated model, beside the adaptive one.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
-from ..io.files import atomic_write_text, save_figure, write_json
+from .._errors import AraNotice
+from ..io.files import atomic_write_text, mark_out_dir, save_figure, write_json
 from ..plots import figures as figs
 from ..runner import load_config, run, write_run
 
@@ -57,7 +59,7 @@ def _row(case, cfg, m):
 
 def reproduce(out: Path, configs: Path, progress=print) -> dict:
     """Run the three cases, write their folders, Figs. 5-10 and summary.md; return the metrics."""
-    out = Path(out)
+    out = mark_out_dir(out)
     cases = {
         "7.1": (configs / "paper_7_1.toml", []),
         "7.2": (configs / "paper_7_2.toml", []),
@@ -65,7 +67,10 @@ def reproduce(out: Path, configs: Path, progress=print) -> dict:
     }
     results, cfgs = {}, {}
     for i, (case, (path, overrides)) in enumerate(cases.items(), 1):
-        cfg = load_config(path, overrides)
+        with warnings.catch_warnings():
+            # The robust case reuses 7.2's file: its [controller.rbf] table is unused on purpose.
+            warnings.simplefilter("ignore", AraNotice)
+            cfg = load_config(path, overrides)
         progress(
             f"[{i}/{len(cases)}] case {case}: {cfg['controller.kind']} controller, "
             f"{cfg['plant.model']} plant, {cfg['sim.t_final']:g} s ..."

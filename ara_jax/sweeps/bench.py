@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -252,7 +251,9 @@ def machine() -> str:
 def run_bench_command(args, progress=print) -> int:
     import jax
 
-    out = Path(args.out)
+    from ..io.files import prepare_out_dir
+
+    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     dt = 2e-4
     T = args.t_final
     n_steps = int(round(T / dt))

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from ..config.schema import resolve
+from ..io.files import prepare_out_dir
 from ..runner import load_raw
 from .spec import parse_tune
 
@@ -17,7 +16,7 @@ def run_tune_command(args, progress=print) -> int:
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg = resolve(raw)
     spec = parse_tune(raw, cfg)
-    out = Path(args.out)
+    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     progress(
         f"tune ({spec.method}): {len(spec.params)} parameter keys, {spec.train.size} train / "
         f"{spec.validate.size} validation scenarios, {spec.steps} steps -> {out}/"

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -183,12 +184,13 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
 
 
 def load_gains(path: str | Path) -> dict:
+    from ..io.files import read_bytes
+
     path = Path(path)
+    data = read_bytes(path, "--gains")
     try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ConfigError(f"{path}: invalid JSON: {e}") from None
     return validate_gains(doc, source=str(path))
 
@@ -223,11 +225,14 @@ def write_gains(path, doc) -> Path:
 
 
 def export_command(args) -> int:
-    from .. import __version__
+    from .._version import __version__
+    from ..io.files import check_out_file, to_jsonable
     from ..runner import load_config
-
-    cfg = load_config(args.config, args.set or (), args.gains)
     from ..sweeps.spec import SweepSpec, config_hash
+
+    if args.out is not None:
+        check_out_file(args.out, force=args.force)
+    cfg = load_config(args.config, args.set or (), args.gains)
 
     prov = {
         "ara_jax_version": __version__,
@@ -235,6 +240,11 @@ def export_command(args) -> int:
         "config_sha256": config_hash(cfg, SweepSpec(axes=())),
         "tuned": False,
     }
-    path = write_gains(args.out, gains_from_config(cfg, prov))
-    print(f"wrote {path}")
+    doc = gains_from_config(cfg, prov)
+    if args.out is None:
+        validate_gains(doc)
+        print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
+        return 0
+    path = write_gains(args.out, doc)
+    print(f"wrote {path}", file=sys.stderr)
     return 0
