@@ -1,8 +1,8 @@
 """Batched sweeps (issue: sweeps over thousands of scenarios)."""
 
 import csv
+import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -16,6 +16,9 @@ from ara_jax.runner import load_config, run
 from ara_jax.sweeps import run as sweep_run
 from ara_jax.sweeps.run import run_sweep
 from ara_jax.sweeps.spec import parse_sweep
+
+# One pytest-xdist worker runs this group: its tests share compiled programs in-process.
+pytestmark = pytest.mark.xdist_group("sweeps")
 
 # Plain float32 where a test is not about precision: its programs compile in half the time of
 # the compensated default's; the split-independence tests below name each precision.
@@ -75,6 +78,7 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.check
 def test_grid_scenarios():
     _, _, spec = load(GRID)
     v = spec.values()
@@ -85,6 +89,7 @@ def test_grid_scenarios():
     assert len({tuple(r) for r in v}) == 12
 
 
+@pytest.mark.check
 def test_random_scenarios_seeded():
     _, _, spec = load(RANDOM)
     a, b = spec.values(), spec.values()
@@ -137,31 +142,61 @@ def test_nodes_axis_masks_nodes():
 
 
 def test_sweep_compiles_once(tmp_path):
-    raw, cfg, spec = load(GRID.replace("chunk_size = 4", "chunk_size = 2"))
+    # A settle time of its own: a structure no other test has built in this process.
+    text = GRID.replace("settle_time = 0.1", "settle_time = 0.1234")
+    raw, cfg, spec = load(text.replace("chunk_size = 4", "chunk_size = 2"))
     before = sweep_run.TRACE_COUNT["chunk"]
-    run_sweep(cfg, spec, None, progress=False)  # 6 chunks
+    res = run_sweep(cfg, spec, None, progress=False)  # 6 chunks
     assert sweep_run.TRACE_COUNT["chunk"] - before == 1
+    # Another sweep of the same structure (other values, another chunk size) reuses the program.
+    text = text.replace("stop = 2.0, num = 3", "stop = 1.0, num = 3")
+    raw, cfg, spec = load(text.replace("chunk_size = 4", "chunk_size = 5"))
+    again = run_sweep(cfg, spec, None, progress=False)
+    assert sweep_run.TRACE_COUNT["chunk"] - before == 1
+    assert not np.array_equal(again.metrics["rms_error"], res.metrics["rms_error"])
 
 
-def test_resume_after_kill_is_identical(tmp_path):
+class Interrupted(Exception):
+    """Raised from a progress callback: the run stops there, as a killed one would."""
+
+
+def stop_after(n):
+    def on_progress(index, done):
+        if done >= n:
+            raise Interrupted(index)
+
+    return on_progress
+
+
+def test_resume_after_interruption_is_identical(tmp_path, capsys):
     cfg_path = tmp_path / "g.toml"
     cfg_path.write_text(GRID.replace("chunk_size = 4", "chunk_size = 2"))
     full = tmp_path / "full"
     assert main(["sweep", str(cfg_path), "--out", str(full), "--no-plots"]) == 0
     part = tmp_path / "part"
-    env = {**os.environ, "ARA_JAX_TEST_KILL_AFTER_CHUNKS": "2", "JAX_PLATFORMS": "cpu"}
-    r = subprocess.run(
-        [sys.executable, "-m", "ara_jax", "sweep", str(cfg_path), "--out", str(part), "--no-plots"],
-        env=env,
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == -signal.SIGKILL, r.stderr
+    raw, cfg, spec = load(cfg_path.read_text())
+    with pytest.raises(Interrupted):
+        run_sweep(cfg, spec, part, progress=False, on_chunk=stop_after(2))
     assert len(list((part / "chunks").glob("chunk_*.npz"))) == 2
     assert not (part / "results.csv").exists()
     (part / "chunks" / ".chunk_00003.npz.abc.tmp").write_bytes(b"half-written")
+    capsys.readouterr()
     assert main(["sweep", str(cfg_path), "--out", str(part), "--no-plots"]) == 0
     assert (part / "results.csv").read_text() == (full / "results.csv").read_text()
+    err = capsys.readouterr().err
+    assert "resuming: 2 of 6 chunks already on disk" in err
+    assert "4 chunks computed" in err and "2 skipped (finished by an earlier run)" in err
+    manifest = json.loads((part / "manifest.json").read_text())
+    assert manifest["chunks"] == {"computed": 4, "skipped": 2}
+    assert manifest["scenarios_per_s"] > 0
+
+    # A finished sweep run again says so and leaves its records alone.
+    before = {f: (part / f).read_bytes() for f in ("manifest.json", "results.csv")}
+    assert main(["sweep", str(cfg_path), "--out", str(part), "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    assert "already finished: 12 scenarios (12 ok, 0 diverged, 0 non-finite)" in err
+    assert "{" not in err  # words, not a Python dict
+    assert {f: (part / f).read_bytes() for f in before} == before
 
 
 def test_changed_config_refuses_to_resume(tmp_path, capsys):
@@ -294,6 +329,11 @@ BAD_SPECS = [
     ),
     ('"plant.payload_mass" = { values = [] }', "sweep.axes.plant.payload_mass", "non-empty"),
     (
+        '"plant.payload_mass" = { start = 0.0, stop = 1.0 }',
+        "sweep.axes.plant.payload_mass",
+        "a grid axis needs num",
+    ),
+    (
         '"plant.payload_mass" = { values = [-1.0, 1.0] }',
         "sweep.axes.plant.payload_mass",
         "out of range",
@@ -319,6 +359,7 @@ BAD_SPECS = [
 ]
 
 
+@pytest.mark.check
 @pytest.mark.parametrize("axis,key,expect", BAD_SPECS)
 def test_bad_sweep_spec_exits_2(tmp_path, capsys, axis, key, expect):
     p = tmp_path / "bad.toml"
@@ -329,6 +370,7 @@ def test_bad_sweep_spec_exits_2(tmp_path, capsys, axis, key, expect):
     assert not (tmp_path / "o" / "results.csv").exists()
 
 
+@pytest.mark.check
 def test_bad_sweep_table_keys(tmp_path, capsys):
     p = tmp_path / "bad.toml"
     p.write_text(SIM + "[sweep]\nmode = 'lattice'\nchunksize = 3\n")
@@ -349,6 +391,53 @@ def test_plots_and_manifest(tmp_path):
     assert man["scenarios_per_s"] > 0
     pngs = sorted(x.name for x in out.glob("*.png"))
     assert any("heatmap" in n for n in pngs) and any("_vs_" in n for n in pngs)
+    assert man["units"]["plant.payload_mass"] == "kg"
+    assert man["units"]["disturbance.coulomb[1]"] == "N m"
+    assert man["units"]["rms_torque_1"] == "N m" and man["units"]["status"] == ""
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert set(man["units"]) == set(header)
+    # Any metric can be drawn; a random-mode sweep gets scatter plots; a bad name is refused.
+    assert main(["sweep", str(p), "--out", str(out), "--metric", "torque_variation"]) == 0
+    assert (out / "torque_variation_1_heatmap.png").stat().st_size > 1000
+    r = tmp_path / "r.toml"
+    r.write_text(RANDOM)
+    assert main(["sweep", str(r), "--out", str(tmp_path / "r"), "--metric", "rms_torque"]) == 0
+    assert (tmp_path / "r" / "rms_torque_2_scatter.png").stat().st_size > 1000
+
+
+@pytest.mark.check
+def test_bad_plot_metric_exits_2(tmp_path, capsys):
+    p = tmp_path / "g.toml"
+    p.write_text(GRID)
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--metric", "rms"]) == 2
+    err = capsys.readouterr().err
+    assert "--metric: expected one of rms_error," in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_plots_read_at_realistic_sizes(tmp_path):
+    """An 80 x 50 grid: at most 10 tick labels an axis, units on the axes and the colour bar, a
+    colour bar instead of a 50-entry legend, the diverged cells explained in words."""
+    from ara_jax.sweeps.plots import MAX_TICKS, plot_heatmap, plot_metric_lines
+
+    m, c = np.meshgrid(np.linspace(0, 2, 80), np.linspace(10, 40, 50), indexing="ij")
+    values = np.stack([m.ravel(), c.ravel()], 1)
+    y = 0.01 + 0.005 * values[:, 0]
+    ok = np.ones(len(y), bool)
+    ok[[3, 400, 2500]] = False
+    names, units = ["plant.payload_mass", "disturbance.coulomb"], ["kg", "N m"]
+    kw = dict(metric="rms_error_settled_1", units=units, metric_unit="rad")
+    fig = plot_heatmap(values, y, ok, names, 0, 1, **kw)
+    ax, cbar = fig.axes
+    assert len(ax.get_xticklabels()) <= MAX_TICKS and len(ax.get_yticklabels()) <= MAX_TICKS
+    assert ax.get_xlabel() == "plant.payload_mass (kg)"
+    assert ax.get_ylabel() == "disturbance.coulomb (N m)"
+    assert cbar.get_ylabel() == "rms_error_settled_1 (rad)"
+    assert any("diverged" in t.get_text() for t in fig.texts)
+    fig = plot_metric_lines(values, y, ok, names, 0, 1, **kw)
+    ax, cbar = fig.axes
+    assert ax.get_legend() is None and cbar.get_ylabel() == "disturbance.coulomb (N m)"
+    assert ax.get_ylabel() == "rms_error_settled_1 (rad)"
 
 
 def test_diverged_scenarios_marked(tmp_path):

@@ -2,10 +2,6 @@
 
 import dataclasses
 import json
-import os
-import signal
-import subprocess
-import sys
 import tomllib
 
 import jax.numpy as jnp
@@ -113,6 +109,10 @@ def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
                 "sim.t_final=0.2",
                 "--set",
                 "sim.settle_time=0.1",
+                "--set",
+                "sim.save_dt=0.01",
+                "--set",
+                "sim.precision=float32",
                 "--out",
                 str(tmp_path / "s"),
             ]
@@ -123,24 +123,29 @@ def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
     assert cfg["controller.rbf.width_M"] == doc["controller"]["rbf"]["M"]["widths"]
 
 
-def test_resume_after_kill_equals_uninterrupted(tmp_path):
-    """All three runs in fresh processes (this test process runs with x64 on)."""
+class Interrupted(Exception):
+    """Raised from ``on_step``: the run stops there, as a killed one would."""
+
+
+def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
+    text = TUNE.replace("steps = 4", "steps = 4\nseed = 3")
     p = tmp_path / "t.toml"
-    p.write_text(TUNE.replace("steps = 4", "steps = 4\nseed = 3"))
+    p.write_text(text)
     full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["tune", str(p), "--out", str(full)]) == 0
 
-    def cli(out, *extra, **env_extra):
-        env = {**os.environ, "JAX_PLATFORMS": "cpu", **env_extra}
-        cmd = [sys.executable, "-m", "ara_jax", "tune", str(p), "--out", str(out), *extra]
-        return subprocess.run(cmd, env=env, capture_output=True, text=True)
+    def stop_after_2(step):
+        if step == 2:
+            raise Interrupted(step)
 
-    assert cli(full).returncode == 0
-    r = cli(part, ARA_JAX_TEST_KILL_AFTER_STEPS="2")
-    assert r.returncode == -signal.SIGKILL, r.stderr
+    raw = tomllib.loads(text)
+    spec = parse_tune(raw, resolve(raw))
+    with pytest.raises(Interrupted):
+        tune_mod.tune(raw, spec, part, progress=lambda s: None, on_step=stop_after_2)
     assert (part / "checkpoint.npz").exists() and not (part / "tuned.json").exists()
-    r = cli(part, "--resume")
-    assert r.returncode == 0, r.stderr
-    assert "resumed from step 2" in r.stderr
+    capsys.readouterr()
+    assert main(["tune", str(p), "--out", str(part), "--resume"]) == 0
+    assert "resumed from step 2" in capsys.readouterr().err
     a = json.loads((full / "tuned.json").read_text())
     b = json.loads((part / "tuned.json").read_text())
     assert a["controller"] == b["controller"]
@@ -205,6 +210,7 @@ def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
             assert all(np.array_equal(th_a[k], th_b[k]) for k in th_a)
 
 
+@pytest.mark.check
 def test_export_then_gains_roundtrip(tmp_path):
     out = tmp_path / "g.json"
     assert main(["export", "--set", "controller.Kp=[50.0, 60.0]", "--out", str(out)]) == 0
@@ -241,6 +247,7 @@ BAD_GAINS = [
 ]
 
 
+@pytest.mark.check
 @pytest.mark.parametrize("mutate,expect", BAD_GAINS)
 def test_malformed_tuned_json_exits_2(tmp_path, capsys, mutate, expect):
     doc = _good(tmp_path)
@@ -254,6 +261,7 @@ def test_malformed_tuned_json_exits_2(tmp_path, capsys, mutate, expect):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.check
 @pytest.mark.parametrize(
     "line,expect",
     [
@@ -277,6 +285,7 @@ def test_bad_tune_spec_exits_2(tmp_path, capsys, line, expect):
     assert expect in capsys.readouterr().err
 
 
+@pytest.mark.check
 def test_overlapping_sets_refused(tmp_path, capsys):
     p = tmp_path / "t.toml"
     p.write_text(TUNE.replace("seed = 2", "seed = 1").replace("samples = 2", "samples = 4"))
@@ -284,6 +293,7 @@ def test_overlapping_sets_refused(tmp_path, capsys):
     assert "disjoint" in capsys.readouterr().err
 
 
+@pytest.mark.check
 @pytest.mark.parametrize(
     "table,expect",
     [

@@ -69,6 +69,17 @@ METRIC_NAMES = (
     "rms_torque",
     "torque_variation",
 )
+#: The unit of each metric (per joint), as metrics.json, results.csv and the CLI report it.
+METRIC_UNITS = {
+    "rms_error": "rad",
+    "rms_error_settled": "rad",
+    "max_abs_error_settled": "rad",
+    "iae": "rad s",
+    "max_abs_torque": "N m",
+    "rms_torque": "N m",
+    "torque_variation": "N m/s",
+    "t_diverged": "s",
+}
 DIAGNOSTIC_NAMES = (
     "lyapunov",
     "M_hat_norm",

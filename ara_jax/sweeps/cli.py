@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .._errors import ConfigError
 from ..config.schema import resolve
-from ..io.files import save_figure
+from ..io.files import prepare_out_dir, save_figure
 from ..runner import load_raw
 from .spec import parse_sweep
 
-__all__ = ["run_sweep_command", "sweep_plots"]
+__all__ = ["run_sweep_command", "sweep_plots", "sweep_summary"]
 
 
 def _init_distributed(args) -> None:
@@ -35,22 +36,50 @@ def _init_distributed(args) -> None:
 
 
 def sweep_plots(out_dir: Path, spec, res, metric="rms_error_settled") -> list[Path]:
-    from .plots import plot_heatmap, plot_metric_lines
+    """The figures of a finished sweep for one metric (each joint): a grid sweep gets the metric
+    against its first axis (a line per value of the second) and, with two axes or more, a
+    heatmap of the first two; a random one a scatter over its first two axes."""
+    from ..config.schema import key_unit
+    from ..simulation.simulate import METRIC_UNITS
+    from .plots import plot_heatmap, plot_metric_lines, plot_scatter
 
-    if spec.mode != "grid" or not spec.axes:
+    if not spec.axes:
         return []
     names = [a.key for a in spec.axes]
+    units = [key_unit(k) for k in names]
+    unit = METRIC_UNITS[metric]
     ok = np.asarray([s == "ok" for s in res.status])
     written = []
     for j in range(2):
         y = np.where(ok, res.metrics[metric][:, j], np.nan)
         m = f"{metric}_{j + 1}"
-        fig = plot_metric_lines(res.values, y, ok, names, 0, 1 if len(names) > 1 else None, m)
+        kw = dict(metric=m, units=units, metric_unit=unit)
+        if spec.mode != "grid":
+            fig = plot_scatter(res.values, y, ok, names, **kw)
+            written.append(save_figure(fig, out_dir / f"{m}_scatter.png"))
+            continue
+        fig = plot_metric_lines(res.values, y, ok, names, 0, 1 if len(names) > 1 else None, **kw)
         written.append(save_figure(fig, out_dir / f"{m}_vs_{_safe(names[0])}.png"))
         if len(names) > 1:
-            fig = plot_heatmap(res.values, y, ok, names, 0, 1, m)
+            fig = plot_heatmap(res.values, y, ok, names, 0, 1, **kw)
             written.append(save_figure(fig, out_dir / f"{m}_heatmap.png"))
     return written
+
+
+def sweep_summary(res, out: Path) -> str:
+    """The closing line of a sweep, in words."""
+    n = len(res.status)
+    counts = ", ".join(f"{res.status.count(s)} {s}" for s in ("ok", "diverged", "non-finite"))
+    if res.chunks_computed == 0:
+        return (
+            f"already finished: {n} scenarios ({counts}); results.csv and manifest.json "
+            f"in {out}/ left as they were"
+        )
+    done = f"{res.chunks_computed} chunks computed in {res.wall_s:.1f} s"
+    done += f" ({res.scenarios_per_s:,.0f} scenarios/s)"
+    if res.chunks_skipped:
+        done += f", {res.chunks_skipped} skipped (finished by an earlier run)"
+    return f"done: {n} scenarios ({counts}); {done}; results in {out}/results.csv"
 
 
 def _safe(s: str) -> str:
@@ -61,12 +90,16 @@ def run_sweep_command(args, progress=print) -> int:
     _init_distributed(args)
     import jax
 
+    from ..simulation.simulate import METRIC_NAMES
     from .run import run_sweep
 
+    metric = getattr(args, "metric", "rms_error_settled")
+    if metric not in METRIC_NAMES:
+        raise ConfigError(f"--metric: expected one of {', '.join(METRIC_NAMES)}, got {metric!r}")
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg = resolve(raw)
     spec = parse_sweep(raw, cfg)
-    out = Path(args.out)
+    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     if jax.process_index() == 0:
         progress(
             f"sweep: {spec.size} scenarios ({spec.mode}), chunks of {spec.chunk_size}, "
@@ -75,10 +108,6 @@ def run_sweep_command(args, progress=print) -> int:
     res = run_sweep(cfg, spec, out)
     if jax.process_index() == 0:
         if not args.no_plots:
-            sweep_plots(out, spec, res)
-        counts = {s: res.status.count(s) for s in ("ok", "diverged", "non-finite")}
-        progress(
-            f"done: {counts} in {res.wall_s:.1f} s "
-            f"({res.scenarios_per_s:,.0f} scenarios/s); results in {out}/results.csv"
-        )
+            sweep_plots(out, spec, res, metric)
+        progress(sweep_summary(res, out))
     return 0

@@ -11,8 +11,6 @@ skipped when the same command runs again.
 from __future__ import annotations
 
 import math
-import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -24,10 +22,10 @@ import numpy as np
 
 from .._errors import ConfigError
 from ..config.build import build_scenario, split_config
-from ..config.schema import sim_settings
-from ..io.files import atomic_write_bytes, write_csv, write_json
+from ..config.schema import key_unit, sim_settings
+from ..io.files import atomic_write_bytes, mark_out_dir, write_csv, write_json
 from ..runner import config_dtype, config_jsonable
-from ..simulation.simulate import METRIC_NAMES, simulate_trajectory
+from ..simulation.simulate import METRIC_NAMES, METRIC_UNITS, simulate_trajectory
 from .spec import SweepSpec, axis_targets, config_hash
 
 __all__ = ["SweepResult", "run_sweep", "make_chunk_runner", "chunk_numeric", "TRACE_COUNT"]
@@ -36,9 +34,6 @@ __all__ = ["SweepResult", "run_sweep", "make_chunk_runner", "chunk_numeric", "TR
 TRACE_COUNT = {"chunk": 0}
 
 STATUS = ("ok", "diverged", "non-finite")
-
-# Tests set this to kill the process (SIGKILL) after that many computed chunks.
-_CRASH_AFTER = os.environ.get("ARA_JAX_TEST_KILL_AFTER_CHUNKS")
 
 
 class SweepResult(NamedTuple):
@@ -49,6 +44,8 @@ class SweepResult(NamedTuple):
     scenarios_per_s: float
     trajectories: dict[str, np.ndarray] | None
     out_dir: Path | None
+    chunks_computed: int = 0  # by this call
+    chunks_skipped: int = 0  # found on disk, finished by an earlier run
 
 
 def chunk_numeric(
@@ -98,6 +95,57 @@ def group_width(dtype) -> int:
     return GROUP_BYTES // np.dtype(dtype).itemsize
 
 
+class _Static:
+    """A sweep's structural config as a hashable static argument: programs of equal structure
+    (and settings and dtype) are one entry of ``jax.jit``'s cache, traced and compiled once per
+    process, however many sweeps, evaluations or tests ask for them."""
+
+    def __init__(self, static: dict):
+        self.config = dict(static)
+        self._key = tuple(sorted((k, _freeze(v)) for k, v in static.items()))
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Static) and self._key == other._key
+
+
+def _freeze(v):
+    if isinstance(v, dict):
+        return tuple(sorted((k, _freeze(x)) for k, x in v.items()))
+    if isinstance(v, (list, tuple)):
+        return tuple(_freeze(x) for x in v)
+    if isinstance(v, np.ndarray):
+        return (v.dtype.str, v.shape, tuple(v.ravel().tolist()))
+    return (type(v).__name__, v)
+
+
+def _grouped(numeric, static: _Static, settings, dtype_name: str):
+    dtype = np.dtype(dtype_name)
+    g = group_width(dtype)
+
+    def one(numeric):
+        TRACE_COUNT["chunk"] += 1  # a side effect at trace time only
+        scenario = build_scenario({**static.config, **numeric}, dtype)
+        return simulate_trajectory(scenario, settings, False).metrics
+
+    group = jax.vmap(one)
+    n = jax.tree_util.tree_leaves(numeric)[0].shape[0]
+    pad = -n % g  # padded with copies of its last scenario: the kernel sees whole groups
+
+    def shape(x):
+        if pad:
+            x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
+        return x.reshape(-1, g, *x.shape[1:])
+
+    out = jax.lax.map(group, jax.tree_util.tree_map(shape, numeric))
+    return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:])[:n], out)
+
+
+_CHUNK_PROGRAM = jax.jit(_grouped, static_argnums=(1, 2, 3))
+
+
 def make_chunk_runner(static: dict, settings, dtype):
     """A jitted ``numeric batch -> metrics batch`` for this sweep's structure.
 
@@ -106,30 +154,16 @@ def make_chunk_runner(static: dict, settings, dtype):
     computed by the same kernel, in a lane of the same vector code, whatever the chunk size, the
     number of devices or processes: results do not depend on how a sweep is split (bit for bit,
     on one machine, jaxlib and flags). One program for one device: :func:`run_sweep` calls it
-    on every device's share of a chunk (the same executable code on each).
+    on every device's share of a chunk (the same executable code on each). Runners of equal
+    ``static``, ``settings`` and ``dtype`` share one compiled program.
     """
-    g = group_width(dtype)
+    key, name = _Static(static), np.dtype(dtype).name
 
-    def one(numeric):
-        TRACE_COUNT["chunk"] += 1  # a side effect at trace time only
-        scenario = build_scenario({**static, **numeric}, dtype)
-        return simulate_trajectory(scenario, settings, False).metrics
+    def runner(numeric):
+        return _CHUNK_PROGRAM(numeric, key, settings, name)
 
-    group = jax.vmap(one)
-
-    def grouped(numeric):
-        n = jax.tree_util.tree_leaves(numeric)[0].shape[0]
-        pad = -n % g  # padded with copies of its last scenario: the kernel sees whole groups
-
-        def shape(x):
-            if pad:
-                x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
-            return x.reshape(-1, g, *x.shape[1:])
-
-        out = jax.lax.map(group, jax.tree_util.tree_map(shape, numeric))
-        return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:])[:n], out)
-
-    return jax.jit(grouped)
+    runner.lower = lambda numeric: _CHUNK_PROGRAM.lower(numeric, key, settings, name)
+    return runner
 
 
 class Progress:
@@ -142,6 +176,11 @@ class Progress:
         self.t0 = time.perf_counter()
         self.done_scen = 0
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def note(self, msg: str) -> None:
+        """A line of its own (before the bar starts, or between runs of it)."""
+        if self.enabled:
+            print(msg, file=self.stream, flush=True)
 
     def update(self, chunks_done: int, scen_done_now: int, skipped: int = 0):
         if not self.enabled:
@@ -206,9 +245,14 @@ def run_sweep(
     out_dir: str | Path | None = None,
     progress: bool = True,
     mesh_devices=None,
+    on_chunk=None,
 ) -> SweepResult:
-    """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json."""
-    from .. import __version__
+    """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json.
+
+    ``on_chunk(index, computed)``, if given, is called after each chunk computed by this call
+    (and written, with ``out_dir``): ``index`` of the chunk, ``computed`` so far. An exception
+    it raises stops the sweep there; a later call with the same ``out_dir`` resumes."""
+    from .._version import __version__
 
     t_start = time.perf_counter()
     dtype = config_dtype(cfg)
@@ -241,7 +285,7 @@ def run_sweep(
     done = np.zeros(n_chunks, bool)
     h = config_hash(cfg, spec)
     if out_dir is not None:
-        out_dir = Path(out_dir)
+        out_dir = mark_out_dir(out_dir) if writer else Path(out_dir)
         chunk_dir = out_dir / "chunks"
         state_path = out_dir / "sweep_state.json"
         state = {"config_sha256": h, "scenarios": n, "chunk": chunk, "chunks": n_chunks}
@@ -271,6 +315,18 @@ def run_sweep(
     results: dict[int, dict[str, np.ndarray]] = {}
     bar = Progress(n_chunks, n, enabled=progress and writer)
     skipped = int(done.sum())
+    if skipped == n_chunks:
+        bar.note(f"already finished: all {n_chunks} chunks are on disk in {chunk_dir}/")
+    elif skipped:
+        bar.note(
+            f"resuming: {skipped} of {n_chunks} chunks already on disk, "
+            f"computing the other {n_chunks - skipped}"
+        )
+    if skipped < n_chunks:
+        bar.note(
+            f"compiling the sweep program ({chunk} scenarios a chunk, {settings.n_steps} steps); "
+            "the first chunk includes it ..."
+        )
     computed = 0
     n_computed = 0
     t_compute = time.perf_counter()
@@ -311,8 +367,8 @@ def run_sweep(
             np.savez(buf, **arrays)
             atomic_write_bytes(chunk_dir / f"chunk_{c:05d}.npz", buf.getvalue())
         bar.update(skipped + computed, hi - lo, skipped=skipped * chunk)
-        if _CRASH_AFTER and computed >= int(_CRASH_AFTER):  # test hook: die like kill -9
-            os.kill(os.getpid(), signal.SIGKILL)
+        if on_chunk is not None:
+            on_chunk(c, computed)
 
     # Gather every chunk (the computed ones and those a previous run finished).
     parts = []
@@ -344,8 +400,10 @@ def run_sweep(
         num = {kk: jnp.asarray(v, dtype) for kk, v in num.items()}
         traj = {f: np.asarray(x) for f, x in single(num)._asdict().items()}
 
-    res = SweepResult(values, metrics, status, wall, rate, traj, out_dir)
-    if out_dir is not None and writer:
+    res = SweepResult(values, metrics, status, wall, rate, traj, out_dir, computed, skipped)
+    finished_before = computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
+    if out_dir is not None and writer and not finished_before:
+        # A re-run of a finished sweep leaves results.csv and manifest.json (its timing) alone.
         write_results(out_dir, cfg, spec, res, devices, __version__, h)
     return res
 
@@ -366,6 +424,16 @@ def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[li
     return header, rows
 
 
+def results_units(spec: SweepSpec) -> dict[str, str]:
+    """The unit of every results.csv column ("" for a count, a status or a unitless key)."""
+    units = {"index": ""}
+    units.update({a.key: key_unit(a.key) for a in spec.axes})
+    for name in METRIC_NAMES:
+        units[f"{name}_1"] = units[f"{name}_2"] = METRIC_UNITS[name]
+    units.update(t_diverged="s", status="")
+    return units
+
+
 def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices, version, h):
     header, rows = results_table(spec, res)
     write_csv(out_dir / "results.csv", header, rows)
@@ -380,9 +448,12 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
             "precision": cfg["sim.precision"],
             "group_width": group_width(config_dtype(cfg)),
             "status_counts": counts,
+            "units": results_units(spec),
             "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
             "devices": [str(d) for d in devices],
             "processes": jax.process_count(),
+            "chunks": {"computed": res.chunks_computed, "skipped": res.chunks_skipped},
+            # Timing of the work this run did (a resumed run: its chunks only, not the skipped).
             "wall_s": res.wall_s,
             "scenarios_per_s": res.scenarios_per_s,
             "trajectory_steps_per_s": res.scenarios_per_s * sim_settings(cfg).n_steps,

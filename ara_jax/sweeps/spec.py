@@ -237,11 +237,12 @@ def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> Swe
                 continue
             ax = Axis(key=key, values=tuple(float(x) for x in v))
         else:
-            s, e, n = (
-                spec.get("start"),
-                spec.get("stop"),
-                spec.get("num", 2 if mode == "grid" else 0),
-            )
+            if mode == "grid" and "num" not in spec:
+                problems.append(
+                    f"{name}: a grid axis needs num (how many points from start to stop)"
+                )
+                continue
+            s, e, n = spec.get("start"), spec.get("stop"), spec.get("num", 0)
             log = spec.get("log", False)
             if not (_num(s) and _num(e)):
                 problems.append(f"{name}: expected numbers start and stop")

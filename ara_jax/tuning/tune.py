@@ -18,8 +18,6 @@ from __future__ import annotations
 import copy
 import io
 import json
-import os
-import signal
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -32,7 +30,7 @@ from jax.flatten_util import ravel_pytree
 from .._errors import ConfigError
 from ..config.build import build_scenario
 from ..config.schema import resolve, sim_settings
-from ..io.files import atomic_write_bytes, save_figure, write_csv
+from ..io.files import atomic_write_bytes, mark_out_dir, save_figure, write_csv
 from ..runner import config_dtype
 from ..simulation.simulate import simulate_batch
 from ..sweeps.run import _base_numeric, chunk_numeric, run_sweep
@@ -43,8 +41,6 @@ from .spec import TuneSpec
 __all__ = ["TuneProblem", "TuneResult", "tune", "evaluate"]
 
 NETS = ("M", "C", "G")
-# Tests set this to kill the process (SIGKILL) after that many steps of one run.
-_KILL_AFTER = os.environ.get("ARA_JAX_TEST_KILL_AFTER_STEPS")
 
 
 class TuneResult(NamedTuple):
@@ -378,6 +374,7 @@ def _run_method(
     progress,
     tag: str = "",
     labels: list[str] | None = None,
+    on_step=None,
 ):
     """Optimise ``K = len(problems)`` problems of one structure as one batch: K = 1 for a plain
     run, one per node count for a structure search. Each problem keeps its own parameters,
@@ -407,6 +404,8 @@ def _run_method(
     unravel_k = jax.vmap(unravel)
     flat0 = ravel_k(theta0)  # (K, P)
     ckpt_path = out / f"checkpoint{tag}.npz" if out is not None else None
+    if out is not None:
+        mark_out_dir(out)
     h = "".join(
         config_hash(p.cfg_train, spec.train) + config_hash(p.cfg_eval, spec.validate)
         for p in problems
@@ -422,6 +421,7 @@ def _run_method(
             out.append(time.perf_counter() - t0)
         return out
 
+    progress(f"compiling the loss ({first.settings.n_steps} steps a scenario) ...")
     timing["compile_forward_s"], timing["forward_s"] = clock(loss_j)
 
     histories: list[list[dict]] = [[] for _ in range(K)]
@@ -434,6 +434,7 @@ def _run_method(
         opt = _optimizer(spec)
         opt_state = jax.vmap(opt.init)(theta0)
         update = jax.vmap(opt.update) if K > 1 else _lift(opt.update, (0, 0, 0), 1, opt.update)
+        progress(f"compiling its gradient ({gradient_mode(first, K)} mode) ...")
         timing["compile_gradient_s"], timing["gradient_s"] = clock(vg_j)
         timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
         timing["gradient_mode"] = gradient_mode(first, K)
@@ -558,8 +559,8 @@ def _run_method(
                 "active": active.tolist(),
             }
             _save_ckpt(ckpt_path, st)
-        if _KILL_AFTER and step + 1 - start >= int(_KILL_AFTER):  # test hook: die like kill -9
-            os.kill(os.getpid(), signal.SIGKILL)
+        if on_step is not None:
+            on_step(step + 1)
     results = [
         (
             {k: np.asarray(v) for k, v in unravel(jnp.asarray(best_flat[i])).items()},
@@ -573,10 +574,19 @@ def _run_method(
 
 # --------------------------------------------------------------------------- the command
 def tune(
-    raw: dict, spec: TuneSpec, out: Path | None = None, resume: bool = False, progress=print
+    raw: dict,
+    spec: TuneSpec,
+    out: Path | None = None,
+    resume: bool = False,
+    progress=print,
+    on_step=None,
 ) -> TuneResult:
-    """Tune; with ``out`` write tuned.json, history.csv, tuning.png and the before/after plot."""
-    from .. import __version__
+    """Tune; with ``out`` write tuned.json, history.csv, tuning.png and the before/after plot.
+
+    ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
+    one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
+    the checkpoint on disk for ``resume``."""
+    from .._version import __version__
 
     t0 = time.perf_counter()
     structure = []
@@ -585,12 +595,14 @@ def tune(
         if spec.structure_batched:
             progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
             labels = [f"n={n}" for n in spec.nodes]
-            runs, timing = _run_method(probs, out, resume, progress, labels=labels)
+            runs, timing = _run_method(probs, out, resume, progress, labels=labels, on_step=on_step)
         else:
             runs = []
             for n, prob in zip(spec.nodes, probs):
                 progress(f"structure: {n} nodes")
-                (run_n,), timing = _run_method([prob], out, resume, progress, tag=f"_n{n}")
+                (run_n,), timing = _run_method(
+                    [prob], out, resume, progress, tag=f"_n{n}", on_step=on_step
+                )
                 runs.append(run_n)
         for n, (_, hist, bv) in zip(spec.nodes, runs):
             structure.append(
@@ -605,7 +617,9 @@ def tune(
         prob, (theta, history, best_val) = probs[i], runs[i]
     else:
         prob = TuneProblem(raw, spec)
-        ((theta, history, best_val),), timing = _run_method([prob], out, resume, progress)
+        ((theta, history, best_val),), timing = _run_method(
+            [prob], out, resume, progress, on_step=on_step
+        )
     wall = time.perf_counter() - t0
 
     tuned_raw = _tuned_raw(prob, theta)
