@@ -1,4 +1,4 @@
-"""Plant presets from the paper (READING.md §3.2 Table 2 and §7.2)."""
+"""Plant presets from the paper (docs/paper.md §3.2 Table 2 and §7.2)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ __all__ = ["table2", "paper_7_2", "G_PAPER", "P_7_2"]
 #: g used throughout the paper, m/s^2.
 G_PAPER = 9.81
 
-#: The lumped parameters of section 7.2's "high uncertainty" plant (READING.md reconstruction).
+#: The lumped parameters of section 7.2's "high uncertainty" plant (docs/paper.md reconstruction).
 P_7_2 = (2.9, 1.9, 1.3, 39.0 / G_PAPER, 42.0 / G_PAPER)
 
 

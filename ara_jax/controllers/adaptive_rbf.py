@@ -1,4 +1,4 @@
-"""Adaptive RBF neural-network controller (READING.md §5, Eqs. 45-47).
+"""Adaptive RBF neural-network controller (docs/paper.md §5, Eqs. 45-47).
 
 Gaussian RBF networks estimate M, C and G element by element (Ge, Lee & Harris 1998):
 ``M_hat_kj = W_M,kj . xi_M(q)``, ``C_hat_kj = W_C,kj . xi_C([q; dq])``,

@@ -1,4 +1,4 @@
-"""Robust sliding-mode controller on a calculated model (READING.md §4, Eqs. 29-34)."""
+"""Robust sliding-mode controller on a calculated model (docs/paper.md §4, Eqs. 29-34)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The drone body's prescribed motion, which the arm's base follows (READING.md §3.1)."""
+"""The drone body's prescribed motion, which the arm's base follows (docs/paper.md §3.1)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Equations of motion of the arm (READING.md §3.2, Eqs. 18-25).
+"""Equations of motion of the arm (docs/paper.md §3.2, Eqs. 18-25).
 
 ``M(q) ddq + C(q, dq) dq + G(q) = tau_in - tau_ext`` (Eq. 25). Two routes give M, C and G:
 

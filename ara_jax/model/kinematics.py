@@ -1,4 +1,4 @@
-"""Kinematics of the aerial robot arm (READING.md, section 3.1, Eqs. 1-17).
+"""Kinematics of the aerial robot arm (docs/paper.md, section 3.1, Eqs. 1-17).
 
 Frames (also in the README):
 

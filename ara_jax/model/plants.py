@@ -1,8 +1,8 @@
-"""Plant parameters: the physical two-link arm and the lumped two-link plant (READING.md, §3.2, §7).
+"""Plant parameters: the physical two-link arm and the lumped plant (docs/paper.md, §3.2, §7).
 
 Both plants are PyTrees (``eqx.Module``) whose array leaves may be traced, so a sweep can vary
 any of them without recompiling. Both share :class:`AbstractPlant`: the fixed-base closed form of
-either is the lumped form with parameters ``p = [p1..p5]`` (READING.md §7.2 reconstruction)::
+either is the lumped form with parameters ``p = [p1..p5]`` (docs/paper.md §7.2 reconstruction)::
 
     M = [[p1 + p2 + 2 p3 c2, p2 + p3 c2], [p2 + p3 c2, p2]]
     C = [[-p3 s2 dq2, -p3 s2 (dq1 + dq2)], [p3 s2 dq1, 0]]
@@ -174,7 +174,7 @@ class PhysicalArm(AbstractPlant):
 
 
 class LumpedArm(AbstractPlant):
-    """The lumped two-link plant of section 7.2, ``p = [p1..p5]`` (READING.md reconstruction).
+    """The lumped two-link plant of section 7.2, ``p = [p1..p5]`` (docs/paper.md reconstruction).
 
     ``p`` (5,): p1, p2, p3 in kg m^2, p4, p5 in kg m (so G = g [p4 c1 + p5 c12, p5 c12]);
     ``l`` (2,) m, link lengths used for a payload and the end-effector Jacobian (default Table 2's);

@@ -1,4 +1,4 @@
-"""Gaussian radial basis functions (READING.md §5).
+"""Gaussian radial basis functions (docs/paper.md §5).
 
 ``xi_n(x) = exp(-|x - c_n|^2 / (2 b_n^2))`` for node n, ``c_n`` one entry per input. A node mask
 (1 or 0 per node) switches nodes off, so networks with different node counts share one compiled
