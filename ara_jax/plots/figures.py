@@ -80,15 +80,28 @@ def plot_torques(traj, title="Control inputs"):
 def plot_estimates(traj, title="Estimated dynamic terms against the true ones"):
     """Fig. 10: Frobenius norms of M_hat, C_hat, G_hat beside those of M, C, G."""
     d = traj["diagnostics"]
-    fig, ax = _axes(3, 1, title, size=(9, 7))
+    fig, ax = _axes(3, 1, title, size=(9, 7.5))
     t = traj["t"]
+    units = {"M": "kg m^2", "C": "kg m^2/s", "G": "N m"}
     for i, (name, est, true) in enumerate((("M", 1, 2), ("C", 3, 4), ("G", 5, 6))):
-        ax[i, 0].plot(t, d[:, true], "k--", lw=1.2, label=f"|{name}| (true)")
-        ax[i, 0].plot(t, d[:, est], lw=1.0, label=f"|{name}_hat| (controller)")
-        ax[i, 0].set_ylabel(f"|{name}|")
-        ax[i, 0].legend(loc="upper right")
+        ax[i, 0].plot(t, d[:, true], "k--", lw=1.2, label=f"|{name}| (true plant)")
+        ax[i, 0].plot(t, d[:, est], lw=1.0, label=f"|{name}_hat| (controller's estimate)")
+        ax[i, 0].set_ylabel(f"|{name}| ({units[name]})")
         ax[i, 0].grid(alpha=0.3)
+        # Beside the axes, so that the legend never hides a curve.
+        ax[i, 0].legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
     ax[-1, 0].set_xlabel("t (s)")
+    fig.text(
+        0.01,
+        -0.02,
+        "|A|: Frobenius norm, sqrt(sum of squared elements), at each instant. The adaptation "
+        "only has to drive the tracking error to zero;\nthe estimates need not converge to "
+        "the true terms (Fig. 10 of the paper shows the same).",
+        fontsize=8,
+        color="0.3",
+        ha="left",
+        va="top",
+    )
     return fig
 
 
@@ -103,7 +116,13 @@ def plot_errors(trajs: dict, title="Tracking error", settle_time=None):
         ax[j, 0].set_ylabel(f"e, joint {j + 1} (rad)")
         ax[j, 0].grid(alpha=0.3)
         if settle_time:
-            ax[j, 0].axvline(settle_time, color="0.6", lw=0.8, ls=":")
+            ax[j, 0].axvline(
+                settle_time,
+                color="0.6",
+                lw=0.8,
+                ls=":",
+                label=f"settle time ({settle_time:g} s)" if j == 0 else None,
+            )
     ax[-1, 0].set_xlabel("t (s)")
     ax[0, 0].legend(loc="upper right")
     return fig

@@ -30,8 +30,13 @@ def run_tune_command(args, progress=print) -> int:
             f"one gradient step = {t['gradient_over_forward']:.2f} x one forward pass; "
             f"gradient compiled in {t['compile_gradient_s']:.1f} s"
         )
+
+    def rad(v):
+        return "n/a (every scenario diverged)" if v is None else f"{v:.6g} rad"
+
     print(
-        f"validation settled RMS error (mean): before {b['rms_error_settled_mean']}, "
-        f"after {a['rms_error_settled_mean']}; tuned gains in {out}/tuned.json"
+        f"validation settled RMS error (mean over scenarios and joints): "
+        f"before {rad(b['rms_error_settled_mean'])}, after {rad(a['rms_error_settled_mean'])}; "
+        f"tuned gains in {out}/tuned.json"
     )
     return 0

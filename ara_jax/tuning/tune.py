@@ -679,7 +679,7 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     ax.semilogy(steps, [h["train_loss"] for h in res.history], label="train")
     ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
     ax.set_xlabel("step" if spec.method == "gradient" else "generation")
-    ax.set_ylabel("loss")
+    ax.set_ylabel("loss (rad^2 s, plus the weighted torque terms)")
     ax.set_title(f"Tuning ({spec.method}): loss")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -705,9 +705,15 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
         for a, x in zip(spec.validate.axes, v0):
             r = apply_override(r, a.key, float(x))
         trs[label] = run(resolve(r)).trajectory
+    from ..config.schema import key_unit
+
+    where = ", ".join(
+        f"{a.key} = {x:.4g}{' ' + key_unit(a.key) if key_unit(a.key) else ''}"
+        for a, x in zip(spec.validate.axes, v0)
+    )
     fig = plot_errors(
         trs,
-        "Validation scenario 0: tracking error before and after tuning",
+        f"Validation scenario 0: tracking error before and after tuning\n({where})",
         settle_time=float(resolve(before_raw)["sim.settle_time"]),
     )
     save_figure(fig, out / "before_after.png")
