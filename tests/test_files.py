@@ -232,3 +232,31 @@ def test_units_in_the_outputs(tmp_path, capsys):
     assert any(line.split()[0] == "rms_torque" and line.endswith("N m") for line in printed)
     units = json.loads((out / "metrics.json").read_text())["units"]
     assert units["rms_error_settled"] == "rad" and units["torque_variation"] == "N m/s"
+
+
+@pytest.mark.check
+def test_config_reference_is_current():
+    """docs/config.md documents every key's default and unit; regenerate it with
+    python experiments/config_reference.py when the schema changes."""
+    from pathlib import Path
+
+    from ara_jax.config.schema import SCHEMA, reference_markdown
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "config.md").read_text()
+    assert text == reference_markdown()
+    assert all(f"| `{k}` |" in text for k in SCHEMA)
+
+
+@pytest.mark.check
+def test_relative_links_resolve():
+    """Every relative link of README.md and docs/ names a file of the repository."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", doc.read_text()):
+            if "://" in target:
+                continue
+            assert (doc.parent / target).exists(), (doc.name, target)
+        assert "../shared" not in doc.read_text(), doc.name

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -250,6 +251,66 @@ def key_unit(key: str) -> str:
     """The unit of a config key (``plant.payload_mass`` -> ``kg``; an indexed key such as
     ``disturbance.coulomb[1]`` has its vector's unit); "" where it has none or none is known."""
     return UNITS.get(key.split("[", 1)[0], "")
+
+
+# Keys whose default is not a plain value of DEFAULT_CONFIG: what an omitted one means.
+_DEFAULT_WORDS = {
+    "plant.payload_izz": "0 (a point mass)",
+    "plant.m": "the preset's",
+    "plant.l": "the preset's",
+    "plant.w": "the preset's",
+    "plant.h": "the preset's",
+    "plant.lc": "half of l (mid-length)",
+    "plant.g": "the preset's (9.81)",
+    "plant.p": "the preset's",
+    "plant.mount": "[0, 0, 0]",
+    "controller.Kd": "2 sqrt(Kp)",
+    "controller.rbf.centres_M": "controller.rbf.centres on every input",
+    "controller.rbf.centres_C": "controller.rbf.centres on every input",
+    "controller.rbf.centres_G": "controller.rbf.centres on every input",
+    "controller.rbf.width_M": "controller.rbf.width",
+    "controller.rbf.width_C": "controller.rbf.width",
+    "controller.rbf.width_G": "controller.rbf.width",
+    "controller.rbf.nodes": "every centre given",
+    "sim.x64": "false (sim.precision decides)",
+}
+
+
+def _default_text(key: str) -> str:
+    if key in _DEFAULT_WORDS:
+        return _DEFAULT_WORDS[key]
+    if key.startswith("controller.model."):
+        return "model_scale x the true plant without its payload"
+    node: Any = DEFAULT_CONFIG
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return ""
+        node = node[part]
+    return json.dumps(node) if not isinstance(node, str) else repr(node)
+
+
+def reference_markdown() -> str:
+    """docs/config.md: every config key with its type, default, unit and what it accepts (made
+    from SCHEMA and DEFAULT_CONFIG, so it cannot drift; a test compares the file with it)."""
+    lines = [
+        "# Configuration keys",
+        "",
+        "Every key of a scenario's TOML, its default when omitted (the paper's case 7.2), its",
+        "unit and what it accepts. Generated from `ara_jax/config/schema.py` by",
+        "`python experiments/config_reference.py`; `[sweep]` and `[tune]` are in the docstrings",
+        "of `ara_jax/sweeps/spec.py` and `ara_jax/tuning/spec.py`.",
+        "",
+        "| key | default | unit | accepts | sweepable |",
+        "|---|---|---|---|---|",
+    ]
+    for key, f in SCHEMA.items():
+        accepts = f.expected().replace("|", "\\|")
+        if f.doc:
+            accepts += f"; {f.doc}"
+        row = [f"`{key}`", _default_text(key).replace("|", "\\|"), key_unit(key), accepts]
+        row.append("yes" if f.numeric else "no (structural)")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
 
 
 #: Tables whose contents other modules validate (sweeps, tuning).
