@@ -61,6 +61,19 @@ class RunResult(NamedTuple):
     wall_s: float
 
 
+def _kind(raw: dict) -> str:
+    return raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
+
+
+def _axis_kinds(raw: dict) -> set[str]:
+    """The controller kinds a sweep's structural ``controller.kind`` axis runs, if it has one."""
+    sweep = raw.get("sweep")
+    axes = sweep.get("axes") if isinstance(sweep, dict) else None
+    axis = axes.get("controller.kind") if isinstance(axes, dict) else None
+    values = axis.get("values") if isinstance(axis, dict) else None
+    return {v for v in values if isinstance(v, str)} if isinstance(values, list) else set()
+
+
 def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gains=None) -> dict:
     """The raw nested config from a TOML file (or the defaults), ``--set`` overrides and gains."""
     raw = load_toml(path) if path else {}
@@ -73,10 +86,11 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
             problems.append(f"{base_key}: unknown key{_suggest(base_key)}")
             continue
         raw = apply_override(raw, key, value)
-    kind = raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
+    kind = _kind(raw)
+    kinds = {kind} | _axis_kinds(raw)  # every kind this config runs
     for text in overrides:
         key = parse_override(text)[0].split("[", 1)[0]
-        if key.startswith("controller.rbf.") and kind != "adaptive_rbf":
+        if key.startswith("controller.rbf.") and "adaptive_rbf" not in kinds:
             problems.append(
                 f"{key}: only the adaptive_rbf controller reads it, and controller.kind is "
                 f"{kind!r} (set controller.kind='adaptive_rbf' too, or drop this --set)"
@@ -96,8 +110,9 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
                 stacklevel=2,
             )
         raw = apply_gains(raw, doc)
-    kind = raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
-    if kind != "adaptive_rbf" and raw.get("controller", {}).get("rbf"):
+    kind = _kind(raw)
+    kinds = {kind} | _axis_kinds(raw)
+    if "adaptive_rbf" not in kinds and raw.get("controller", {}).get("rbf"):
         warnings.warn(
             f"controller.rbf: unused, controller.kind is {kind!r} (only adaptive_rbf reads it)",
             AraNotice,

@@ -321,7 +321,13 @@ def test_two_processes_equal_one(tmp_path, precision):
 BAD_SPECS = [
     ('"controller.kpp" = { values = [1.0] }', "sweep.axes.controller.kpp", "did you mean"),
     ('"sim.dt" = { values = [1e-4, 2e-4] }', "sweep.axes.sim.dt", "structural"),
-    ('"controller.kind" = { values = [1.0] }', "sweep.axes.controller.kind", "structural"),
+    ('"plant.model" = { values = [1.0] }', "sweep.axes.plant.model", "structural"),
+    ('"controller.kind" = { values = [1.0] }', "sweep.axes.controller.kind", "unknown [1.0]"),
+    (
+        '"controller.kind" = { start = 0.0, stop = 1.0, num = 2 }',
+        "sweep.axes.controller.kind",
+        "a structural axis takes values",
+    ),
     (
         '"plant.payload_mass" = { start = 0.0, stop = 1.0, num = 0 }',
         "sweep.axes.plant.payload_mass",
@@ -460,3 +466,71 @@ chunk_size = 4
     for r in rows:
         if r["status"] != "ok":
             assert r["rms_error_settled_1"] == "nan" and float(r["t_diverged"]) > 0
+
+
+STRUCTURAL = (
+    SIM
+    + """
+[sweep]
+mode = "grid"
+chunk_size = 4
+[sweep.axes]
+"controller.kind" = { values = ["robust", "adaptive_rbf"] }
+"plant.payload_mass" = { values = [0.0, 2.0] }
+"disturbance.coulomb[1]" = { values = [10.0, 40.0] }
+"""
+)
+
+
+def test_structural_axis_is_one_results_csv(tmp_path, capsys):
+    """Robust against adaptive RBF over payload x friction in one command: one program per
+    kind, one results.csv with a controller.kind column, each row its kind's own sweep's."""
+    p = tmp_path / "s.toml"
+    p.write_text(STRUCTURAL)
+    out = tmp_path / "o"
+    before = sweep_run.TRACE_COUNT["chunk"]
+    assert main(["sweep", str(p), "--out", str(out)]) == 0
+    assert sweep_run.TRACE_COUNT["chunk"] - before <= 2  # at most one trace per combination
+    rows = read_csv(out / "results.csv")
+    assert len(rows) == 8
+    assert list(rows[0])[:4] == [
+        "index",
+        "controller.kind",
+        "plant.payload_mass",
+        "disturbance.coulomb[1]",
+    ]
+    assert [r["controller.kind"] for r in rows] == ["robust"] * 4 + ["adaptive_rbf"] * 4
+    for kind in ("robust", "adaptive_rbf"):
+        alone = GRID_2x2.replace("[sweep]", f'[controller]\nkind = "{kind}"\n[sweep]')
+        raw, cfg, spec = load(alone)
+        res = run_sweep(cfg, spec, None, progress=False)
+        mine = [r for r in rows if r["controller.kind"] == kind]
+        for i, r in enumerate(mine):
+            assert float(r["plant.payload_mass"]) == res.values[i, 0]
+            assert float(r["rms_error_1"]) == float(res.metrics["rms_error"][i, 0])
+    # The two controllers do differ, and the plots are per kind.
+    assert rows[0]["rms_error_1"] != rows[4]["rms_error_1"]
+    assert (out / "rms_error_settled_1_heatmap_controller.kind_robust.png").exists()
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["sweep"]["structure"][0]["choices"] == ["robust", "adaptive_rbf"]
+    assert man["units"]["controller.kind"] == ""
+    # An RBF key is fine when one of the kinds reads it; a bad structural value is refused.
+    capsys.readouterr()
+    args = ["sweep", str(p), "--set", "controller.rbf.width=10.0", "--out", str(tmp_path / "w")]
+    assert main([*args, "--no-plots"]) == 0
+    p.write_text(STRUCTURAL.replace('"robust", "adaptive_rbf"', '"robust", "fuzzy"'))
+    assert main(["sweep", str(p), "--out", str(tmp_path / "x")]) == 2
+    assert "sweep.axes.controller.kind: unknown ['fuzzy']" in capsys.readouterr().err
+
+
+GRID_2x2 = (
+    SIM
+    + """
+[sweep]
+mode = "grid"
+chunk_size = 4
+[sweep.axes]
+"plant.payload_mass" = { values = [0.0, 2.0] }
+"disturbance.coulomb[1]" = { values = [10.0, 40.0] }
+"""
+)

@@ -38,7 +38,20 @@ def _init_distributed(args) -> None:
 def sweep_plots(out_dir: Path, spec, res, metric="rms_error_settled") -> list[Path]:
     """The figures of a finished sweep for one metric (each joint): a grid sweep gets the metric
     against its first axis (a line per value of the second) and, with two axes or more, a
-    heatmap of the first two; a random one a scatter over its first two axes."""
+    heatmap of the first two; a random one a scatter over its first two axes. A structural sweep
+    gets these for each combination of its structural values, the combination in the title and
+    the file name."""
+    if spec.structure and res.parts:
+        written = []
+        for combo, part in zip(spec.combinations(), res.parts):
+            said = ", ".join(f"{a.key} = {v}" for a, v in zip(spec.structure, combo))
+            tag = "_" + _safe("_".join(f"{a.key}={v}" for a, v in zip(spec.structure, combo)))
+            written += _plots(out_dir, spec.numeric(), part, metric, said, tag)
+        return written
+    return _plots(out_dir, spec, res, metric)
+
+
+def _plots(out_dir: Path, spec, res, metric, said: str = "", tag: str = "") -> list[Path]:
     from ..config.schema import key_unit
     from ..simulation.simulate import METRIC_UNITS
     from .plots import plot_heatmap, plot_metric_lines, plot_scatter
@@ -56,14 +69,24 @@ def sweep_plots(out_dir: Path, spec, res, metric="rms_error_settled") -> list[Pa
         kw = dict(metric=m, units=units, metric_unit=unit)
         if spec.mode != "grid":
             fig = plot_scatter(res.values, y, ok, names, **kw)
-            written.append(save_figure(fig, out_dir / f"{m}_scatter.png"))
+            _say(fig, said)
+            written.append(save_figure(fig, out_dir / f"{m}_scatter{tag}.png"))
             continue
         fig = plot_metric_lines(res.values, y, ok, names, 0, 1 if len(names) > 1 else None, **kw)
-        written.append(save_figure(fig, out_dir / f"{m}_vs_{_safe(names[0])}.png"))
+        _say(fig, said)
+        written.append(save_figure(fig, out_dir / f"{m}_vs_{_safe(names[0])}{tag}.png"))
         if len(names) > 1:
             fig = plot_heatmap(res.values, y, ok, names, 0, 1, **kw)
-            written.append(save_figure(fig, out_dir / f"{m}_heatmap.png"))
+            _say(fig, said)
+            written.append(save_figure(fig, out_dir / f"{m}_heatmap{tag}.png"))
     return written
+
+
+def _say(fig, said: str) -> None:
+    """A structural combination's values under the title."""
+    if said:
+        ax = fig.axes[0]
+        ax.set_title(f"{ax.get_title()}\n{said}", fontsize=10)
 
 
 def sweep_summary(res, out: Path) -> str:
@@ -91,7 +114,7 @@ def run_sweep_command(args, progress=print) -> int:
     import jax
 
     from ..simulation.simulate import METRIC_NAMES
-    from .run import run_sweep
+    from .run import run_structured_sweep
 
     metric = getattr(args, "metric", "rms_error_settled")
     if metric not in METRIC_NAMES:
@@ -102,10 +125,12 @@ def run_sweep_command(args, progress=print) -> int:
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     if jax.process_index() == 0:
         progress(
-            f"sweep: {spec.size} scenarios ({spec.mode}), chunks of {spec.chunk_size}, "
+            f"sweep: {spec.size} scenarios ({spec.mode}"
+            + (f", {len(spec.combinations())} structural combinations" if spec.structure else "")
+            + f"), chunks of {spec.chunk_size}, "
             f"{len(jax.devices())} device(s), {jax.process_count()} process(es) -> {out}/"
         )
-    res = run_sweep(cfg, spec, out)
+    res = run_structured_sweep(raw, spec, out)
     if jax.process_index() == 0:
         if not args.no_plots:
             sweep_plots(out, spec, res, metric)

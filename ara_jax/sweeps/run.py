@@ -28,7 +28,14 @@ from ..runner import config_dtype, config_jsonable
 from ..simulation.simulate import METRIC_NAMES, METRIC_UNITS, simulate_trajectory
 from .spec import SweepSpec, axis_targets, config_hash
 
-__all__ = ["SweepResult", "run_sweep", "make_chunk_runner", "chunk_numeric", "TRACE_COUNT"]
+__all__ = [
+    "SweepResult",
+    "run_sweep",
+    "run_structured_sweep",
+    "make_chunk_runner",
+    "chunk_numeric",
+    "TRACE_COUNT",
+]
 
 #: Number of times the chunk program has been traced (tests check that a sweep compiles once).
 TRACE_COUNT = {"chunk": 0}
@@ -46,6 +53,9 @@ class SweepResult(NamedTuple):
     out_dir: Path | None
     chunks_computed: int = 0  # by this call
     chunks_skipped: int = 0  # found on disk, finished by an earlier run
+    labels: dict[str, list[str]] | None = None  # structural axis -> its value in each row
+    parts: list | None = None  # a structural sweep's result for each combination
+    scenarios_computed: int = 0  # by this call (scenarios_per_s is theirs)
 
 
 def chunk_numeric(
@@ -400,7 +410,10 @@ def run_sweep(
         num = {kk: jnp.asarray(v, dtype) for kk, v in num.items()}
         traj = {f: np.asarray(x) for f, x in single(num)._asdict().items()}
 
-    res = SweepResult(values, metrics, status, wall, rate, traj, out_dir, computed, skipped)
+    res = SweepResult(
+        values, metrics, status, wall, rate, traj, out_dir, computed, skipped,
+        scenarios_computed=n_computed,
+    )  # fmt: skip
     finished_before = computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
     if out_dir is not None and writer and not finished_before:
         # A re-run of a finished sweep leaves results.csv and manifest.json (its timing) alone.
@@ -409,14 +422,15 @@ def run_sweep(
 
 
 def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[list[Any]]]:
-    header = ["index"] + [a.key for a in spec.axes]
+    labels = res.labels or {}
+    header = ["index"] + [a.key for a in spec.structure] + [a.key for a in spec.axes]
     for name in METRIC_NAMES:
         header += [f"{name}_1", f"{name}_2"]
     header += ["t_diverged", "status"]
     rows = []
     m = res.metrics
     for i in range(res.values.shape[0]):
-        row: list[Any] = [i, *res.values[i].tolist()]
+        row: list[Any] = [i, *(labels[a.key][i] for a in spec.structure), *res.values[i].tolist()]
         for name in METRIC_NAMES:
             row += [float(m[name][i, 0]), float(m[name][i, 1])]
         row += [float(m["t_diverged"][i]), res.status[i]]
@@ -427,6 +441,7 @@ def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[li
 def results_units(spec: SweepSpec) -> dict[str, str]:
     """The unit of every results.csv column ("" for a count, a status or a unitless key)."""
     units = {"index": ""}
+    units.update({a.key: "" for a in spec.structure})
     units.update({a.key: key_unit(a.key) for a in spec.axes})
     for name in METRIC_NAMES:
         units[f"{name}_1"] = units[f"{name}_2"] = METRIC_UNITS[name]
@@ -465,3 +480,68 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
         buf = io.BytesIO()
         np.savez(buf, values=res.values[: res.trajectories["t"].shape[0]], **res.trajectories)
         atomic_write_bytes(out_dir / "trajectories.npz", buf.getvalue())
+
+
+def run_structured_sweep(
+    raw: dict,
+    spec: SweepSpec,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    mesh_devices=None,
+    on_chunk=None,
+) -> SweepResult:
+    """A sweep whose axes may be structural (``spec.structure``: the controller's kind, a sign,
+    the solver): each combination of their values is resolved from ``raw`` and run as its own
+    sweep of the numeric axes (its own compiled program, resumable in ``out_dir/parts/NN``),
+    and the rows come together in one results.csv, a column per structural key, the
+    combinations outermost in the order given. Without structural axes, :func:`run_sweep`."""
+    from ..config.schema import apply_override, resolve
+
+    if not spec.structure:
+        return run_sweep(resolve(raw), spec, out_dir, progress, mesh_devices, on_chunk)
+    from .._version import __version__
+
+    out_dir = Path(out_dir) if out_dir is not None else None
+    writer = jax.process_index() == 0
+    if out_dir is not None and writer:
+        mark_out_dir(out_dir)
+    numeric = spec.numeric()
+    combos = spec.combinations()
+    parts: list[SweepResult] = []
+    for k, combo in enumerate(combos):
+        r = raw
+        for ax, v in zip(spec.structure, combo):
+            r = apply_override(r, ax.key, v)
+        cfg_k = resolve(r)
+        if progress and writer:
+            said = ", ".join(f"{a.key} = {v}" for a, v in zip(spec.structure, combo))
+            print(f"[{k + 1}/{len(combos)}] {said}", file=sys.stderr, flush=True)
+        sub = out_dir / "parts" / f"{k:02d}" if out_dir is not None else None
+        parts.append(run_sweep(cfg_k, numeric, sub, progress, mesh_devices, on_chunk))
+    n = numeric.numeric_size
+    labels = {a.key: [c[i] for c in combos for _ in range(n)] for i, a in enumerate(spec.structure)}
+    metrics = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
+    n_done = [p.scenarios_computed for p in parts]
+    busy = sum(d / p.scenarios_per_s for d, p in zip(n_done, parts) if d and p.scenarios_per_s)
+    res = SweepResult(
+        values=np.concatenate([p.values for p in parts]),
+        metrics=metrics,
+        status=[s for p in parts for s in p.status],
+        wall_s=sum(p.wall_s for p in parts),
+        scenarios_per_s=sum(n_done) / busy if busy > 0 else 0.0,
+        trajectories=None,
+        out_dir=out_dir,
+        chunks_computed=sum(p.chunks_computed for p in parts),
+        chunks_skipped=sum(p.chunks_skipped for p in parts),
+        labels=labels,
+        parts=parts,
+        scenarios_computed=sum(n_done),
+    )
+    finished_before = (
+        res.chunks_computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
+    )
+    if out_dir is not None and writer and not finished_before:
+        cfg = resolve(raw)
+        devices = mesh_devices if mesh_devices is not None else jax.devices()
+        write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
+    return res

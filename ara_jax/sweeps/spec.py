@@ -14,7 +14,12 @@
     "disturbance.coulomb" = { values = [10.0, 20.0, 30.0, 40.0] }
     "controller.Kp[0]" = { start = 10.0, stop = 300.0, num = 5, log = true }
 
-An axis names a numeric config key, whole (every element set to the value) or by index. Aliases
+    [sweep.axes]                 # a structural axis: one compiled program per value
+    "controller.kind" = { values = ["robust", "adaptive_rbf"] }
+
+An axis names a numeric config key, whole (every element set to the value) or by index, or one
+of the structural keys of ``STRUCTURAL_AXES`` with a list of its choices (every combination of
+structural values runs the numeric scenarios, in one results.csv with a column per key). Aliases
 reach the expanded RBF keys: ``controller.rbf.width`` sets every network's widths,
 ``controller.rbf.centres[i]`` node i's centre on every input of every network,
 ``controller.rbf.nodes`` the active node count (a mask over the configured maximum).
@@ -33,7 +38,17 @@ import numpy as np
 from .._errors import ConfigError
 from ..config.schema import SCHEMA, _suggest
 
-__all__ = ["Axis", "SweepSpec", "parse_sweep", "axis_targets", "config_hash"]
+__all__ = [
+    "Axis",
+    "SweepSpec",
+    "STRUCTURAL_AXES",
+    "parse_sweep",
+    "axis_targets",
+    "config_hash",
+]
+
+#: Structural keys a sweep may vary: each combination of their values is compiled once.
+STRUCTURAL_AXES = ("controller.kind", "controller.sign", "disturbance.sign", "sim.solver")
 
 SWEEP_KEYS = {"mode", "samples", "seed", "chunk_size", "save_trajectories", "axes"}
 
@@ -55,6 +70,7 @@ class Axis:
     stop: float | None = None
     num: int | None = None
     log: bool = False
+    choices: tuple[str, ...] | None = None  # a structural axis's values
 
     @property
     def base_key(self) -> str:
@@ -89,12 +105,28 @@ class SweepSpec:
     seed: int = 0
     chunk_size: int = 1024
     save_trajectories: int = 0
+    structure: tuple[Axis, ...] = ()  # structural axes, outermost, in the order given
 
     @property
     def size(self) -> int:
+        """Scenarios in all: the numeric ones times every combination of structural values."""
+        return self.numeric_size * len(self.combinations())
+
+    @property
+    def numeric_size(self) -> int:
         if self.mode == "random":
             return self.samples
         return int(np.prod([len(a.grid()) for a in self.axes])) if self.axes else 1
+
+    def combinations(self) -> list[tuple[str, ...]]:
+        """Every combination of the structural axes' values, in C order ([()] without any)."""
+        import itertools
+
+        return list(itertools.product(*(a.choices for a in self.structure)))
+
+    def numeric(self) -> SweepSpec:
+        """The same sweep without its structural axes (what one combination runs)."""
+        return dataclasses.replace(self, structure=())
 
     def values(self) -> np.ndarray:
         """All scenarios' axis values, shape (size, n_axes): grid in C order, or seeded samples."""
@@ -108,7 +140,10 @@ class SweepSpec:
         return np.stack([m.reshape(-1) for m in mesh], axis=1)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if not self.structure:  # as before structural axes existed: old folders still resume
+            d.pop("structure")
+        return d
 
 
 def _num(x) -> bool:
@@ -148,7 +183,8 @@ def axis_targets(axis_key: str, cfg: dict, table: str = "sweep") -> list[tuple[s
     if not f.numeric:
         raise ConfigError(
             f"{name}: {base} is structural (it changes the compiled program); "
-            "run one sweep per value instead"
+            f"a sweep may vary only {', '.join(STRUCTURAL_AXES)} of the structural keys "
+            "(one program per value); run one sweep per value of this one"
         )
     if base not in cfg or cfg[base] is None:
         if base == "controller.rbf.nodes" and "controller.rbf.centres_M" in cfg:
@@ -217,7 +253,8 @@ def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> Swe
     if not isinstance(axes_raw, dict):
         problems.append(f"{table}.axes: expected a table of axes")
         axes_raw = {}
-    axes = []
+    axes: list[Axis] = []
+    structure: list[Axis] = []
     for key, spec in axes_raw.items():
         name = f"{table}.axes.{key}"
         if not isinstance(spec, dict):
@@ -226,6 +263,19 @@ def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> Swe
         extra = set(spec) - {"values", "start", "stop", "num", "log"}
         if extra:
             problems.append(f"{name}: unknown field(s) {sorted(extra)}")
+            continue
+        if key in STRUCTURAL_AXES:
+            choices = SCHEMA[key].choices or ()
+            v = spec.get("values")
+            if set(spec) != {"values"} or not isinstance(v, list) or not v:
+                problems.append(f"{name}: a structural axis takes values = [...] of {choices}")
+                continue
+            wrong = [x for x in v if x not in choices]
+            if wrong or len(set(v)) != len(v):
+                what = f"unknown {wrong}" if wrong else "repeated values"
+                problems.append(f"{name}: {what}; expected distinct values of {choices}")
+                continue
+            structure.append(Axis(key=key, choices=tuple(v)))
             continue
         if "values" in spec:
             v = spec["values"]
@@ -278,6 +328,7 @@ def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> Swe
         seed=ints["seed"],
         chunk_size=ints["chunk_size"],
         save_trajectories=ints["save_trajectories"],
+        structure=tuple(structure),
     )
 
 
