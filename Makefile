@@ -5,8 +5,10 @@ PY := $(VENV)/bin/python
 STAMP_TEST := $(VENV)/.installed-test
 STAMP_RUN := $(VENV)/.installed-run
 PYTEST_ARGS ?=
+# pytest-xdist workers: one per core, at most 4 (each holds its compiled programs, ~3 GB).
+JOBS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); [ $$n -gt 4 ] && n=4; echo $$n)
 
-.PHONY: demo test lint format bench slow clean
+.PHONY: demo test check lint format bench slow clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,10 +34,14 @@ format: $(STAMP_TEST)
 	$(VENV)/bin/ruff check --fix ara_jax tests experiments
 
 test: lint
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup $(PYTEST_ARGS)
+
+# The inner loop: lint and the fast subset (tests marked check), under 2 minutes.
+check: lint
+	$(PY) -m pytest -q -m "check and not slow" $(PYTEST_ARGS)
 
 slow: $(STAMP_TEST)
-	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup -m slow $(PYTEST_ARGS)
 
 bench: $(STAMP_RUN)
 	$(VENV)/bin/ara-jax bench

@@ -1,9 +1,35 @@
-"""Correctness tests run in float64 (jax_enable_x64); the float32 checks ask for it explicitly."""
+"""Correctness tests run in float64 (jax_enable_x64); the float32 checks ask for it explicitly.
+
+Compiled programs go to JAX's persistent compilation cache (``$XDG_CACHE_HOME/ara-jax/jax``,
+else ``~/.cache/ara-jax/jax``), shared by the pytest-xdist workers and by the CLI subprocesses
+that tests start (they inherit the environment): a program compiled once is loaded, not
+compiled, by the next process that builds it, in this test session or a later one on the same
+machine. The cache is keyed by the program, the jaxlib version and the XLA flags, so a changed
+program compiles afresh; it is capped at 2 GB (least recently used entries go first). Set
+``JAX_COMPILATION_CACHE_DIR`` to use another folder, or delete the folder for a cold run.
+"""
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("XLA_FLAGS", "")
 os.environ.setdefault("MPLBACKEND", "Agg")
+_CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ara-jax" / "jax"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+# Every program that takes a noticeable time to compile, not only those over 1 s.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 1024**3))
+
+# Under pytest-xdist each worker gets its share of the CPUs: XLA sizes its thread pools by the
+# CPUs a process may use, and two workers each spinning a pool as wide as the machine ran every
+# test 2.5x slower than alone (measured on 2 cores).
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw") and hasattr(os, "sched_setaffinity"):
+    _cpus = sorted(os.sched_getaffinity(0))
+    _n = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if 1 < _n <= len(_cpus):
+        os.sched_setaffinity(0, _cpus[int(_WORKER[2:]) % _n :: _n])
 
 import jax  # noqa: E402
 

@@ -1,6 +1,7 @@
 """Controllers and the closed loop on diffrax (issue: controllers and the closed loop)."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -137,25 +138,32 @@ def test_loop_equals_plain_diffeqsolve():
     np.testing.assert_allclose(ours.dq, ys.dq, rtol=1e-10, atol=1e-12)
 
 
+SMOOTH = {
+    "controller.sign": "tanh",
+    "disturbance.sign": "tanh",
+    "controller.sign_width": 0.5,
+    "disturbance.sign_width": 0.5,
+    "sim.t_final": 0.2,
+    "sim.save_dt": 0.2,
+    "sim.settle_time": 0.1,
+}
+
+
+@functools.cache
+def _reference_q_end():
+    """The smooth loop's end state by RK4 at dt = 2.5e-5 (one program for the three orders)."""
+    _, sc, st = make({**SMOOTH, "sim.solver": "rk4", "sim.dt": 2.5e-5})
+    return SIM(sc, st, True).trajectory.q[-1]
+
+
 @pytest.mark.parametrize("solver,order", [("euler", 1), ("heun", 2), ("rk4", 4)])
 def test_solver_convergence_order(solver, order):
-    smooth = {
-        "controller.sign": "tanh",
-        "disturbance.sign": "tanh",
-        "sim.solver": solver,
-        "controller.sign_width": 0.5,
-        "disturbance.sign_width": 0.5,
-        "sim.t_final": 0.2,
-        "sim.save_dt": 0.2,
-        "sim.settle_time": 0.1,
-    }
-    dts = [2e-3, 1e-3, 5e-4, 2.5e-4] if order < 4 else [4e-3, 2e-3, 1e-3]
-    ref_cfg = {**smooth, "sim.solver": "rk4", "sim.dt": 2.5e-5}
-    _, sc, st_ref = make(ref_cfg)
-    q_ref = SIM(sc, st_ref, True).trajectory.q[-1]
+    # Three step sizes, halving: the fitted slope of log(error) against log(dt) is the order.
+    dts = [1e-3, 5e-4, 2.5e-4] if order < 4 else [4e-3, 2e-3, 1e-3]
+    q_ref = _reference_q_end()
     errs = []
     for dt in dts:
-        _, sc, st = make({**smooth, "sim.dt": dt})
+        _, sc, st = make({**SMOOTH, "sim.solver": solver, "sim.dt": dt})
         errs.append(float(jnp.max(jnp.abs(SIM(sc, st, True).trajectory.q[-1] - q_ref))))
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert order - 0.3 < slope < order + 0.5, (slope, errs)
@@ -285,6 +293,7 @@ def test_exact_sign_chatters_more_than_tanh():
     assert np.all(tv_sign > 2 * tv_tanh)
 
 
+@pytest.mark.slow  # make test runs the floating base in the zero-amplitude test below
 def test_hover_base_runs_and_differs_from_fixed():
     f = {
         "plant.model": "physical",

@@ -63,6 +63,7 @@ def test_lagrangian_equals_closed_form_random(seed):
         np.testing.assert_allclose(G2, G, rtol=0, atol=1e-10)
 
 
+@pytest.mark.check
 @pytest.mark.parametrize("name", PLANTS)
 def test_lagrangian_equals_closed_form_presets(name):
     plant = PLANTS[name]()
@@ -72,8 +73,9 @@ def test_lagrangian_equals_closed_form_presets(name):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
 
 
+@pytest.mark.check
 def test_paper_7_2_matches_printed_C_and_G():
-    """READING.md §7.2: C = 1.3 s2 [...], G = [39 c1 + 42 c12, 42 c12]."""
+    """docs/paper.md §7.2: C = 1.3 s2 [...], G = [39 c1 + 42 c12, 42 c12]."""
     plant = aj.presets.paper_7_2(dtype=jnp.float64)
     q, dq = jnp.array([0.4, -0.7]), jnp.array([0.9, -1.2])
     M, C, G = dyn.mcg(plant, q, dq)
@@ -86,6 +88,7 @@ def test_paper_7_2_matches_printed_C_and_G():
     np.testing.assert_allclose(M[0, 1], 1.9 + 1.3 * np.cos(q[1]), atol=1e-12)
 
 
+@pytest.mark.check
 def test_table2_inertia_bar_formula():
     arm = aj.presets.table2(dtype=jnp.float64)
     np.testing.assert_allclose(
@@ -146,6 +149,7 @@ def _mjcf(arm) -> str:
 </mujoco>"""
 
 
+@pytest.mark.check
 @pytest.mark.parametrize("seed", range(5))
 def test_mujoco_reference(seed):
     mujoco = pytest.importorskip("mujoco")
@@ -192,6 +196,7 @@ def test_skew_symmetry(name):
     np.testing.assert_allclose(N + N.T, 0.0, atol=1e-10)
 
 
+@pytest.mark.check
 @pytest.mark.parametrize("name", PLANTS)
 def test_mass_matrix_spd_over_q2(name):
     plant = PLANTS[name]()
@@ -310,6 +315,7 @@ def test_moving_base_lagrangian_matches_newton_euler_free_flight():
 
 
 # --- Jacobians vs autodiff
+@pytest.mark.check
 def test_jacobians_equal_autodiff():
     l = jnp.array([0.8, 1.3])
     for _ in range(5):
@@ -346,6 +352,7 @@ def test_end_effector_jacobian_equals_autodiff():
         np.testing.assert_allclose(Je[3:] @ dq, omega, atol=1e-12)
 
 
+@pytest.mark.check
 def test_euler_rates_give_body_angular_velocity():
     for _ in range(5):
         euler = jnp.asarray(RNG.uniform(-1, 1, 3))
@@ -375,6 +382,7 @@ def test_earth_velocity_eq12_equals_autodiff():
     )
 
 
+@pytest.mark.check
 def test_level_frames_match_readme():
     """Level hover: q1 = pi/2 points link 1 straight up (earth +z); G has the +cos form."""
     arm = aj.presets.table2(dtype=jnp.float64)
@@ -401,6 +409,7 @@ def test_wrench_maps_through_end_effector_jacobian():
     )
 
 
+@pytest.mark.check
 def test_coulomb_sign_zero_at_rest():
     arm = aj.presets.table2(dtype=jnp.float64)
     tau = dyn.external_torque(
@@ -444,6 +453,7 @@ def test_jit_vmap_grad_and_dtypes(dtype):
 
 
 # --- bad parameters
+@pytest.mark.check
 @pytest.mark.parametrize(
     "kwargs,field",
     [
@@ -467,6 +477,7 @@ def test_bad_physical_parameters(kwargs, field):
     assert str(info.value).startswith(field + ": expected")
 
 
+@pytest.mark.check
 @pytest.mark.parametrize(
     "kwargs,field",
     [
@@ -484,11 +495,13 @@ def test_bad_lumped_parameters(kwargs, field):
     assert "expected" in str(info.value)
 
 
+@pytest.mark.check
 def test_fixed_base_default():
     fb = fixed_base(jnp.float64)
     assert all(np.all(np.asarray(x) == 0) for x in fb)
 
 
+@pytest.mark.check
 def test_table2_lumped_p_matches_mapping():
     from ara_jax.presets import table2_lumped_p
 

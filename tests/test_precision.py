@@ -25,6 +25,7 @@ F32, F64 = jnp.float32, jnp.float64
 
 
 # --------------------------------------------------------------------------- the summation
+@pytest.mark.check
 def test_compensated_sum_does_not_drift():
     """1e5 increments of 1e-4 into 1.0: the compensated float32 sum equals the float64 sum of the
     same float32 increments (to float64 rounding); the plain float32 sum drifts visibly."""
@@ -46,6 +47,7 @@ def test_compensated_sum_does_not_drift():
     assert abs(float(plain) - exact) > 1e-4  # what compensation removes (the test can fail)
 
 
+@pytest.mark.check
 def test_compensated_sum_derivative_is_the_sum_derivative():
     """jvp and grad through compensated accumulation equal those of the exact sum."""
     primals = (jnp.asarray(1.5, F64), jnp.asarray(1e-17, F64), jnp.asarray(2e-4, F64))
@@ -71,6 +73,7 @@ def test_compensated_sum_derivative_is_the_sum_derivative():
 
 
 # --------------------------------------------------------------------------- configuration
+@pytest.mark.check
 def test_precision_key_and_x64_alias():
     assert resolve({})["sim.precision"] == "compensated"
     assert config_dtype(resolve({})) == F32
@@ -84,6 +87,7 @@ def test_precision_key_and_x64_alias():
         resolve({"sim": {"precision": "half"}})
 
 
+@pytest.mark.check
 def test_scenario_dtype_must_match_the_precision():
     _, sc32, _ = make(dtype=F32)
     _, _, st64 = make(dtype=F64)

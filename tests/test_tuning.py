@@ -174,7 +174,12 @@ def test_cmaes_and_structure_search(tmp_path):
     assert (tmp_path / "o" / "structure.png").exists()
 
 
-@pytest.mark.parametrize("method", ["gradient", "cmaes"])
+@pytest.mark.parametrize(
+    "method",
+    # CMA-ES's batch is the same vmap over node counts; make test has its structure search
+    # through the CLI (test_cmaes_and_structure_search), the exact comparison runs under -m slow.
+    ["gradient", pytest.param("cmaes", marks=pytest.mark.slow)],
+)
 def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     """Node counts tuned as one batch give each count's own run: same losses, same best gains."""
     if method == "cmaes":
