@@ -94,6 +94,16 @@ def mark_out_dir(path: str | Path) -> Path:
     return path
 
 
+def _writable_dir(folder: Path, field: str) -> None:
+    """Create ``folder`` (and parents) and check that files can be made in it."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{field}: cannot create the folder: {os_error_text(e)}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(f"{field}: '{folder}': permission denied (cannot write there)")
+
+
 def prepare_out_dir(path: str | Path, field: str = "--out", force: bool = False) -> Path:
     """Check (before any computation) that ``path`` can be ara-jax's output folder, create it
     and mark it. Refused, as one OutputError: an existing file; a path that cannot be created
@@ -101,12 +111,7 @@ def prepare_out_dir(path: str | Path, field: str = "--out", force: bool = False)
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise OutputError(f"{field}: '{path}' is a file, expected a folder (or a new path)")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"{field}: cannot create the folder: {os_error_text(e)}") from None
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise OutputError(f"{field}: '{path}': permission denied (cannot write there)")
+    _writable_dir(path, field)
     if not _is_ours(path) and not force:
         raise OutputError(
             f"{field}: '{path}' holds files that ara-jax did not write; "
@@ -127,12 +132,7 @@ def check_out_file(path: str | Path, field: str = "--out", force: bool = False) 
         raise OutputError(f"{field}: '{path}' is a folder, expected a file name")
     if path.exists() and not force:
         raise OutputError(f"{field}: '{path}' exists; pass --force to replace it")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"{field}: cannot create the folder: {os_error_text(e)}") from None
-    if not os.access(path.parent, os.W_OK | os.X_OK):
-        raise OutputError(f"{field}: '{path.parent}': permission denied (cannot write there)")
+    _writable_dir(path.parent, field)
     return path
 
 
