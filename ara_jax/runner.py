@@ -65,17 +65,89 @@ def _kind(raw: dict) -> str:
     return raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
 
 
-def _axis_kinds(raw: dict) -> set[str]:
-    """The controller kinds a sweep's structural ``controller.kind`` axis runs, if it has one."""
+def _run_values(raw: dict, key: str) -> set:
+    """The values of a structural key that a config runs: its own (or the default) and, where a
+    sweep makes it a structural axis, every value of the axis."""
+    section, name = key.split(".")
+    values = {raw.get(section, {}).get(name, DEFAULT_CONFIG[section].get(name))}
     sweep = raw.get("sweep")
     axes = sweep.get("axes") if isinstance(sweep, dict) else None
-    axis = axes.get("controller.kind") if isinstance(axes, dict) else None
-    values = axis.get("values") if isinstance(axis, dict) else None
-    return {v for v in values if isinstance(v, str)} if isinstance(values, list) else set()
+    axis = axes.get(key) if isinstance(axes, dict) else None
+    listed = axis.get("values") if isinstance(axis, dict) else None
+    if isinstance(listed, list):
+        values |= {v for v in listed if isinstance(v, str)}
+    return values
+
+
+#: Keys (or tables) that only some controller kinds read: ``prefix -> the kinds that read it``.
+KIND_KEYS = {
+    "controller.rbf": ("adaptive_rbf",),
+    "controller.model": ("robust", "pd", "computed_torque"),
+    "controller.model_scale": ("robust", "pd", "computed_torque"),
+    "controller.Kd": ("pd", "computed_torque"),
+    "controller.Ki": ("robust", "adaptive_rbf"),
+    "controller.K": ("robust", "adaptive_rbf"),
+    "controller.mu": ("robust", "adaptive_rbf"),
+}
+SMOOTH_SIGNS = ("sat", "tanh")
+
+
+def _belongs(key: str, prefix: str) -> bool:
+    return key == prefix or key.startswith(prefix + ".")
+
+
+def _unused(raw: dict, key: str) -> tuple[str, bool] | None:
+    """Why the options of ``raw`` leave ``key`` unread (and whether it belongs to another
+    controller kind), or None when some run of the config reads it."""
+    kinds = _run_values(raw, "controller.kind")
+    said = " or ".join(repr(k) for k in sorted(kinds))
+    for prefix, readers in KIND_KEYS.items():
+        if _belongs(key, prefix) and not kinds & set(readers):
+            who = " or ".join(repr(k) for k in readers)
+            return f"only controller.kind = {who} reads it, and controller.kind is {said}", True
+    for section in ("controller", "disturbance"):
+        if key == f"{section}.sign_width":
+            signs = _run_values(raw, f"{section}.sign")
+            if not signs & set(SMOOTH_SIGNS):
+                return f"only a smooth {section}.sign (sat, tanh) reads it", False
+    if key.startswith("base.") and key != "base.motion":
+        if raw.get("base", {}).get("motion", DEFAULT_CONFIG["base"]["motion"]) != "hover":
+            return "only base.motion = 'hover' reads it", False
+    return None
+
+
+def _given_keys(raw: dict) -> list[str]:
+    """The dotted keys a raw config sets (tables of the schema flattened, [sweep]/[tune] left
+    out)."""
+    out = []
+
+    def walk(d, prefix):
+        for k, v in d.items():
+            key = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict) and key not in SCHEMA:
+                walk(v, key)
+            else:
+                out.append(key)
+
+    walk({k: v for k, v in raw.items() if k not in ("sweep", "tune")}, "")
+    return out
+
+
+def _unused_tables(keys: list[str]) -> dict[str, list[str]]:
+    """Group unused keys by the KIND_KEYS table they fall in, so a table is one notice."""
+    groups: dict[str, list[str]] = {}
+    for key in keys:
+        table = next((p for p in KIND_KEYS if _belongs(key, p) and p != key), key)
+        groups.setdefault(table, []).append(key)
+    return groups
 
 
 def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gains=None) -> dict:
-    """The raw nested config from a TOML file (or the defaults), ``--set`` overrides and gains."""
+    """The raw nested config from a TOML file (or the defaults), ``--set`` overrides and gains.
+
+    A ``--set`` of a key that belongs to a controller kind the config does not run is an
+    error; a key that the chosen options leave unread (in the file, or a ``--set`` of another
+    option's setting) is a notice (``AraNotice``)."""
     raw = load_toml(path) if path else {}
     problems = []
     for text in overrides:
@@ -86,17 +158,16 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
             problems.append(f"{base_key}: unknown key{_suggest(base_key)}")
             continue
         raw = apply_override(raw, key, value)
-    kind = _kind(raw)
-    kinds = {kind} | _axis_kinds(raw)  # every kind this config runs
+    set_keys = []
     for text in overrides:
         key = parse_override(text)[0].split("[", 1)[0]
-        if key.startswith("controller.rbf.") and "adaptive_rbf" not in kinds:
-            problems.append(
-                f"{key}: only the adaptive_rbf controller reads it, and controller.kind is "
-                f"{kind!r} (set controller.kind='adaptive_rbf' too, or drop this --set)"
-            )
+        why = _unused(raw, key) if key.split(".")[0] not in ("sweep", "tune") else None
+        if why and why[1]:
+            problems.append(f"{key}: {why[0]} (set controller.kind too, or drop this --set)")
+        set_keys.append(key)
     if problems:
         raise ConfigError(problems)
+    kind = _kind(raw)
     if gains is not None:
         from .tuning.gains import apply_gains, load_gains
 
@@ -110,14 +181,14 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
                 stacklevel=2,
             )
         raw = apply_gains(raw, doc)
-    kind = _kind(raw)
-    kinds = {kind} | _axis_kinds(raw)
-    if "adaptive_rbf" not in kinds and raw.get("controller", {}).get("rbf"):
-        warnings.warn(
-            f"controller.rbf: unused, controller.kind is {kind!r} (only adaptive_rbf reads it)",
-            AraNotice,
-            stacklevel=2,
-        )
+    given = [k for k in _given_keys(raw) if k in SCHEMA or k.split(".")[0] == "controller"]
+    unused = {}
+    for key in given:
+        why = _unused(raw, key)
+        if why:
+            unused[key] = why[0]
+    for table, keys in _unused_tables(list(unused)).items():
+        warnings.warn(f"{table}: unused, {unused[keys[0]]}", AraNotice, stacklevel=2)
     return raw
 
 

@@ -158,6 +158,20 @@ def test_validate_ok(tmp_path, capsys):
 
 
 @pytest.mark.check
+def test_every_shipped_toml_validates_without_notices(capsys):
+    """Every TOML under experiments/ (configs, sweeps, tuning studies) is valid as shipped, and
+    none sets a key its own options leave unused (no notice)."""
+    from ara_jax.cli.main import find_configs_dir
+
+    files = sorted(str(p) for p in find_configs_dir().parent.rglob("*.toml"))
+    assert len(files) >= 5
+    assert main(["validate", *files]) == 0
+    io = capsys.readouterr()
+    assert io.out.count(": ok") == len(files)
+    assert "notice" not in io.err, io.err
+
+
+@pytest.mark.check
 def test_bad_set_and_files(tmp_path, capsys):
     assert main(["simulate", "--set", "controller.kpp=3", "--out", str(tmp_path)]) == 2
     assert "controller.kpp" in capsys.readouterr().err

@@ -208,7 +208,10 @@ def test_input_that_changes_or_misses_the_config_is_said(tmp_path, capsys):
     # An RBF key given to a robust controller: an error naming it.
     argv = ["simulate", "--set", "controller.kind='robust'", "--set", "controller.rbf.width=3"]
     assert main([*argv, "--out", str(tmp_path / "o")]) == 2
-    one_error_line(capsys, "controller.rbf.width", "only the adaptive_rbf controller reads it")
+    one_error_line(capsys, "controller.rbf.width", "only controller.kind = 'adaptive_rbf' reads")
+    # So is a robust/adaptive-only key given to a PD controller, or Kd to the paper's controller.
+    assert main(["simulate", "--set", "controller.Kd=5", "--out", str(tmp_path / "o")]) == 2
+    one_error_line(capsys, "controller.Kd", "'pd' or 'computed_torque' reads it")
     # Gains of another kind: a notice, and the gains' kind is the one used.
     robust = tmp_path / "robust.json"
     assert main(["export", "--set", "controller.kind='robust'", "--out", str(robust)]) == 0
@@ -221,7 +224,29 @@ def test_input_that_changes_or_misses_the_config_is_said(tmp_path, capsys):
     p = tmp_path / "c.toml"
     p.write_text('[controller]\nkind = "robust"\n[controller.rbf]\nwidth = 3.0\n')
     assert main(["export", str(p)]) == 0
-    assert "notice: controller.rbf: unused, controller.kind is 'robust'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "notice: controller.rbf: unused, only controller.kind = 'adaptive_rbf'" in err
+    assert err.count("notice") == 1  # the whole table is one notice, not one per key
+    # Settings the chosen options leave unread, each a notice naming the key and the option.
+    p.write_text(
+        '[controller]\nkind = "adaptive_rbf"\nmodel_scale = 0.8\n'
+        '[disturbance]\nsign = "exact"\nsign_width = 0.1\n'
+        '[base]\nmotion = "fixed"\neuler_amplitude = [0.1, 0.1, 0.0]\n'
+    )
+    assert main(["export", str(p)]) == 0
+    err = capsys.readouterr().err
+    assert "notice: controller.model_scale: unused, only controller.kind = 'robust'" in err
+    assert "notice: disturbance.sign_width: unused, only a smooth disturbance.sign" in err
+    assert "notice: base.euler_amplitude: unused, only base.motion = 'hover' reads it" in err
+    # Read by one value of a structural axis: no notice.
+    p.write_text(
+        '[controller]\nkind = "adaptive_rbf"\nmodel_scale = 0.8\n'
+        '[sweep]\nmode = "grid"\n[sweep.axes]\n'
+        '"controller.kind" = { values = ["adaptive_rbf", "robust"] }\n'
+        '"plant.payload_mass" = { start = 0.0, stop = 1.0, num = 2 }\n'
+    )
+    assert main(["validate", str(p)]) == 0
+    assert "notice" not in capsys.readouterr().err
 
 
 def test_units_in_the_outputs(tmp_path, capsys):

@@ -44,12 +44,13 @@ def find_configs_dir(explicit: str | None = None) -> Path:
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
     from .._errors import ConfigError
-    from ..config.schema import load_toml, resolve
+    from ..config.schema import resolve
+    from ..runner import load_raw
 
     problems = []
     for path in args.files:
         try:
-            raw = load_toml(path)
+            raw = load_raw(path)  # notices (a key the options leave unused) are shown too
             resolve(raw)
             if "sweep" in raw:
                 from ..sweeps.spec import parse_sweep

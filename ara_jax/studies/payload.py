@@ -1,65 +1,67 @@
 """The payload study: robust against adaptive RBF over payload and Coulomb friction.
 
-Runs ``experiments/payload_sweep.toml`` as given (adaptive RBF) and again with the robust
-controller on Table 2's arm as its calculated model, then draws both side by side.
+Runs ``experiments/payload_sweep.toml``, one sweep whose ``controller.kind`` is a structural axis
+(a compiled program per kind, one results.csv with a ``controller.kind`` column), draws each
+kind's figures, and the kinds side by side (``payload_sweep.png``) with a summary table.
 """
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .._errors import AraNotice
 from ..config.schema import resolve
 from ..io.files import atomic_write_text, mark_out_dir, save_figure
 from ..runner import load_raw
 from ..sweeps.cli import sweep_plots
-from ..sweeps.run import run_sweep
+from ..sweeps.run import run_structured_sweep
 from ..sweeps.spec import parse_sweep
-from .reproduce import ROBUST_ON_7_2
 
 __all__ = ["payload_study"]
 
 
 def payload_study(out: Path, config: Path, overrides=(), progress=print) -> dict:
+    """Run the sweep of ``config`` (structural axes allowed) into ``out``; returns
+    ``{combination name: (numeric spec, SweepResult of that combination)}``, the name being
+    the structural values joined by ", " (``"adaptive_rbf"``, ``"robust"`` for the shipped
+    file)."""
     out = mark_out_dir(out)
-    results = {}
-    for name, extra in (("adaptive_rbf", []), ("robust", ROBUST_ON_7_2)):
-        with warnings.catch_warnings():
-            # The robust sweep reuses the adaptive one's file: its RBF table is unused on purpose.
-            warnings.simplefilter("ignore", AraNotice)
-            raw = load_raw(config, [*overrides, *extra])
-        cfg = resolve(raw)
-        spec = parse_sweep(raw, cfg)
-        progress(f"payload sweep, {name}: {spec.size} scenarios of {cfg['sim.t_final']:g} s ...")
-        res = run_sweep(cfg, spec, out / name)
-        sweep_plots(out / name, spec, res)
-        results[name] = (spec, res)
-    fig = _compare(results)
-    save_figure(fig, out / "payload_sweep.png")
+    raw = load_raw(config, overrides)
+    spec = parse_sweep(raw, resolve(raw))
+    combos = spec.combinations() if spec.structure else [()]
+    cfg = resolve(raw)
+    progress(
+        f"payload sweep: {spec.numeric_size} scenarios for each of {len(combos)} "
+        f"controller setting(s), {cfg['sim.t_final']:g} s each ..."
+    )
+    res = run_structured_sweep(raw, spec, out)
+    sweep_plots(out, spec, res)
+    parts = res.parts if spec.structure else [res]
+    names = [", ".join(str(v) for v in c) or "sweep" for c in combos]
+    results = {name: (spec.numeric(), part) for name, part in zip(names, parts)}
+    save_figure(_compare(results, cfg["sim.settle_time"]), out / "payload_sweep.png")
     text = _summary(results)
     atomic_write_text(out / "summary.md", text)
-    print(text)
+    progress(text)
     return results
 
 
-def _compare(results):
+def _compare(results, settle_time: float):
     import matplotlib.pyplot as plt
 
     from ..sweeps.plots import grid_view
 
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
     names = list(results)
+    fig, axes = plt.subplots(1, len(names) + 1, figsize=(5.4 * (len(names) + 1), 4.8))
     zs = {}
     for name in names:
-        spec, res = results[name]
+        _spec, res = results[name]
         ok = np.asarray([s == "ok" for s in res.status])
         y = np.where(ok, res.metrics["rms_error_settled"].max(axis=1), np.nan)
         zs[name] = grid_view(res.values, y, ok, 0, 1)
     vmax = np.nanmax([np.nanmax(z[2]) for z in zs.values()])
-    for ax, name in zip(axes[:2], names):
+    for ax, name in zip(axes[:-1], names):
         xs, ys, Z, bad = zs[name]
         hx = (xs[-1] - xs[0]) / max(len(xs) - 1, 1) / 2  # cells centred on the grid values
         hy = (ys[-1] - ys[0]) / max(len(ys) - 1, 1) / 2
@@ -80,17 +82,17 @@ def _compare(results):
         ax.set_xlabel("payload mass (kg)")
         ax.set_ylabel("Coulomb friction (N m)")
         fig.colorbar(im, ax=ax, label="rad")
-    ax = axes[2]
+    ax = axes[-1]
     for name in names:
         xs, ys, Z, _ = zs[name]
-        for b in (0, len(ys) // 2, len(ys) - 1):
-            ax.plot(xs, Z[b], marker="o", ms=3, label=f"{name}, Coulomb {ys[b]:g}")
+        for b in sorted({0, len(ys) // 2, len(ys) - 1}):
+            ax.plot(xs, Z[b], marker="o", ms=3, label=f"{name}, Coulomb {ys[b]:g} N m")
     ax.set_xlabel("payload mass (kg)")
     ax.set_ylabel("settled RMS error (rad)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.suptitle("Case 7.2 plant: adaptive RBF against robust (t >= 2 s)")
+    fig.suptitle(f"Case 7.2 plant: {' against '.join(names)} (settled: t >= {settle_time:g} s)")
     fig.tight_layout()
     return fig
 
