@@ -145,14 +145,14 @@ def test_sweep_compiles_once(tmp_path):
     # A settle time of its own: a structure no other test has built in this process.
     text = GRID.replace("settle_time = 0.1", "settle_time = 0.1234")
     raw, cfg, spec = load(text.replace("chunk_size = 4", "chunk_size = 2"))
-    before = sweep_run.TRACE_COUNT["chunk"]
+    before = sweep_run._CHUNK_PROGRAM._cache_size()
     res = run_sweep(cfg, spec, None, progress=False)  # 6 chunks
-    assert sweep_run.TRACE_COUNT["chunk"] - before == 1
+    assert sweep_run._CHUNK_PROGRAM._cache_size() - before == 1
     # Another sweep of the same structure (other values, another chunk size) reuses the program.
     text = text.replace("stop = 2.0, num = 3", "stop = 1.0, num = 3")
     raw, cfg, spec = load(text.replace("chunk_size = 4", "chunk_size = 5"))
     again = run_sweep(cfg, spec, None, progress=False)
-    assert sweep_run.TRACE_COUNT["chunk"] - before == 1
+    assert sweep_run._CHUNK_PROGRAM._cache_size() - before == 1
     assert not np.array_equal(again.metrics["rms_error"], res.metrics["rms_error"])
 
 
@@ -488,9 +488,9 @@ def test_structural_axis_is_one_results_csv(tmp_path, capsys):
     p = tmp_path / "s.toml"
     p.write_text(STRUCTURAL)
     out = tmp_path / "o"
-    before = sweep_run.TRACE_COUNT["chunk"]
+    before = sweep_run._CHUNK_PROGRAM._cache_size()
     assert main(["sweep", str(p), "--out", str(out)]) == 0
-    assert sweep_run.TRACE_COUNT["chunk"] - before <= 2  # at most one trace per combination
+    assert sweep_run._CHUNK_PROGRAM._cache_size() - before <= 2  # at most one trace per combination
     rows = read_csv(out / "results.csv")
     assert len(rows) == 8
     assert list(rows[0])[:4] == [

@@ -163,9 +163,9 @@ def test_cmaes_and_structure_search(tmp_path):
         )
         + "\n[tune.structure]\nnodes = [3, 5]\n"
     )
-    before = tune_mod.COMPILE_MISSES["n"]
     assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 0
-    assert tune_mod.COMPILE_MISSES["n"] - before <= 1  # one program for every node count
+    doc = load_gains(tmp_path / "o" / "tuned.json")
+    assert doc["provenance"]["timing"]["programs_built"] == 1  # one for every node count
     rows = (tmp_path / "o" / "structure.csv").read_text().splitlines()
     assert rows[0].startswith("nodes,best_val_loss") and len(rows) == 3
     doc = load_gains(tmp_path / "o" / "tuned.json")

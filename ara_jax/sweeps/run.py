@@ -34,11 +34,7 @@ __all__ = [
     "run_structured_sweep",
     "make_chunk_runner",
     "chunk_numeric",
-    "TRACE_COUNT",
 ]
-
-#: Number of times the chunk program has been traced (tests check that a sweep compiles once).
-TRACE_COUNT = {"chunk": 0}
 
 STATUS = ("ok", "diverged", "non-finite")
 
@@ -136,7 +132,6 @@ def _grouped(numeric, static: _Static, settings, dtype_name: str):
     g = group_width(dtype)
 
     def one(numeric):
-        TRACE_COUNT["chunk"] += 1  # a side effect at trace time only
         scenario = build_scenario({**static.config, **numeric}, dtype)
         return simulate_trajectory(scenario, settings, False).metrics
 
@@ -153,6 +148,8 @@ def _grouped(numeric, static: _Static, settings, dtype_name: str):
     return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:])[:n], out)
 
 
+#: The sweep's one program: JAX's jit cache, keyed by the static structure, settings and dtype
+#: (``_CHUNK_PROGRAM._cache_size()`` counts its traces; tests check a sweep traces once).
 _CHUNK_PROGRAM = jax.jit(_grouped, static_argnums=(1, 2, 3))
 
 

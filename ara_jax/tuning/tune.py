@@ -104,8 +104,13 @@ class TuneProblem:
                 th[k] = np.log(np.asarray(cfg[k], float))
         return {k: np.asarray(v, float) for k, v in th.items()}
 
-    def decode(self, theta) -> dict[str, Any]:
-        """Numeric config values (resolved keys) for the parameters ``theta``."""
+    def decode(self, theta, numeric=None) -> dict[str, Any]:
+        """Numeric config values (resolved keys) for the parameters ``theta``.
+
+        ``numeric``: one scenario's numeric config (traced), which the loss passes so that the
+        values a parameter scales (the centres, for ``centre_scale``) come from the problem's
+        own scenario set, never from constants baked into a program shared by node counts;
+        without it, from this problem's resolved config."""
         cfg, out = self.cfg_train, {}
         for k, v in theta.items():
             if k == "controller.rbf.width":
@@ -115,7 +120,8 @@ class TuneProblem:
             elif k == "controller.rbf.centre_scale":
                 for n in NETS:
                     key = f"controller.rbf.centres_{n}"
-                    out[key] = jnp.exp(v) * jnp.asarray(cfg[key])
+                    base = numeric[key] if numeric is not None else jnp.asarray(cfg[key])
+                    out[key] = jnp.exp(v) * base
             elif k.startswith("controller.rbf.gamma_"):
                 out[k] = jnp.exp(v) * jnp.ones(2)
             elif k.startswith("controller.rbf.centres_"):
@@ -157,11 +163,10 @@ class TuneProblem:
             return jnp.where(m.diverged, spec.divergence_penalty, L)
 
         def loss(theta, numeric):
-            over = decode(theta)
-            B = next(iter(numeric.values())).shape[0]
+            over = jax.vmap(lambda n: decode(theta, n))(numeric)  # (B, ...) each
             batch = dict(numeric)
             for k, v in over.items():
-                batch[k] = jnp.broadcast_to(jnp.asarray(v, dtype), (B, *jnp.shape(v)))
+                batch[k] = jnp.asarray(v, dtype)
             scenarios = jax.vmap(lambda n: build_scenario({**static, **n}, dtype))(batch)
             return jnp.mean(jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint)))
 
@@ -249,22 +254,32 @@ def _optimizer(spec: TuneSpec):
     return opt
 
 
-_JIT: dict = {}
-COMPILE_MISSES = {"n": 0}  # new programs built (tests check a structure search builds one)
+class Programs:
+    """The tuner's compiled programs of one run (``tune`` makes one and hands it down): problems
+    of one structure share an entry, so a structure search builds one program for every node
+    count; ``built`` counts the entries made. Nothing is kept between runs in the process (JAX's
+    persistent compilation cache reuses their compilation)."""
+
+    def __init__(self):
+        self.entries: dict = {}
+        self.built = 0
 
 
-def _compiled(problem: TuneProblem, stacked: int | None = None):
-    """Jitted ``(loss, value_and_grad, population loss)``, shared by problems of one structure
-    (node counts differ only in traced masks, so a structure search compiles once).
+def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Programs | None = None):
+    """Jitted ``(loss, value_and_grad, population loss)``, shared through ``programs`` by
+    problems of one structure (node counts differ only in traced masks and values).
 
     ``stacked = K``: the three take a leading axis over K problems (the parameters and scenario
     sets of K node counts, evaluated as one batch); the population loss then maps
     ``(K, P, ...)`` parameters to ``(K, P)`` losses.
     """
+    programs = programs if programs is not None else Programs()
     static = problem.batches["train"][0]
     mode = gradient_mode(problem, stacked or 1)
     key = (
         repr(sorted((k, repr(v)) for k, v in static.items())),
+        tuple((k, np.shape(v)) for k, v in sorted(problem.theta0.items())),
+        problem.dtype,
         problem.settings,
         problem.spec.params,
         problem.spec.centres,
@@ -273,23 +288,23 @@ def _compiled(problem: TuneProblem, stacked: int | None = None):
         problem.spec.divergence_penalty,
         mode,
     )
-    if key not in _JIT:
-        COMPILE_MISSES["n"] += 1
+    if key not in programs.entries:
+        programs.built += 1
         loss = problem.loss_fn()
         if mode == "forward":
             vg = forward_value_and_grad(loss)
         else:
             vg = jax.value_and_grad(problem.loss_fn("discrete"))
         raw = (loss, vg, jax.vmap(loss, in_axes=(0, None)))
-        _JIT[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": None}
-    entry = _JIT[key]
+        programs.entries[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": {}}
+    entry = programs.entries[key]
     if stacked is None:
         return entry["one"]
     if stacked == 1:
         return tuple(_lift(f, (0, 0), 1, j) for f, j in zip(entry["raw"], entry["one"]))
-    if entry["stacked"] is None:
-        entry["stacked"] = tuple(_lift(f, (0, 0), stacked) for f in entry["raw"])
-    return entry["stacked"]
+    if stacked not in entry["stacked"]:
+        entry["stacked"][stacked] = tuple(_lift(f, (0, 0), stacked) for f in entry["raw"])
+    return entry["stacked"][stacked]
 
 
 def _lift(fn, in_axes, k: int, jitted=None):
@@ -375,6 +390,7 @@ def _run_method(
     tag: str = "",
     labels: list[str] | None = None,
     on_step=None,
+    programs: Programs | None = None,
 ):
     """Optimise ``K = len(problems)`` problems of one structure as one batch: K = 1 for a plain
     run, one per node count for a structure search. Each problem keeps its own parameters,
@@ -394,7 +410,7 @@ def _run_method(
     }
     if len(static) != 1:  # node counts differ only in numeric masks; anything else is a bug
         raise RuntimeError("tune: problems batched together must share their structure")
-    loss_j, vg_j, pop_j = _compiled(first, stacked=K)
+    loss_j, vg_j, pop_j = _compiled(first, stacked=K, programs=programs)
     train = _stack([p.batches["train"][1] for p in problems])
     val = _stack([p.batches["validate"][1] for p in problems])
     theta0s = [{k: jnp.asarray(v, first.dtype) for k, v in p.theta0.items()} for p in problems]
@@ -590,18 +606,21 @@ def tune(
 
     t0 = time.perf_counter()
     structure = []
+    programs = Programs()  # shared by this run's problems, dropped with it
     if spec.nodes:
         probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
         if spec.structure_batched:
             progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
             labels = [f"n={n}" for n in spec.nodes]
-            runs, timing = _run_method(probs, out, resume, progress, labels=labels, on_step=on_step)
+            runs, timing = _run_method(
+                probs, out, resume, progress, labels=labels, on_step=on_step, programs=programs
+            )
         else:
             runs = []
             for n, prob in zip(spec.nodes, probs):
                 progress(f"structure: {n} nodes")
                 (run_n,), timing = _run_method(
-                    [prob], out, resume, progress, tag=f"_n{n}", on_step=on_step
+                    [prob], out, resume, progress, tag=f"_n{n}", on_step=on_step, programs=programs
                 )
                 runs.append(run_n)
         for n, (_, hist, bv) in zip(spec.nodes, runs):
@@ -618,8 +637,9 @@ def tune(
     else:
         prob = TuneProblem(raw, spec)
         ((theta, history, best_val),), timing = _run_method(
-            [prob], out, resume, progress, on_step=on_step
+            [prob], out, resume, progress, on_step=on_step, programs=programs
         )
+    timing["programs_built"] = programs.built
     wall = time.perf_counter() - t0
 
     tuned_raw = _tuned_raw(prob, theta)
