@@ -4,6 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP_TEST := $(VENV)/.installed-test
 STAMP_RUN := $(VENV)/.installed-run
+STAMP_BENCH := $(VENV)/.installed-bench
 PYTEST_ARGS ?=
 # pytest-xdist workers: one per core, at most 4 (each holds its compiled programs, ~3 GB).
 JOBS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); [ $$n -gt 4 ] && n=4; echo $$n)
@@ -22,16 +23,20 @@ $(STAMP_TEST): pyproject.toml constraints.txt | $(VENV)/bin/python
 	$(PY) -m pip install -q -c constraints.txt -e ".[test,es]"
 	touch $@ $(STAMP_RUN)
 
+$(STAMP_BENCH): pyproject.toml constraints.txt | $(VENV)/bin/python
+	$(PY) -m pip install -q -c constraints.txt -e ".[es,bench]"
+	touch $@ $(STAMP_RUN)
+
 demo: $(STAMP_RUN)
 	$(VENV)/bin/ara-jax demo --out out
 
 lint: $(STAMP_TEST)
-	$(VENV)/bin/ruff check ara_jax tests experiments
-	$(VENV)/bin/ruff format --check ara_jax tests experiments
+	$(VENV)/bin/ruff check ara_jax tests experiments benchmarks
+	$(VENV)/bin/ruff format --check ara_jax tests experiments benchmarks
 
 format: $(STAMP_TEST)
-	$(VENV)/bin/ruff format ara_jax tests experiments
-	$(VENV)/bin/ruff check --fix ara_jax tests experiments
+	$(VENV)/bin/ruff format ara_jax tests experiments benchmarks
+	$(VENV)/bin/ruff check --fix ara_jax tests experiments benchmarks
 
 test: lint
 	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup $(PYTEST_ARGS)
@@ -43,8 +48,9 @@ check: lint
 slow: $(STAMP_TEST)
 	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup -m slow $(PYTEST_ARGS)
 
-bench: $(STAMP_RUN)
-	$(VENV)/bin/ara-jax bench
+# The three-way throughput table (docs/benchmarks.md): the sweep, NumPy, Numba.
+bench: $(STAMP_BENCH)
+	$(PY) benchmarks/run.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -215,11 +215,11 @@ seed = 11
 """
 
 
-def _sweep(precision, chunk_size, extra=""):
+def _sweep(precision, chunk_size, extra="", threads=None):
     raw = tomllib.loads(SWEEP.format(precision=precision) + extra)
     raw["sweep"]["chunk_size"] = chunk_size
     cfg = resolve(raw)
-    return run_sweep(cfg, parse_sweep(raw, cfg), None, progress=False)
+    return run_sweep(cfg, parse_sweep(raw, cfg), None, progress=False, threads=threads)
 
 
 def _bitwise(a, b):
@@ -241,6 +241,15 @@ def test_sweep_bitwise_independent_of_chunk_size(precision):
     runs = [_sweep(precision, c) for c in (100, 256, 300)]
     for r in runs[1:]:
         _bitwise(runs[0], r)
+
+
+def test_sweep_bitwise_independent_of_host_threads():
+    """A chunk cut into pieces for 1, 2 or 3 host threads (aligned chunks of 256, and 300 whose
+    pieces start off a group boundary): the same bits as one thread."""
+    for chunk in (256, 300):
+        one = _sweep("compensated", chunk, threads=1)
+        for threads in (2, 3):
+            _bitwise(one, _sweep("compensated", chunk, threads=threads))
 
 
 @pytest.mark.slow

@@ -419,6 +419,9 @@ def test_bad_plot_metric_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--metric: expected one of rms_error," in err
     assert not (tmp_path / "o").exists()
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--threads", "0"]) == 2
+    assert "--threads: expected an integer >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_plots_read_at_realistic_sizes(tmp_path):

@@ -123,10 +123,29 @@ def cmd_sweep(args) -> int:
     return run_sweep_command(args, progress=_progress)
 
 
-def cmd_bench(args) -> int:
-    from ..sweeps.bench import run_bench_command
+def find_benchmark() -> Path | None:
+    """benchmarks/run.py of the working directory, else of the source checkout (the baseline
+    implementations live outside the package: a wheel install has none)."""
+    for root in (Path.cwd(), Path(__file__).resolve().parents[2]):
+        script = root / "benchmarks" / "run.py"
+        if script.is_file():
+            return script
+    return None
 
-    return run_bench_command(args, progress=_progress)
+
+def cmd_bench(args) -> int:
+    import runpy
+
+    script = find_benchmark()
+    if script is None:
+        raise AraError(
+            "bench: benchmarks/run.py not found (the benchmark's NumPy and Numba baselines "
+            "live in the source checkout, outside the package); run `make bench` there"
+        )
+    argv = ["--batch", str(args.batch), "--repeat", str(args.repeat), "--out", str(args.out)]
+    if args.force:
+        argv.append("--force")
+    return int(runpy.run_path(str(script), run_name="ara_jax_bench")["main"](argv) or 0)
 
 
 def cmd_tune(args) -> int:
@@ -222,6 +241,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--process-id", type=int, metavar="I", help="this process's index, 0 to N-1")
     s.add_argument("--no-plots", action="store_true", help="write results.csv only, no figures")
     s.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="host threads per device running pieces of each chunk at once (default: one per "
+        "CPU this process may use; results are the same bits whatever N)",
+    )
+    s.add_argument(
         "--metric",
         default="rms_error_settled",
         metavar="NAME",
@@ -229,20 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=cmd_sweep)
 
-    s = command("bench", "throughput of the sweep path against NumPy and plain diffrax")
-    s.add_argument(
-        "--batch", type=int, action="append", metavar="B", help="batch sizes (default 4096)"
+    s = command(
+        "bench", "throughput of the sweep against NumPy (batch last) and Numba (benchmarks/)"
     )
-    s.add_argument("--t-final", type=float, default=1.0, metavar="S", help="horizon, s")
-    s.add_argument("--x64", action="store_true", help="also measure float64")
-    s.add_argument("--skip-plain", action="store_true", help="skip the plain diffeqsolve path")
-    s.add_argument(
-        "--scaling",
-        type=int,
-        action="append",
-        metavar="B",
-        help="batch sizes, scaling table",
-    )
+    s.add_argument("--batch", type=int, default=8192, metavar="B", help="scenarios")
+    s.add_argument("--repeat", type=int, default=2, metavar="N", help="runs per horizon, best")
     _out_argument(s, "out/bench", "output folder (bench.json, bench.md)")
     s.set_defaults(func=cmd_bench)
 

@@ -119,6 +119,9 @@ def run_sweep_command(args, progress=print) -> int:
     metric = getattr(args, "metric", "rms_error_settled")
     if metric not in METRIC_NAMES:
         raise ConfigError(f"--metric: expected one of {', '.join(METRIC_NAMES)}, got {metric!r}")
+    threads = getattr(args, "threads", None)
+    if threads is not None and threads < 1:
+        raise ConfigError(f"--threads: expected an integer >= 1, got {threads}")
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg = resolve(raw)
     spec = parse_sweep(raw, cfg)
@@ -130,7 +133,7 @@ def run_sweep_command(args, progress=print) -> int:
             + f"), chunks of {spec.chunk_size}, "
             f"{len(jax.devices())} device(s), {jax.process_count()} process(es) -> {out}/"
         )
-    res = run_structured_sweep(raw, spec, out)
+    res = run_structured_sweep(raw, spec, out, threads=getattr(args, "threads", None))
     if jax.process_index() == 0:
         if not args.no_plots:
             sweep_plots(out, spec, res, metric)

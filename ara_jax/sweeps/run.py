@@ -11,6 +11,7 @@ skipped when the same command runs again.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -223,6 +224,24 @@ def _lanes(numeric: dict, start: int, share: int, first: int, width: int) -> dic
     return out
 
 
+def cpu_threads() -> int:
+    """The CPUs this process may run on (its affinity mask; all of the machine's otherwise)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _workers(threads: int | None, n_local: int, share: int, g: int) -> int:
+    """Host threads per device: by default one per CPU this process may use, divided among its
+    CPU devices (1 on other backends), never more than the share has groups (a small sweep is
+    not padded to more groups than it fills)."""
+    if threads is None:
+        cpu = jax.default_backend() == "cpu"
+        threads = max(1, cpu_threads() // max(n_local, 1)) if cpu else 1
+    return max(1, min(int(threads), -(-share // g)))
+
+
 def _status(diverged, nonfinite) -> list[str]:
     return [
         "non-finite" if nf else ("diverged" if d else "ok") for d, nf in zip(diverged, nonfinite)
@@ -253,12 +272,18 @@ def run_sweep(
     progress: bool = True,
     mesh_devices=None,
     on_chunk=None,
+    threads: int | None = None,
 ) -> SweepResult:
     """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json.
 
     ``on_chunk(index, computed)``, if given, is called after each chunk computed by this call
     (and written, with ``out_dir``): ``index`` of the chunk, ``computed`` so far. An exception
-    it raises stops the sweep there; a later call with the same ``out_dir`` resumes."""
+    it raises stops the sweep there; a later call with the same ``out_dir`` resumes.
+
+    ``threads``: host threads per device, each running the chunk program on its piece of the
+    device's share at once (XLA runs one group program on one core); default one per CPU this
+    process may use. The results do not depend on it, bit for bit (each scenario keeps its
+    lane)."""
     from .._version import __version__
 
     t_start = time.perf_counter()
@@ -284,9 +309,24 @@ def run_sweep(
     # into place, which needs one group more unless every share starts on a boundary.
     g_w = group_width(dtype)
     aligned = chunk % g_w == 0 and share % g_w == 0
-    width = share if aligned else (-(-(share + g_w - 1) // g_w)) * g_w
     mine = [(i, d) for i, d in enumerate(devices) if d.process_index == jax.process_index()]
     writer = jax.process_index() == 0
+    # Each local device's share is cut into pieces of `sub` scenarios (whole groups when the
+    # share is aligned), one host thread each; every piece is placed as a share would be.
+    n_work = _workers(threads, len(mine), share, g_w)
+    sub = -(-share // n_work)
+    if aligned:
+        sub = -(-sub // g_w) * g_w
+    n_work = -(-share // sub)
+    width_sub = sub if aligned else (-(-(sub + g_w - 1) // g_w)) * g_w
+    pieces = [
+        (i * share + j * sub, min(sub, share - j * sub), d) for i, d in mine for j in range(n_work)
+    ]
+    pool = None
+    if len(pieces) > 1 and n_work > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(len(pieces), thread_name_prefix="ara-jax-sweep")
 
     chunk_dir = None
     done = np.zeros(n_chunks, bool)
@@ -337,45 +377,57 @@ def run_sweep(
     computed = 0
     n_computed = 0
     t_compute = time.perf_counter()
-    for c in range(n_chunks):
-        lo, hi = c * chunk, min(n, (c + 1) * chunk)
-        if done[c]:
-            continue
-        idx = np.arange(lo, lo + chunk)
-        idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
-        numeric = chunk_numeric(base, targets, values[idx])
-        numeric = {k: v.astype(np.dtype(dtype)) for k, v in numeric.items()}
-        outs = [  # dispatched asynchronously: the devices run at once
-            runner(jax.device_put(_lanes(numeric, i * share, share, lo + i * share, width), d))
-            for i, d in mine
-        ]
-        m = jax.tree_util.tree_map(
-            lambda *x: np.concatenate(
-                [
-                    np.asarray(a)[(lo + i * share) % g_w : (lo + i * share) % g_w + share]
-                    for a, (i, _) in zip(x, mine)
-                ]  # fmt: skip
-            ),
-            *outs,
-        )
-        if multi:
-            from jax.experimental import multihost_utils
+    try:
+        for c in range(n_chunks):
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            if done[c]:
+                continue
+            idx = np.arange(lo, lo + chunk)
+            idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
+            numeric = chunk_numeric(base, targets, values[idx])
+            numeric = {k: v.astype(np.dtype(dtype)) for k, v in numeric.items()}
 
-            m = multihost_utils.process_allgather(m, tiled=True)
-        m = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], m)
-        arrays = {name: np.asarray(getattr(m, name)) for name in m._fields}
-        results[c] = arrays
-        computed += 1
-        n_computed += hi - lo
-        if chunk_dir is not None and writer:
-            import io
+            def piece(start, size, d):
+                lanes = _lanes(numeric, start, size, lo + start, width_sub)
+                return runner(jax.device_put(lanes, d))
 
-            buf = io.BytesIO()
-            np.savez(buf, **arrays)
-            atomic_write_bytes(chunk_dir / f"chunk_{c:05d}.npz", buf.getvalue())
-        bar.update(skipped + computed, hi - lo, skipped=skipped * chunk)
-        if on_chunk is not None:
-            on_chunk(c, computed)
+            if pool is None:  # dispatched asynchronously: the devices run at once
+                outs = [piece(*pc) for pc in pieces]
+            else:  # one host thread a piece: XLA runs each piece's program on its own core
+                futures = [
+                    pool.submit(lambda pc: jax.block_until_ready(piece(*pc)), pc) for pc in pieces
+                ]
+                outs = [f.result() for f in futures]
+            m = jax.tree_util.tree_map(
+                lambda *x: np.concatenate(
+                    [
+                        np.asarray(a)[(lo + st) % g_w : (lo + st) % g_w + size]
+                        for a, (st, size, _) in zip(x, pieces)
+                    ]  # fmt: skip
+                ),
+                *outs,
+            )
+            if multi:
+                from jax.experimental import multihost_utils
+
+                m = multihost_utils.process_allgather(m, tiled=True)
+            m = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], m)
+            arrays = {name: np.asarray(getattr(m, name)) for name in m._fields}
+            results[c] = arrays
+            computed += 1
+            n_computed += hi - lo
+            if chunk_dir is not None and writer:
+                import io
+
+                buf = io.BytesIO()
+                np.savez(buf, **arrays)
+                atomic_write_bytes(chunk_dir / f"chunk_{c:05d}.npz", buf.getvalue())
+            bar.update(skipped + computed, hi - lo, skipped=skipped * chunk)
+            if on_chunk is not None:
+                on_chunk(c, computed)
+    finally:
+        if pool is not None:
+            pool.shutdown()
 
     # Gather every chunk (the computed ones and those a previous run finished).
     parts = []
@@ -486,6 +538,7 @@ def run_structured_sweep(
     progress: bool = True,
     mesh_devices=None,
     on_chunk=None,
+    threads: int | None = None,
 ) -> SweepResult:
     """A sweep whose axes may be structural (``spec.structure``: the controller's kind, a sign,
     the solver): each combination of their values is resolved from ``raw`` and run as its own
@@ -495,7 +548,7 @@ def run_structured_sweep(
     from ..config.schema import apply_override, resolve
 
     if not spec.structure:
-        return run_sweep(resolve(raw), spec, out_dir, progress, mesh_devices, on_chunk)
+        return run_sweep(resolve(raw), spec, out_dir, progress, mesh_devices, on_chunk, threads)
     from .._version import __version__
 
     out_dir = Path(out_dir) if out_dir is not None else None
@@ -514,7 +567,7 @@ def run_structured_sweep(
             said = ", ".join(f"{a.key} = {v}" for a, v in zip(spec.structure, combo))
             print(f"[{k + 1}/{len(combos)}] {said}", file=sys.stderr, flush=True)
         sub = out_dir / "parts" / f"{k:02d}" if out_dir is not None else None
-        parts.append(run_sweep(cfg_k, numeric, sub, progress, mesh_devices, on_chunk))
+        parts.append(run_sweep(cfg_k, numeric, sub, progress, mesh_devices, on_chunk, threads))
     n = numeric.numeric_size
     labels = {a.key: [c[i] for c in combos for _ in range(n)] for i, a in enumerate(spec.structure)}
     metrics = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
