@@ -10,14 +10,15 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import dynamics as dynamics
-from . import kinematics as kinematics
 from . import presets as presets
 from ._errors import AraError as AraError
 from ._errors import ConfigError as ConfigError
 from ._errors import ParameterError as ParameterError
 from ._version import __version__ as __version__
 from .config import build_scenario as build_scenario
+from .config.gains import load_gains as load_gains
+from .config.load import load_config as load_config
+from .config.load import run as run
 from .controllers import AdaptiveRBFController as AdaptiveRBFController
 from .controllers import ComputedTorqueController as ComputedTorqueController
 from .controllers import ExactSign as ExactSign
@@ -29,13 +30,12 @@ from .model import AbstractPlant as AbstractPlant
 from .model import BaseMotion as BaseMotion
 from .model import LumpedArm as LumpedArm
 from .model import PhysicalArm as PhysicalArm
+from .model import dynamics as dynamics
+from .model import kinematics as kinematics
 from .model import lumped_arm as lumped_arm
 from .model import physical_arm as physical_arm
-from .runner import load_config as load_config
-from .runner import run as run
 from .simulation import Scenario as Scenario
 from .simulation import SimSettings as SimSettings
 from .simulation import simulate as simulate
 from .simulation import simulate_batch as simulate_batch
 from .simulation import simulate_trajectory as simulate_trajectory
-from .tuning.gains import load_gains as load_gains

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from ara_jax.config.build import build_scenario
-from ara_jax.runner import load_raw
+from ara_jax.config.load import load_raw
 from ara_jax.tuning.spec import parse_tune
 from ara_jax.tuning.tune import TuneProblem
 

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from ara_jax.runner import load_raw
+from ara_jax.config.load import load_raw
 from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
 from ara_jax.tuning.tune import TuneProblem, forward_value_and_grad
 

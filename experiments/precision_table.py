@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from ara_jax.config.build import build_scenario  # noqa: E402
 from ara_jax.config.schema import resolve, sim_settings  # noqa: E402
 from ara_jax.simulation import METRIC_NAMES, simulate  # noqa: E402
-from ara_jax.sweeps.run import _base_numeric, chunk_numeric, make_chunk_runner  # noqa: E402
+from ara_jax.sweeps.run import base_numeric, chunk_numeric, make_chunk_runner  # noqa: E402
 
 PRECISIONS = ("float64", "compensated", "float32")
 CASES = {
@@ -92,7 +92,7 @@ def throughput(batch: int):
         for T in (0.2, 0.6):
             cfg = resolve({"sim": {"t_final": T, "save_dt": T, "settle_time": 0.0, "precision": p}})
             st = sim_settings(cfg)
-            static, base = _base_numeric(cfg, [])
+            static, base = base_numeric(cfg, [])
             num = chunk_numeric(base, [], np.zeros((batch, 0)))
             num = {k: jnp.asarray(v, st.dtype) for k, v in num.items()}
             fn = make_chunk_runner(static, st, st.dtype)

@@ -24,8 +24,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
-from ara_jax.runner import load_raw
 from ara_jax.tuning.spec import parse_tune
 from ara_jax.tuning.tune import TuneProblem, _run_method
 

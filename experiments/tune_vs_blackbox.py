@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
-from ara_jax.runner import load_raw
 from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
 from ara_jax.tuning.tune import TuneProblem, _compiled, _optimizer
 

@@ -9,6 +9,7 @@ import pytest
 import ara_jax as aj
 from ara_jax import dynamics as dyn
 from ara_jax import kinematics as kin
+from ara_jax.model import lumped_from_physical
 from ara_jax.model.base import fixed_base
 from ara_jax.simulation.closed_loop import _wrench_torque_level
 
@@ -99,7 +100,7 @@ def test_table2_inertia_bar_formula():
 
 def test_lumped_from_physical_gives_same_dynamics():
     arm = random_physical(np.random.default_rng(7))
-    lumped = aj.lumped_arm(dyn.lumped_from_physical(arm), l=arm.l, g=arm.g, dtype=jnp.float64)
+    lumped = aj.lumped_arm(lumped_from_physical(arm), l=arm.l, g=arm.g, dtype=jnp.float64)
     q, dq = random_state(RNG)
     for a, b in zip(dyn.mcg(arm, q, dq), dyn.mcg(lumped, q, dq)):
         np.testing.assert_allclose(a, b, atol=1e-12)
@@ -109,7 +110,7 @@ def test_lumped_payload_equals_physical_payload():
     """A payload on the lumped plant uses the link lengths as the physical arm does."""
     arm0 = aj.presets.table2(dtype=jnp.float64)
     arm = aj.presets.table2(payload_mass=1.7, dtype=jnp.float64)
-    lumped = aj.lumped_arm(dyn.lumped_from_physical(arm0), payload_mass=1.7, dtype=jnp.float64)
+    lumped = aj.lumped_arm(lumped_from_physical(arm0), payload_mass=1.7, dtype=jnp.float64)
     q, dq = random_state(RNG)
     for a, b in zip(dyn.mcg(arm, q, dq), dyn.mcg(lumped, q, dq)):
         np.testing.assert_allclose(a, b, atol=1e-12)
@@ -507,6 +508,6 @@ def test_table2_lumped_p_matches_mapping():
 
     np.testing.assert_allclose(
         table2_lumped_p(),
-        dyn.lumped_from_physical(aj.presets.table2(dtype=jnp.float64)),
+        lumped_from_physical(aj.presets.table2(dtype=jnp.float64)),
         atol=1e-15,
     )

@@ -14,11 +14,11 @@ from helpers import SIM, make
 
 from ara_jax._errors import ConfigError
 from ara_jax.cli.main import find_configs_dir
+from ara_jax.config.load import config_dtype
 from ara_jax.config.schema import load_toml, resolve, sim_settings
-from ara_jax.runner import config_dtype
 from ara_jax.simulation import METRIC_NAMES, simulate_batch, simulate_diffeqsolve
 from ara_jax.simulation.solvers import two_sum_add
-from ara_jax.sweeps.run import _base_numeric, chunk_numeric, make_chunk_runner, run_sweep
+from ara_jax.sweeps.run import base_numeric, chunk_numeric, make_chunk_runner, run_sweep
 from ara_jax.sweeps.spec import parse_sweep
 
 F32, F64 = jnp.float32, jnp.float64
@@ -106,7 +106,7 @@ def test_float32_programs_hold_no_float64_operation(precision):
     cfg = resolve({"sim": {"t_final": 0.02, "save_dt": 0.02, "settle_time": 0.01,
                            "precision": precision}})  # fmt: skip
     settings = sim_settings(cfg)
-    static, base = _base_numeric(cfg, [])
+    static, base = base_numeric(cfg, [])
     num = chunk_numeric(base, [], np.zeros((128, 0)))
     num = {k: jnp.asarray(v, F32) for k, v in num.items()}
     runner = make_chunk_runner(static, settings, F32)
@@ -279,7 +279,7 @@ def test_large_chunk_equals_small_chunk(base):
     from ara_jax.simulation import simulate_trajectory
 
     settings = sim_settings(cfg)
-    static, base_num = _base_numeric(cfg, [])
+    static, base_num = base_numeric(cfg, [])
     num = chunk_numeric(base_num, [], np.zeros((40000, 0)))
     num["plant.payload_mass"] = np.linspace(0.0, 2.0, 40000)
     num = {k: jnp.asarray(v, F32) for k, v in num.items()}

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from ara_jax.cli.main import main
+from ara_jax.config.load import load_config, run
 from ara_jax.config.schema import resolve
-from ara_jax.runner import load_config, run
 from ara_jax.sweeps import run as sweep_run
 from ara_jax.sweeps.run import run_sweep
 from ara_jax.sweeps.spec import parse_sweep

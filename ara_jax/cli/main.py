@@ -44,8 +44,8 @@ def find_configs_dir(explicit: str | None = None) -> Path:
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
     from .._errors import ConfigError
+    from ..config.load import load_raw
     from ..config.schema import resolve
-    from ..runner import load_raw
 
     problems = []
     for path in args.files:
@@ -72,7 +72,8 @@ def cmd_validate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from ..runner import load_config, run, write_run
+    from ..config.load import load_config, run
+    from ..studies.outputs import write_run
 
     cfg = load_config(args.config, args.set or (), args.gains)
     out = prepare_out_dir(args.out, force=args.force)
@@ -155,9 +156,32 @@ def cmd_tune(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from ..tuning.gains import export_command
+    import json
 
-    return export_command(args)
+    from .._version import __version__
+    from ..config.gains import gains_from_config, validate_gains, write_gains
+    from ..config.load import load_config
+    from ..io.files import check_out_file, to_jsonable
+    from ..sweeps.spec import SweepSpec, config_hash
+
+    if args.out is not None:
+        check_out_file(args.out, force=args.force)
+    cfg = load_config(args.config, args.set or (), args.gains)
+
+    prov = {
+        "ara_jax_version": __version__,
+        "source": str(args.config) if args.config else "embedded defaults (paper 7.2)",
+        "config_sha256": config_hash(cfg, SweepSpec(axes=())),
+        "tuned": False,
+    }
+    doc = gains_from_config(cfg, prov)
+    if args.out is None:
+        validate_gains(doc)
+        print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
+        return 0
+    path = write_gains(args.out, doc)
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
 
 
 def _config_arguments(s: argparse.ArgumentParser, optional: bool) -> None:

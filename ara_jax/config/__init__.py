@@ -1,8 +1,13 @@
-"""Configuration: TOML schema, defaults (paper §7.2), validation, and scenario building."""
+"""Configuration: TOML schema, defaults (paper §7.2), validation, loading (file, overrides,
+gains file), the gains file itself, and scenario building."""
 
 from .build import build_plant as build_plant
 from .build import build_scenario as build_scenario
 from .build import split_config as split_config
+from .gains import load_gains as load_gains
+from .load import load_config as load_config
+from .load import load_raw as load_raw
+from .load import run as run
 from .schema import DEFAULT_CONFIG as DEFAULT_CONFIG
 from .schema import SCHEMA as SCHEMA
 from .schema import apply_override as apply_override

@@ -460,7 +460,8 @@ def _check_value(key: str, f: Field, v: Any, problems: list[str]) -> Any:
     raise AssertionError(f.kind)
 
 
-def _suggest(key: str) -> str:
+def suggest(key: str) -> str:
+    """``"; did you mean X?"`` for the config key closest to ``key``, or ``""``."""
     close = difflib.get_close_matches(key, list(SCHEMA), n=1, cutoff=0.6)
     if not close:
         # Compare the last component within the same table too (kp -> Kp).
@@ -484,7 +485,7 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
         if top in EXTERNAL_TABLES:
             continue
         if top not in DEFAULT_CONFIG:
-            problems.append(f"{top}: unknown table{_suggest(top)}")
+            problems.append(f"{top}: unknown table{suggest(top)}")
             continue
     flat = _flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
     for key, v in flat.items():
@@ -493,9 +494,9 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
         f = SCHEMA.get(key)
         if f is None:
             if isinstance(v, dict):
-                problems.append(f"{key}: unknown table{_suggest(key)}")
+                problems.append(f"{key}: unknown table{suggest(key)}")
             else:
-                problems.append(f"{key}: unknown key{_suggest(key)}")
+                problems.append(f"{key}: unknown key{suggest(key)}")
             continue
         nv = _check_value(key, f, v, problems)
         if nv is not None:

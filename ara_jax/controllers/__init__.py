@@ -5,7 +5,6 @@ from .base import AbstractController as AbstractController
 from .base import ControllerState as ControllerState
 from .base import RBFWeights as RBFWeights
 from .base import Reference as Reference
-from .base import sliding_terms as sliding_terms
 from .baselines import ComputedTorqueController as ComputedTorqueController
 from .baselines import PDGravityController as PDGravityController
 from .robust import RobustController as RobustController

@@ -30,9 +30,7 @@ __all__ = [
     "ControllerState",
     "RBFWeights",
     "Reference",
-    "sliding_terms",
     "sliding_scalars",
-    "model_terms",
     "model_terms_scalar",
     "flatten_scalars",
     "unflatten_scalars",
@@ -90,18 +88,9 @@ class SlidingTerms(NamedTuple):
     ddq_r: Array
 
 
-def sliding_terms(mu, q, dq, ref: Reference) -> SlidingTerms:
-    """Sliding terms (Eqs. 29-31), arrays.
-
-    ``e = q_d - q``, ``r = de + mu e``, ``dq_r = dq_d + mu e``, ``ddq_r = ddq_d + mu de``.
-    """
-    e = ref.qd - q
-    de = ref.dqd - dq
-    return SlidingTerms(e, de, de + mu * e, ref.dqd + mu * e, ref.ddqd + mu * de)
-
-
 def sliding_scalars(mu, q, dq, ref) -> SlidingTerms:
-    """:func:`sliding_terms` on 2-tuples of scalars (Eqs. 29-31); each field a 2-tuple."""
+    """Sliding terms (Eqs. 29-31) on 2-tuples of scalars; each field a 2-tuple:
+    ``e = q_d - q``, ``r = de + mu e``, ``dq_r = dq_d + mu e``, ``ddq_r = ddq_d + mu de``."""
     qd, dqd, ddqd = ref
     e = tuple(qd[k] - q[k] for k in range(2))
     de = tuple(dqd[k] - dq[k] for k in range(2))
@@ -119,11 +108,6 @@ def model_terms_scalar(model: AbstractPlant, q, dq, a, v):
     t1 = M11 * a[0] + M12 * a[1] + C11 * v[0] + C12 * v[1] + G1
     t2 = M12 * a[0] + M22 * a[1] + C21 * v[0] + G2
     return t1, t2
-
-
-def model_terms(model: AbstractPlant, q, dq, a, v):
-    """Array view of :func:`model_terms_scalar`; shape (2,)."""
-    return jnp.stack(model_terms_scalar(model, q, dq, a, v))
 
 
 def _pair(x) -> tuple:

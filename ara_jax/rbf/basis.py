@@ -11,7 +11,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["GaussianBasis", "gaussian_basis"]
+__all__ = ["GaussianBasis"]
 
 
 class GaussianBasis(eqx.Module):
@@ -48,17 +48,3 @@ class GaussianBasis(eqx.Module):
                 d2 = d2 + (x[i] - c[i][n]) ** 2
             out.append(m[n] * jnp.exp(-d2 / (2.0 * w[n] * w[n])))
         return out
-
-
-def gaussian_basis(centres, widths, inputs: int, mask=None, dtype=None) -> GaussianBasis:
-    """Build a basis from a centre list shared by every input (nodes,) or a full (inputs, nodes).
-
-    ``widths`` is a scalar or one per node.
-    """
-    c = jnp.asarray(centres, dtype)
-    if c.ndim == 1:
-        c = jnp.broadcast_to(c[None, :], (inputs, c.shape[0]))
-    n = c.shape[-1]
-    w = jnp.broadcast_to(jnp.asarray(widths, c.dtype), (n,))
-    m = jnp.ones((n,), c.dtype) if mask is None else jnp.asarray(mask, c.dtype)
-    return GaussianBasis(centres=c, widths=w, mask=m)

@@ -40,9 +40,9 @@ SHORT_TUNING = [
 def short_tuning(out: Path, config: Path, progress=print) -> None:
     import shutil
 
+    from ..config.load import load_raw
     from ..config.schema import resolve
     from ..io.files import atomic_write_bytes
-    from ..runner import load_raw
     from ..tuning.spec import parse_tune
     from ..tuning.tune import tune
 

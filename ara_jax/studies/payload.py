@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import atomic_write_text, mark_out_dir, save_figure
-from ..runner import load_raw
 from ..sweeps.cli import sweep_plots
 from ..sweeps.run import run_structured_sweep
 from ..sweeps.spec import parse_sweep

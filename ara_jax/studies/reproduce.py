@@ -11,9 +11,10 @@ import warnings
 from pathlib import Path
 
 from .._errors import AraNotice
+from ..config.load import load_config, run
 from ..io.files import atomic_write_text, mark_out_dir, save_figure, write_json
 from ..plots import figures as figs
-from ..runner import load_config, run, write_run
+from .outputs import write_run
 
 __all__ = ["reproduce", "CLAIM", "claim_check"]
 

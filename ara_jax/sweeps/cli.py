@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ConfigError
+from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import prepare_out_dir, save_figure
-from ..runner import load_raw
 from .spec import parse_sweep
 
 __all__ = ["run_sweep_command", "sweep_plots", "sweep_summary"]

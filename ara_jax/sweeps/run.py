@@ -23,9 +23,9 @@ import numpy as np
 
 from .._errors import ConfigError
 from ..config.build import build_scenario, split_config
+from ..config.load import config_dtype, config_jsonable
 from ..config.schema import key_unit, sim_settings
 from ..io.files import atomic_write_bytes, mark_out_dir, write_csv, write_json
-from ..runner import config_dtype, config_jsonable
 from ..simulation.simulate import METRIC_NAMES, METRIC_UNITS, simulate_trajectory
 from .spec import SweepSpec, axis_targets, config_hash
 
@@ -35,6 +35,8 @@ __all__ = [
     "run_structured_sweep",
     "make_chunk_runner",
     "chunk_numeric",
+    "base_numeric",
+    "cpu_threads",
 ]
 
 STATUS = ("ok", "diverged", "non-finite")
@@ -81,7 +83,9 @@ def chunk_numeric(
     return out
 
 
-def _base_numeric(cfg: dict, targets) -> tuple[dict, dict]:
+def base_numeric(cfg: dict, targets) -> tuple[dict, dict]:
+    """A resolved config split into its static part (structure, strings) and its numeric base
+    values (float64 arrays), with ``controller.rbf.nodes`` made numeric when an axis sets it."""
     static, numeric = split_config(cfg)
     numeric = {k: np.asarray(v, np.float64) for k, v in numeric.items()}
     needs_nodes = any(k == "controller.rbf.nodes" for t in targets for k, _ in t)
@@ -293,7 +297,7 @@ def run_sweep(
     values = spec.values()
     _check_p_axes(cfg, spec, values)
     n = values.shape[0]
-    static, base = _base_numeric(cfg, targets)
+    static, base = base_numeric(cfg, targets)
 
     devices = mesh_devices if mesh_devices is not None else jax.devices()
     n_dev = len(devices)

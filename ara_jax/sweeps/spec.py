@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import ConfigError
-from ..config.schema import SCHEMA, _suggest
+from ..config.schema import SCHEMA, suggest
 
 __all__ = [
     "Axis",
@@ -179,7 +179,7 @@ def axis_targets(axis_key: str, cfg: dict, table: str = "sweep") -> list[tuple[s
         return targets
     f = SCHEMA.get(base)
     if f is None:
-        raise ConfigError(f"{name}: unknown key{_suggest(base)}")
+        raise ConfigError(f"{name}: unknown key{suggest(base)}")
     if not f.numeric:
         raise ConfigError(
             f"{name}: {base} is structural (it changes the compiled program); "

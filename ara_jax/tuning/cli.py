@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import prepare_out_dir
-from ..runner import load_raw
 from .spec import parse_tune
 
 __all__ = ["run_tune_command"]

@@ -150,7 +150,6 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
             p.append(
                 f"tune.{k}: unknown key" + (f"; did you mean tune.{close[0]}?" if close else "")
             )
-    d = TuneSpec.__dataclass_fields__
     vals = {}
 
     def get(key, check, expected):
@@ -270,7 +269,6 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                 p.append("tune.structure: needs controller.kind = 'adaptive_rbf'")
     if p:
         raise ConfigError(p)
-    del d
     return TuneSpec(
         params=tuple(params),
         train=sets["train"],

@@ -29,13 +29,13 @@ from jax.flatten_util import ravel_pytree
 
 from .._errors import ConfigError
 from ..config.build import build_scenario
+from ..config.gains import gains_from_config, write_gains
+from ..config.load import config_dtype
 from ..config.schema import resolve, sim_settings
 from ..io.files import atomic_write_bytes, mark_out_dir, save_figure, write_csv
-from ..runner import config_dtype
 from ..simulation.simulate import simulate_batch
-from ..sweeps.run import _base_numeric, chunk_numeric, run_sweep
+from ..sweeps.run import base_numeric, chunk_numeric, run_sweep
 from ..sweeps.spec import SweepSpec, axis_targets, config_hash
-from .gains import gains_from_config, write_gains
 from .spec import TuneSpec
 
 __all__ = ["TuneProblem", "TuneResult", "tune", "evaluate"]
@@ -141,7 +141,7 @@ class TuneProblem:
     # --- scenario sets
     def _batch(self, sspec: SweepSpec, table: str):
         targets = [axis_targets(a.key, self.cfg_train, table) for a in sspec.axes]
-        static, base = _base_numeric(self.cfg_train, targets)
+        static, base = base_numeric(self.cfg_train, targets)
         num = chunk_numeric(base, targets, sspec.values())
         return static, {k: jnp.asarray(v, self.dtype) for k, v in num.items()}
 
@@ -688,8 +688,8 @@ def tune(
 def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw, tuned_raw):
     import matplotlib.pyplot as plt
 
+    from ..config.load import run
     from ..plots.figures import plot_errors
-    from ..runner import run
 
     write_gains(out / "tuned.json", res.gains)
     keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]

@@ -1,6 +1,5 @@
-"""High-level runs: load a config (file, overrides, gains), simulate it, and write the results.
-
-This is what ``ara-jax simulate`` does, callable from Python::
+"""Loading a config (file, ``--set`` overrides, a gains file) and running one: what
+``ara-jax simulate`` does before it writes anything, callable from Python::
 
     import ara_jax
     cfg = ara_jax.load_config("experiments/configs/paper_7_2.toml", ["plant.payload_mass=1.0"])
@@ -20,24 +19,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import AraNotice, ConfigError
-from .config.build import build_scenario
-from .config.schema import (
+from .._errors import AraNotice, ConfigError
+from ..simulation.simulate import (
+    DIAGNOSTIC_NAMES,
+    METRIC_NAMES,
+    SimOutput,
+    simulate,
+)
+from .build import build_scenario
+from .gains import apply_gains, load_gains
+from .schema import (
     DEFAULT_CONFIG,
     SCHEMA,
-    _suggest,
     apply_override,
     load_toml,
     parse_override,
     resolve,
     sim_settings,
-)
-from .simulation.simulate import (
-    DIAGNOSTIC_NAMES,
-    METRIC_NAMES,
-    METRIC_UNITS,
-    SimOutput,
-    simulate,
+    suggest,
 )
 
 __all__ = [
@@ -49,7 +48,7 @@ __all__ = [
     "metrics_dict",
     "trajectory_dict",
     "trajectory_table",
-    "write_run",
+    "config_jsonable",
 ]
 
 _SIMULATE = jax.jit(simulate, static_argnums=(1, 2))
@@ -155,7 +154,7 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
         base_key = key.split("[", 1)[0]
         top = base_key.split(".")[0]
         if base_key not in SCHEMA and top not in ("sweep", "tune"):
-            problems.append(f"{base_key}: unknown key{_suggest(base_key)}")
+            problems.append(f"{base_key}: unknown key{suggest(base_key)}")
             continue
         raw = apply_override(raw, key, value)
     set_keys = []
@@ -169,8 +168,6 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
         raise ConfigError(problems)
     kind = _kind(raw)
     if gains is not None:
-        from .tuning.gains import apply_gains, load_gains
-
         doc = load_gains(gains) if not isinstance(gains, dict) else gains
         new_kind = doc["controller"]["kind"]
         if new_kind != kind:
@@ -246,51 +243,7 @@ def run(cfg: dict, save_trajectory: bool = True) -> RunResult:
     return RunResult(metrics_dict(out.metrics), traj, wall)
 
 
-def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = "") -> list[Path]:
-    """Write metrics.json, trajectory.csv, config.json and the figures of one run."""
-    from ._version import __version__
-    from .io.files import mark_out_dir, save_figure, write_csv, write_json
-    from .plots import figures as figs
-
-    out_dir = mark_out_dir(out_dir)
-    written = []
-    meta = {
-        "ara_jax_version": __version__,
-        "controller": cfg["controller.kind"],
-        "plant": cfg["plant.model"],
-        "solver": cfg["sim.solver"],
-        "precision": cfg["sim.precision"],
-        "dt": cfg["sim.dt"],
-        "t_final": cfg["sim.t_final"],
-        "settle_time": cfg["sim.settle_time"],
-        "wall_s": result.wall_s,
-    }
-    units = {k: METRIC_UNITS[k] for k in (*METRIC_NAMES, "t_diverged")}
-    doc = {**result.metrics, "units": units, "run": meta}
-    written.append(write_json(out_dir / "metrics.json", doc))
-    written.append(write_json(out_dir / "config.json", config_jsonable(cfg)))
-    if result.trajectory is not None:
-        header, table = trajectory_table(result.trajectory)
-        written.append(write_csv(out_dir / "trajectory.csv", header, table))
-        tr = result.trajectory
-        st = float(cfg["sim.settle_time"])
-        label = title or f"{cfg['controller.kind']} on {cfg['plant.model']} plant"
-        written.append(
-            save_figure(figs.plot_states(tr, f"States: {label}", st), out_dir / "states.png")
-        )
-        written.append(
-            save_figure(figs.plot_torques(tr, f"Torques: {label}"), out_dir / "torques.png")
-        )
-        written.append(
-            save_figure(figs.plot_estimates(tr, f"Estimates: {label}"), out_dir / "estimates.png")
-        )
-        written.append(
-            save_figure(figs.plot_errors({label: tr}, settle_time=st), out_dir / "errors.png")
-        )
-    return written
-
-
 def config_jsonable(cfg: dict) -> dict:
-    from .io.files import to_jsonable
+    from ..io.files import to_jsonable
 
     return {k: to_jsonable(v) for k, v in sorted(cfg.items())}

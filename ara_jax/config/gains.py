@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +37,6 @@ __all__ = [
     "validate_gains",
     "apply_gains",
     "write_gains",
-    "export_command",
 ]
 
 SCHEMA_NAME = "ara-jax/tuned-gains"
@@ -222,29 +220,3 @@ def write_gains(path, doc) -> Path:
 
     validate_gains(doc)
     return write_json(path, doc)
-
-
-def export_command(args) -> int:
-    from .._version import __version__
-    from ..io.files import check_out_file, to_jsonable
-    from ..runner import load_config
-    from ..sweeps.spec import SweepSpec, config_hash
-
-    if args.out is not None:
-        check_out_file(args.out, force=args.force)
-    cfg = load_config(args.config, args.set or (), args.gains)
-
-    prov = {
-        "ara_jax_version": __version__,
-        "source": str(args.config) if args.config else "embedded defaults (paper 7.2)",
-        "config_sha256": config_hash(cfg, SweepSpec(axes=())),
-        "tuned": False,
-    }
-    doc = gains_from_config(cfg, prov)
-    if args.out is None:
-        validate_gains(doc)
-        print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
-        return 0
-    path = write_gains(args.out, doc)
-    print(f"wrote {path}", file=sys.stderr)
-    return 0

@@ -1,0 +1,55 @@
+"""The files of one run: metrics.json, config.json, trajectory.csv and its figures (what
+``ara-jax simulate`` writes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .._version import __version__
+from ..config.load import RunResult, config_jsonable, trajectory_table
+from ..io.files import mark_out_dir, save_figure, write_csv, write_json
+from ..simulation.simulate import METRIC_NAMES, METRIC_UNITS
+
+__all__ = ["write_run"]
+
+
+def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = "") -> list[Path]:
+    """Write metrics.json, trajectory.csv, config.json and the figures of one run."""
+    from ..plots import figures as figs
+
+    out_dir = mark_out_dir(out_dir)
+    written = []
+    meta = {
+        "ara_jax_version": __version__,
+        "controller": cfg["controller.kind"],
+        "plant": cfg["plant.model"],
+        "solver": cfg["sim.solver"],
+        "precision": cfg["sim.precision"],
+        "dt": cfg["sim.dt"],
+        "t_final": cfg["sim.t_final"],
+        "settle_time": cfg["sim.settle_time"],
+        "wall_s": result.wall_s,
+    }
+    units = {k: METRIC_UNITS[k] for k in (*METRIC_NAMES, "t_diverged")}
+    doc = {**result.metrics, "units": units, "run": meta}
+    written.append(write_json(out_dir / "metrics.json", doc))
+    written.append(write_json(out_dir / "config.json", config_jsonable(cfg)))
+    if result.trajectory is not None:
+        header, table = trajectory_table(result.trajectory)
+        written.append(write_csv(out_dir / "trajectory.csv", header, table))
+        tr = result.trajectory
+        st = float(cfg["sim.settle_time"])
+        label = title or f"{cfg['controller.kind']} on {cfg['plant.model']} plant"
+        written.append(
+            save_figure(figs.plot_states(tr, f"States: {label}", st), out_dir / "states.png")
+        )
+        written.append(
+            save_figure(figs.plot_torques(tr, f"Torques: {label}"), out_dir / "torques.png")
+        )
+        written.append(
+            save_figure(figs.plot_estimates(tr, f"Estimates: {label}"), out_dir / "estimates.png")
+        )
+        written.append(
+            save_figure(figs.plot_errors({label: tr}, settle_time=st), out_dir / "errors.png")
+        )
+    return written
