@@ -56,8 +56,9 @@ def sweep_config(B: int, t_final: float) -> dict:
     }
 
 
-def ara_jax_sweep(B: int, t_final: float):
-    """(rms_error (B, 2), wall_s) of one warm run_sweep (its program compiled by a first run)."""
+def ara_jax_sweep(B: int, t_final: float, threads: int | None = None):
+    """(rms_error (B, 2), wall_s) of one warm run_sweep (its program compiled by a first run);
+    ``threads`` as ``ara-jax sweep --threads`` (default: one per CPU)."""
     from ara_jax.config.schema import resolve
     from ara_jax.sweeps.run import run_sweep
     from ara_jax.sweeps.spec import parse_sweep
@@ -65,9 +66,9 @@ def ara_jax_sweep(B: int, t_final: float):
     raw = sweep_config(B, t_final)
     cfg = resolve(raw)
     spec = parse_sweep(raw, cfg)
-    run_sweep(cfg, spec, None, progress=False)  # compiles
+    run_sweep(cfg, spec, None, progress=False, threads=threads)  # compiles
     t0 = time.perf_counter()
-    res = run_sweep(cfg, spec, None, progress=False)
+    res = run_sweep(cfg, spec, None, progress=False, threads=threads)
     return res.metrics["rms_error"], time.perf_counter() - t0
 
 
@@ -111,13 +112,20 @@ def main(argv=None) -> int:
     print(f"CPU: {cpu_model()}, {os.cpu_count()} cores; jax {jax.__version__}; B = {B}")
     print("ara-jax sweep (defaults) ...", flush=True)
     rows["ara-jax sweep (defaults)"] = slope(ara_jax_sweep, B, (0.2, 0.6), args.repeat)
+    print("ara-jax sweep, --threads 1 ...", flush=True)
+    rows["ara-jax sweep, --threads 1"] = slope(
+        lambda b, t: ara_jax_sweep(b, t, threads=1), B, (0.2, 0.6), args.repeat
+    )
     print("NumPy, batch last, one core ...", flush=True)
     rows["NumPy, batch last (one core)"] = slope(numpy_batch_last.simulate, B, (0.1, 0.3), 1)
     for threads in (1, os.cpu_count()):
         name = f"Numba njit(fastmath), prange ({threads} thread{'s' * (threads > 1)})"
         print(f"{name} ...", flush=True)
         rows[name] = slope(
-            lambda b, t, n=threads: numba_loop.simulate(b, t, threads=n), B, (0.2, 0.6), 1
+            lambda b, t, n=threads: numba_loop.simulate(b, t, threads=n),
+            B,
+            (0.2, 0.6),
+            args.repeat,
         )
     ours = rows["ara-jax sweep (defaults)"][1]
     ref = rows["NumPy, batch last (one core)"][1]
