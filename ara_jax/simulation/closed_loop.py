@@ -33,6 +33,7 @@ __all__ = [
     "HoverMotion",
     "Scenario",
     "LoopState",
+    "FlatLayout",
     "Quadrature",
     "vector_field",
     "scalar_field",
@@ -105,6 +106,33 @@ class LoopState(NamedTuple):
     dq: Float[Array, 2]
     ctrl: ControllerState
     quad: Quadrature
+
+
+#: The flat loop state (a tuple of scalars, what the fixed-step loop carries), defined once:
+#: q (2) and dq (2), the controller's state (its length depends on the controller), then the
+#: running integrals of :class:`Quadrature`, two scalars a field, in its field order.
+ARM_STATES = 4
+QUAD_STATES = 2 * len(Quadrature._fields)
+QUAD_E2, QUAD_AE, QUAD_TAU, QUAD_TAU2 = (2 * i for i in range(len(Quadrature._fields)))
+
+
+class FlatLayout(NamedTuple):
+    """Where each part of a flat loop state lies, for a controller state of ``n_ctrl``
+    scalars (``FlatLayout.of(y)`` reads it off a state)."""
+
+    n_ctrl: int
+
+    @classmethod
+    def of(cls, y) -> FlatLayout:
+        return cls(len(y) - ARM_STATES - QUAD_STATES)
+
+    @property
+    def ctrl(self) -> slice:
+        return slice(ARM_STATES, ARM_STATES + self.n_ctrl)
+
+    @property
+    def quad(self) -> slice:
+        return slice(ARM_STATES + self.n_ctrl, None)
 
 
 def _wrench_torque_level(l, q, V):
@@ -227,8 +255,7 @@ def scalar_field(t, y: tuple, args) -> tuple:
     scenario, tau_hold = args
     ctrl = scenario.controller
     q, dq = (y[0], y[1]), (y[2], y[3])
-    n_ctrl = len(y) - 12
-    s = y[4 : 4 + n_ctrl]
+    s = y[FlatLayout.of(y).ctrl]
     # Each stage computed once and shared (see ara_jax._materialize): ~10x faster on CPU.
     ref = materialize(scenario.reference.scalars(t), t)
     if tau_hold is None:

@@ -28,6 +28,11 @@ from ..controllers.base import AbstractController
 from ..model.dynamics import mcg
 from .adjoint import block_length, fixed_step_loop
 from .closed_loop import (
+    ARM_STATES,
+    QUAD_AE,
+    QUAD_E2,
+    QUAD_TAU,
+    FlatLayout,
     LoopState,
     Quadrature,
     Scenario,
@@ -378,6 +383,7 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
     from the difference of two large running integrals, which in float32 loses digits.
     """
     solver = FIXED_STEP[settings.solver](dt=settings.dt)
+    layout = FlatLayout(n_ctrl)
     term = diffrax.ODETerm(scalar_field)
     dt = jnp.asarray(settings.dt, dtype)
     hold = settings.hold_steps
@@ -393,18 +399,19 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
 
     def control_update(n, t0, y, lo, acc, scen):
         """Sampled control: at a sample instant, new torque and one Euler step of its state."""
-        s = y[4 : 4 + n_ctrl]
+        s = y[layout.ctrl]
         tau, ds = scen.controller.scalar_call(
             t0, (y[0], y[1]), (y[2], y[3]), scen.reference.scalars(t0), s
         )
         Tc = dt * hold
         now = (n % hold) == 0
-        s_lo = lo[4 : 4 + n_ctrl] if comp else (None,) * n_ctrl
+        s_lo = lo[layout.ctrl] if comp else (None,) * n_ctrl
         new = [add(a, a_lo, Tc * d) for a, a_lo, d in zip(s, s_lo, ds)]
-        y = (*y[:4], *(where(now, x, a) for (x, _), a in zip(new, s)), *y[4 + n_ctrl :])
+        arm, rest = slice(0, ARM_STATES), layout.quad
+        y = (*y[arm], *(where(now, x, a) for (x, _), a in zip(new, s)), *y[rest])
         if comp:
             s_lo = tuple(where(now, x_lo, a) for (_, x_lo), a in zip(new, s_lo))
-            lo = (*lo[:4], *s_lo, *lo[4 + n_ctrl :])
+            lo = (*lo[arm], *s_lo, *lo[rest])
         tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.tau_hold))
         return y, lo, acc._replace(tau_hold=tau_hold)
 
@@ -423,8 +430,8 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
             y1, lo1 = compensated_add(y, lo, dy)
         else:
             y1, lo1 = tuple(a + b for a, b in zip(y, dy)), lo
-        dquad = dy[-8:]  # the step's increments of the integrals of e^2, |e|, tau, tau^2
-        tau_mean = tuple(dquad[4 + k] / dt for k in range(2))
+        dquad = dy[layout.quad]  # the step's increments of the integrals of e^2, |e|, tau, tau^2
+        tau_mean = tuple(dquad[QUAD_TAU + k] / dt for k in range(2))
         first = n == 0
         tv = [
             add(
@@ -436,19 +443,23 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
         ]
         # |e| over the step from its integral (the solver's quadrature of |e|): no extra
         # evaluation of the reference per step; within O(dt) of the pointwise maximum.
-        e_step = tuple(dquad[2 + k] / dt for k in range(2))
+        e_step = tuple(dquad[QUAD_AE + k] / dt for k in range(2))
         settled = n >= settle_step
         max_e = tuple(
             where(settled, jnp.maximum(acc.max_e_settled[k], e_step[k]), acc.max_e_settled[k])
             for k in range(2)
         )
         e2s = [
-            add(acc.e2_settled[k], acc.e2_settled_lo[k], where(settled, dquad[k], zero))
+            add(
+                acc.e2_settled[k],
+                acc.e2_settled_lo[k],
+                where(settled, dquad[QUAD_E2 + k], zero),
+            )
             for k in range(2)
         ]
         # q, dq and the torque integral: a blow-up of the controller state shows in the torque.
-        quad1 = y1[-8:]
-        watch = (*y1[:4], quad1[4], quad1[5])
+        quad1 = y1[layout.quad]
+        watch = (*y1[:ARM_STATES], quad1[QUAD_TAU], quad1[QUAD_TAU + 1])
         finite = jnp.all(jnp.isfinite(jnp.stack(watch)))
         out = jnp.maximum(jnp.abs(y1[0]), jnp.abs(y1[1])) > settings.q_bound
         out = out | (jnp.maximum(jnp.abs(y1[2]), jnp.abs(y1[3])) > settings.dq_bound)
@@ -495,7 +506,7 @@ def simulate_trajectory(
     template = _initial_state(scenario)
     dtype = jnp.result_type(scenario.q0)
     dt = jnp.asarray(settings.dt, dtype)
-    n_ctrl = len(y0) - 12
+    n_ctrl = FlatLayout.of(y0).n_ctrl
     hold = settings.hold_steps
     sampled = hold > 0
     where = jnp.where
@@ -511,7 +522,7 @@ def simulate_trajectory(
         return jax.lax.fori_loop(0, every, lambda i, c: one_step(n0 + i, c, scenario), carry)
 
     def instant_tau(t, y, acc, n):
-        s = y[4 : 4 + n_ctrl]
+        s = y[FlatLayout(n_ctrl).ctrl]
         tau, _ = ctrl.scalar_call(t, (y[0], y[1]), (y[2], y[3]), scenario.reference.scalars(t), s)
         if sampled:
             tau = tuple(where((n % hold) == 0, a, b) for a, b in zip(tau, acc.tau_hold))
@@ -562,7 +573,7 @@ def simulate_batch(
         return jax.vmap(lambda s: simulate_trajectory(s, settings, False).metrics)(scenarios)
     carry0, prepared = jax.vmap(lambda s: _loop_start(s, settings))(scenarios)
     y0 = carry0[0]
-    step = _make_step(settings, len(y0) - 12, y0[0].dtype)
+    step = _make_step(settings, FlatLayout.of(y0).n_ctrl, y0[0].dtype)
     step_b = jax.vmap(step, in_axes=(None, 0, 0))
     n = settings.n_steps
     carryT = fixed_step_loop(step_b, carry0, prepared, n, block_length(n))

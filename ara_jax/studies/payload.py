@@ -91,7 +91,7 @@ def _compare(results, settle_time: float):
     ax.set_ylabel("settled RMS error (rad)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.suptitle(f"Case 7.2 plant: {' against '.join(names)} (settled: t >= {settle_time:g} s)")
     fig.tight_layout()
     return fig
