@@ -191,9 +191,12 @@ def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     raw, _ = problem(text + "\n[tune.structure]\nnodes = [3, 5]\n", **over)
     spec = parse_tune(raw, resolve(raw))
     probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
-    together, timing = tune_mod._run_method(probs, None, False, lambda s: None)
+    batched = tune_mod.Programs()  # the batched runs below share their programs
+    together, timing = tune_mod._run_method(probs, None, False, lambda s: None, programs=batched)
     assert timing["problems_batched"] == 2
     for prob, (theta, hist, best) in zip(probs, together):
+        # Each count alone builds its own programs from its own problem (nothing shared that
+        # could carry another count's values).
         ((theta1, hist1, best1),), _ = tune_mod._run_method([prob], None, False, lambda s: None)
         for key in ("train_loss", "val_loss", "grad_norm"):
             np.testing.assert_allclose(
@@ -206,9 +209,9 @@ def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     assert together[0][2] != together[1][2]
     if method == "gradient":  # resume the batch: 2 steps, then on to 3 = 3 steps at once
         short = [TuneProblem(raw, dataclasses.replace(spec, steps=2), nodes=n) for n in spec.nodes]
-        tune_mod._run_method(short, tmp_path, False, lambda s: None)
+        tune_mod._run_method(short, tmp_path, False, lambda s: None, programs=batched)
         said = []
-        resumed, _ = tune_mod._run_method(probs, tmp_path, True, said.append)
+        resumed, _ = tune_mod._run_method(probs, tmp_path, True, said.append, programs=batched)
         assert "resumed from step 2" in said
         for (th_a, h_a, b_a), (th_b, h_b, b_b) in zip(together, resumed):
             assert [h["val_loss"] for h in h_a] == [h["val_loss"] for h in h_b] and b_a == b_b
