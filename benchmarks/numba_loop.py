@@ -38,7 +38,7 @@ _H, _HALF = f4(DT), f4(0.5 * DT)
 _TWO = f4(2.0)
 
 
-@njit(fastmath=True, cache=False)
+@njit(fastmath=True)
 def _sign(x):
     return f4(1.0) if x > 0 else (f4(-1.0) if x < 0 else f4(0.0))
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from ara_jax.config.build import build_scenario  # noqa: E402
 from ara_jax.config.schema import resolve, sim_settings  # noqa: E402
 from ara_jax.simulation import METRIC_NAMES, simulate  # noqa: E402
 from ara_jax.sweeps.run import base_numeric, chunk_numeric, make_chunk_runner  # noqa: E402
+from benchmarks.machine import cpu_model  # noqa: E402
 
 PRECISIONS = ("float64", "compensated", "float32")
 CASES = {
@@ -42,16 +42,6 @@ CASES = {
     },
     "case 7.2, Heun, dt 2e-4, 10 s": {"sim": {"t_final": 10.0}},
 }
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def _merge(raw, precision):

@@ -149,21 +149,22 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
     option's setting) is a notice (``AraNotice``)."""
     raw = load_toml(path) if path else {}
     problems = []
+    config_keys = []  # the config keys the overrides set, checked once all are applied
     for text in overrides:
         key, value = parse_override(text)
         base_key = key.split("[", 1)[0]
-        top = base_key.split(".")[0]
-        if base_key not in SCHEMA and top not in ("sweep", "tune"):
+        if base_key.split(".")[0] in ("sweep", "tune"):
+            raw = apply_override(raw, key, value)
+            continue
+        if base_key not in SCHEMA:
             problems.append(f"{base_key}: unknown key{suggest(base_key)}")
             continue
         raw = apply_override(raw, key, value)
-    set_keys = []
-    for text in overrides:
-        key = parse_override(text)[0].split("[", 1)[0]
-        why = _unused(raw, key) if key.split(".")[0] not in ("sweep", "tune") else None
+        config_keys.append(base_key)
+    for key in config_keys:
+        why = _unused(raw, key)
         if why and why[1]:
             problems.append(f"{key}: {why[0]} (set controller.kind too, or drop this --set)")
-        set_keys.append(key)
     if problems:
         raise ConfigError(problems)
     kind = _kind(raw)

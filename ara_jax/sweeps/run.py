@@ -327,7 +327,7 @@ def run_sweep(
         (i * share + j * sub, min(sub, share - j * sub), d) for i, d in mine for j in range(n_work)
     ]
     pool = None
-    if len(pieces) > 1 and n_work > 1:
+    if n_work > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         pool = ThreadPoolExecutor(len(pieces), thread_name_prefix="ara-jax-sweep")

@@ -262,7 +262,10 @@ class Programs:
 
     def __init__(self):
         self.entries: dict = {}
-        self.built = 0
+
+    @property
+    def built(self) -> int:
+        return len(self.entries)
 
 
 def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Programs | None = None):
@@ -289,7 +292,6 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
         mode,
     )
     if key not in programs.entries:
-        programs.built += 1
         loss = problem.loss_fn()
         if mode == "forward":
             vg = forward_value_and_grad(loss)
