@@ -96,7 +96,13 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
-    out = prepare_out_dir(args.out, force=args.force)
+    from ara_jax._errors import AraError
+
+    try:
+        out = prepare_out_dir(args.out, force=args.force)
+    except AraError as e:  # --out unusable: one line, as the CLI says it
+        print(f"ara-jax: error: {e}", file=sys.stderr)
+        return 2
     B = args.batch
     rows = {}
     print(f"CPU: {cpu_model()}, {os.cpu_count()} cores; jax {jax.__version__}; B = {B}")
