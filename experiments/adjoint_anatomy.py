@@ -51,7 +51,7 @@ def setup():
     scen = jax.vmap(lambda n: build_scenario({**static, **n}, prob.dtype))(numeric)
     carry0, prepared = jax.vmap(lambda s: S._loop_start(s, prob.settings))(scen)
     y0 = carry0[0]
-    step = S._make_step(prob.settings, len(y0) - 12, y0[0].dtype)
+    step = S._make_step(prob.settings, S.FlatLayout.of(y0, scen), y0[0].dtype)
     return jax.vmap(step, in_axes=(None, 0, 0)), carry0, prepared
 
 

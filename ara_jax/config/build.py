@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..controllers import (
     AdaptiveRBFController,
@@ -19,9 +21,11 @@ from ..controllers import (
     RobustController,
     make_sign,
 )
+from ..controllers.antiwindup import make_anti_windup
 from ..model.plants import AbstractPlant, LumpedArm, PhysicalArm, bar_inertia
 from ..rbf.basis import GaussianBasis
 from ..simulation.closed_loop import Disturbance, HoverMotion, Scenario
+from ..simulation.hardware import Actuator, Sensor
 from ..simulation.reference import SineReference
 from .schema import numeric_keys
 
@@ -80,6 +84,19 @@ def _basis(cfg, net: str, dtype) -> GaussianBasis:
     return GaussianBasis(centres=c, widths=w, mask=mask)
 
 
+def _neutral_sensor(cfg) -> bool:
+    """A [sensor] that changes nothing: no noise, no quantisation, the velocity measured; known
+    only when its values are concrete (a run's own, not a sweep's traced batch). Such a sensor
+    is left out, so that the run is exactly the run without one (the same program)."""
+    if cfg["sensor.dq_estimate"] != "measured":
+        return False
+    keys = ("sensor.q_noise_std", "sensor.q_resolution", "sensor.dq_noise_std")
+    vals = [cfg[k] for k in keys]
+    if any(isinstance(v, jax.core.Tracer) for v in vals):
+        return False
+    return all(np.all(np.asarray(v) == 0) for v in vals)
+
+
 def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
     """Build the scenario of a resolved config; numeric values may be traced arrays."""
     a = lambda k: jnp.asarray(cfg[k], dtype)  # noqa: E731
@@ -93,6 +110,10 @@ def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
     sign = make_sign(cfg["controller.sign"], a("controller.sign_width"))
     kind = cfg["controller.kind"]
     two = lambda k: jnp.broadcast_to(a(k), (2,))  # noqa: E731
+    opt = lambda k: None if cfg.get(k) is None else a(k)  # noqa: E731 - absent: structurally
+    anti_windup = make_anti_windup(
+        cfg.get("controller.anti_windup", "none"), opt("controller.anti_windup_gain")
+    )
     if kind == "robust":
         ctrl = RobustController(
             Kp=a("controller.Kp"),
@@ -101,6 +122,7 @@ def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
             mu=a("controller.mu"),
             model=model,
             sign=sign,
+            anti_windup=anti_windup,
         )
     elif kind == "adaptive_rbf":
         ctrl = AdaptiveRBFController(
@@ -115,6 +137,8 @@ def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
             basis_C=_basis(cfg, "C", dtype),
             basis_G=_basis(cfg, "G", dtype),
             sign=sign,
+            leakage=opt("controller.rbf.leakage"),
+            anti_windup=anti_windup,
         )
     elif kind == "pd":
         ctrl = PDGravityController(
@@ -146,6 +170,23 @@ def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
         frequency_hz=a("reference.frequency_hz"),
         phase=a("reference.phase"),
     )
+    actuator = None
+    if cfg.get("actuator.present"):
+        actuator = Actuator(
+            tau_max=opt("actuator.tau_max"),
+            rate_max=opt("actuator.rate_max"),
+            time_constant=opt("actuator.time_constant"),
+        )
+    sensor = None
+    if cfg.get("sensor.present") and not _neutral_sensor(cfg):
+        sensor = Sensor(
+            q_noise_std=a("sensor.q_noise_std"),
+            q_resolution=a("sensor.q_resolution"),
+            dq_noise_std=a("sensor.dq_noise_std"),
+            dq_filter_hz=a("sensor.dq_filter_hz"),
+            seed=a("sensor.seed"),
+            dq_estimate=cfg["sensor.dq_estimate"],
+        )
     return Scenario(
         plant=plant,
         controller=ctrl,
@@ -154,4 +195,6 @@ def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
         q0=a("initial.q"),
         dq0=a("initial.dq"),
         base=base,
+        actuator=actuator,
+        sensor=sensor,
     )

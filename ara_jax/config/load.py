@@ -24,6 +24,7 @@ from ..simulation.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
     SimOutput,
+    reference_peak_torque,
     simulate,
 )
 from .build import build_scenario
@@ -31,6 +32,7 @@ from .gains import apply_gains, load_gains
 from .schema import (
     DEFAULT_CONFIG,
     SCHEMA,
+    SENSOR_DEFAULTS,
     apply_override,
     load_toml,
     parse_override,
@@ -49,6 +51,7 @@ __all__ = [
     "trajectory_dict",
     "trajectory_table",
     "config_jsonable",
+    "feasibility",
 ]
 
 _SIMULATE = jax.jit(simulate, static_argnums=(1, 2))
@@ -68,7 +71,8 @@ def _run_values(raw: dict, key: str) -> set:
     """The values of a structural key that a config runs: its own (or the default) and, where a
     sweep makes it a structural axis, every value of the axis."""
     section, name = key.split(".")
-    values = {raw.get(section, {}).get(name, DEFAULT_CONFIG[section].get(name))}
+    default = DEFAULT_CONFIG[section].get(name, SENSOR_DEFAULTS.get(name))
+    values = {raw.get(section, {}).get(name, default)}
     sweep = raw.get("sweep")
     axes = sweep.get("axes") if isinstance(sweep, dict) else None
     axis = axes.get(key) if isinstance(axes, dict) else None
@@ -87,6 +91,8 @@ KIND_KEYS = {
     "controller.Ki": ("robust", "adaptive_rbf"),
     "controller.K": ("robust", "adaptive_rbf"),
     "controller.mu": ("robust", "adaptive_rbf"),
+    "controller.anti_windup": ("robust", "adaptive_rbf"),
+    "controller.anti_windup_gain": ("robust", "adaptive_rbf"),
 }
 SMOOTH_SIGNS = ("sat", "tanh")
 
@@ -109,6 +115,17 @@ def _unused(raw: dict, key: str) -> tuple[str, bool] | None:
             signs = _run_values(raw, f"{section}.sign")
             if not signs & set(SMOOTH_SIGNS):
                 return f"only a smooth {section}.sign (sat, tanh) reads it", False
+    if key == "controller.anti_windup_gain":
+        if "back_calculation" not in _run_values(raw, "controller.anti_windup"):
+            return "only controller.anti_windup = 'back_calculation' reads it", False
+    if key == "controller.anti_windup" and _run_values(raw, key) != {"none"}:
+        act = raw.get("actuator", {})
+        if not (isinstance(act, dict) and ("tau_max" in act or "rate_max" in act)):
+            return "without actuator.tau_max or actuator.rate_max nothing limits the torque", False
+    if key in ("sensor.dq_noise_std", "sensor.dq_filter_hz"):
+        wanted = "measured" if key == "sensor.dq_noise_std" else "difference"
+        if wanted not in _run_values(raw, "sensor.dq_estimate"):
+            return f"only sensor.dq_estimate = {wanted!r} reads it", False
     if key.startswith("base.") and key != "base.motion":
         if raw.get("base", {}).get("motion", DEFAULT_CONFIG["base"]["motion"]) != "hover":
             return "only base.motion = 'hover' reads it", False
@@ -219,29 +236,61 @@ def trajectory_dict(traj) -> dict[str, np.ndarray]:
 
 
 def trajectory_table(traj: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
-    """trajectory.csv: t, q_1, q_2, dq_1, dq_2, qd_1, qd_2, e_1, e_2, tau_1, tau_2, diagnostics,
-    then dqd_1, dqd_2."""
+    """trajectory.csv: t, q_1, q_2, dq_1, dq_2, qd_1, qd_2, e_1, e_2, tau_1, tau_2, the first
+    seven diagnostics, dqd_1, dqd_2, then weight_norm (columns added later go last)."""
     e = traj["qd"] - traj["q"]
     cols = [traj["t"][:, None], traj["q"], traj["dq"], traj["qd"], e, traj["tau"]]
     header = ["t", "q_1", "q_2", "dq_1", "dq_2", "qd_1", "qd_2", "e_1", "e_2", "tau_1", "tau_2"]
-    cols.append(traj["diagnostics"])
-    header += list(DIAGNOSTIC_NAMES)
+    diag = traj["diagnostics"]
+    cols.append(diag[:, :7])
+    header += list(DIAGNOSTIC_NAMES[:7])
     cols.append(traj["dqd"])
     header += ["dqd_1", "dqd_2"]
+    cols.append(diag[:, 7:])
+    header += list(DIAGNOSTIC_NAMES[7:])
     return header, np.concatenate([np.asarray(c, dtype=float) for c in cols], axis=1)
 
 
+_PEAK = jax.jit(reference_peak_torque, static_argnums=(1,))
+
+
+def feasibility(cfg: dict) -> tuple[list[float], str | None]:
+    """``(reference_peak_torque, warning)`` of a resolved config: the peak torque (per joint,
+    N m) that following its reference demands (the true plant's inverse dynamics plus the
+    disturbance, :func:`~ara_jax.simulation.required_torque`), and a one-line warning when it
+    exceeds ``actuator.tau_max`` (else None)."""
+    scenario = build_scenario(cfg, config_dtype(cfg))
+    peak = np.asarray(_PEAK(scenario, sim_settings(cfg)), float)
+    tau_max = cfg.get("actuator.tau_max")
+    message = None
+    if tau_max is not None and np.any(peak > np.asarray(tau_max)):
+        over = [f"joint {k + 1}" for k in range(2) if peak[k] > tau_max[k]]
+        message = (
+            f"actuator.tau_max: following the reference needs up to "
+            f"[{peak[0]:.1f}, {peak[1]:.1f}] N m (inverse dynamics of the plant plus the "
+            f"disturbance), above the limit {np.asarray(tau_max).tolist()} on "
+            f"{' and '.join(over)}: no controller can follow it there"
+        )
+    return [float(x) for x in peak], message
+
+
 def run(cfg: dict, save_trajectory: bool = True) -> RunResult:
-    """Simulate one resolved config."""
+    """Simulate one resolved config. Warns (``AraNotice``) before the run when the reference
+    needs more torque than ``actuator.tau_max``; metrics include ``reference_peak_torque``."""
     dtype = config_dtype(cfg)
     scenario = build_scenario(cfg, dtype)
     settings = sim_settings(cfg)
+    peak, message = feasibility(cfg)
+    if message:
+        warnings.warn(message, AraNotice, stacklevel=2)
     t0 = time.perf_counter()
     out: SimOutput = _SIMULATE(scenario, settings, save_trajectory)
     out = jax.block_until_ready(out)
     wall = time.perf_counter() - t0
     traj = trajectory_dict(out.trajectory) if out.trajectory is not None else None
-    return RunResult(metrics_dict(out.metrics), traj, wall)
+    metrics = metrics_dict(out.metrics)
+    metrics["reference_peak_torque"] = peak
+    return RunResult(metrics, traj, wall)
 
 
 def config_jsonable(cfg: dict) -> dict:

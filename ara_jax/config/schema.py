@@ -33,6 +33,19 @@ __all__ = [
 ]
 
 PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
+DQ_ESTIMATES = ("measured", "difference")
+ACTUATOR_KEYS = ("tau_max", "rate_max", "time_constant")
+#: A [sensor] table's defaults: a perfect sensor, until a noise is given.
+SENSOR_DEFAULTS = {
+    "q_noise_std": [0.0, 0.0],
+    "q_resolution": [0.0, 0.0],
+    "dq_noise_std": [0.0, 0.0],
+    "dq_estimate": "measured",
+    "dq_filter_hz": [50.0, 50.0],
+    "seed": 0,
+}
+#: The shortest motor lag, in steps of sim.dt, that the fixed-step solvers integrate accurately.
+MIN_LAG_STEPS = 5
 
 #: The embedded defaults: the paper's section 7.2 (docs/paper.md).
 DEFAULT_CONFIG: dict[str, Any] = {
@@ -61,6 +74,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "sign_width": 0.05,
         "model_scale": 0.9,
         "control_rate_hz": 0.0,
+        "anti_windup": "none",
+        "anti_windup_gain": 1.0,
         "rbf": {
             "centres": PAPER_CENTRES,
             "width": 14.0,
@@ -76,6 +91,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "offset": [0.0, 0.0],
     },
     "initial": {"q": [0.1, 0.11], "dq": [0.0, 0.0]},
+    # Optional tables: absent, the arm has ideal actuators and sensors (the paper's).
+    "actuator": {},
+    "sensor": {},
     "sim": {
         "t_final": 10.0,
         "dt": 2e-4,
@@ -170,6 +188,18 @@ SCHEMA.update(
         "controller.sign_width": Field("float", **POS),
         "controller.model_scale": Field("float", **POS),
         "controller.control_rate_hz": Field("float", numeric=False, **NONNEG),
+        "controller.anti_windup": Field(
+            "str",
+            choices=("none", "conditional", "back_calculation"),
+            numeric=False,
+            doc="what the integral of r does while the actuator limits the torque",
+        ),
+        "controller.anti_windup_gain": Field(
+            "float", doc="back_calculation: dz = r + (gain/Ki)(tau_lim - tau_cmd)", **POS
+        ),
+        "controller.rbf.leakage": Field(
+            "float", doc="sigma-modification: dW = (the paper's) - leakage W", **NONNEG
+        ),
         "controller.rbf.centres": Field("centres"),
         "controller.rbf.centres_M": Field("centres"),
         "controller.rbf.centres_C": Field("centres"),
@@ -188,6 +218,28 @@ SCHEMA.update(
         "reference.offset": Field("vec", 2),
         "initial.q": Field("vec", 2),
         "initial.dq": Field("vec", 2),
+        "actuator.tau_max": Field("vec", 2, doc="the torque limit, +-tau_max", **POS),
+        "actuator.rate_max": Field(
+            "vec", 2, doc="slew limit of the command, at each control sample", **POS
+        ),
+        "actuator.time_constant": Field(
+            "vec", 2, doc="first-order motor lag (two states); at least 5 sim.dt", **POS
+        ),
+        "sensor.q_noise_std": Field(
+            "vec", 2, doc="encoder noise, at each control sample", **NONNEG
+        ),
+        "sensor.q_resolution": Field("vec", 2, doc="encoder quantisation step (0: none)", **NONNEG),
+        "sensor.dq_noise_std": Field("vec", 2, doc="noise of a measured velocity", **NONNEG),
+        "sensor.dq_estimate": Field(
+            "str",
+            choices=DQ_ESTIMATES,
+            numeric=False,
+            doc="measured (dq plus noise) or difference (of the measured q, filtered)",
+        ),
+        "sensor.dq_filter_hz": Field(
+            "vec", 2, doc="difference: the first-order filter's corner", **POS
+        ),
+        "sensor.seed": Field("int", lo=0, doc="the noise's seed (sweepable)"),
         "sim.t_final": Field("float", numeric=False, **POS),
         "sim.dt": Field("float", numeric=False, **POS),
         "sim.solver": Field(
@@ -238,6 +290,15 @@ UNITS: dict[str, str] = {
     "reference.offset": "rad",
     "initial.q": "rad",
     "initial.dq": "rad/s",
+    "controller.anti_windup_gain": "1/s",
+    "controller.rbf.leakage": "1/s",
+    "actuator.tau_max": "N m",
+    "actuator.rate_max": "N m/s",
+    "actuator.time_constant": "s",
+    "sensor.q_noise_std": "rad",
+    "sensor.q_resolution": "rad",
+    "sensor.dq_noise_std": "rad/s",
+    "sensor.dq_filter_hz": "Hz",
     "sim.t_final": "s",
     "sim.dt": "s",
     "sim.save_dt": "s",
@@ -273,6 +334,11 @@ _DEFAULT_WORDS = {
     "controller.rbf.width_G": "controller.rbf.width",
     "controller.rbf.nodes": "every centre given",
     "sim.x64": "false (sim.precision decides)",
+    "controller.rbf.leakage": "none (the paper's)",
+    "actuator.tau_max": "none (no limit)",
+    "actuator.rate_max": "none (no limit)",
+    "actuator.time_constant": "none (no lag)",
+    **{f"sensor.{k}": f"{v} (with a [sensor] table)" for k, v in SENSOR_DEFAULTS.items()},
 }
 
 
@@ -629,6 +695,7 @@ def resolve(raw: dict) -> dict[str, Any]:
         out["controller.has_model"] = True
     else:
         out["controller.has_model"] = False
+    _resolve_hardware(raw, values, out)
     for table in ("disturbance", "base", "controller", "reference", "initial", "sim"):
         for k, default in d[table].items():
             if isinstance(default, dict):
@@ -642,7 +709,10 @@ def resolve(raw: dict) -> dict[str, Any]:
     Kp = np.asarray(out["controller.Kp"])
     out["controller.Kd"] = values.get("controller.Kd", 2.0 * np.sqrt(Kp))
     out.update(_resolve_rbf(values, problems))
+    out["controller.rbf.leakage"] = values.get("controller.rbf.leakage")
     # Cross-field checks on the simulation settings.
+    if not problems:
+        _check_hardware(out, problems)
     if not problems:
         from ..simulation.simulate import SimSettings
 
@@ -657,6 +727,54 @@ def resolve(raw: dict) -> dict[str, Any]:
     if problems:
         raise ConfigError(problems)
     return out
+
+
+def _resolve_hardware(raw: dict, values: dict, out: dict) -> None:
+    """``[actuator]`` keys as given (None where absent: that part of the actuator is absent);
+    ``[sensor]`` with its defaults when the table is given, every key None otherwise."""
+    for k in ACTUATOR_KEYS:
+        out[f"actuator.{k}"] = values.get(f"actuator.{k}")
+    out["actuator.present"] = any(out[f"actuator.{k}"] is not None for k in ACTUATOR_KEYS)
+    present = isinstance(raw.get("sensor"), dict)
+    out["sensor.present"] = present
+    for k, default in SENSOR_DEFAULTS.items():
+        v = values.get(f"sensor.{k}", default) if present else None
+        if isinstance(v, list):
+            v = np.asarray(v, dtype=np.float64)
+        if k == "seed" and v is not None:
+            v = float(v)
+        out[f"sensor.{k}"] = v
+
+
+def _check_hardware(out: dict, problems: list[str]) -> None:
+    sampled = out["controller.control_rate_hz"] > 0
+    fixed = out["sim.solver"] in ("euler", "heun", "rk4")
+    if out["sensor.present"] and not sampled:
+        problems.append(
+            "controller.control_rate_hz: a [sensor] reads the arm at the controller's sample "
+            "instants; expected a rate > 0"
+        )
+    if out["actuator.rate_max"] is not None and not sampled:
+        problems.append(
+            "controller.control_rate_hz: actuator.rate_max limits the command from one control "
+            "sample to the next; expected a rate > 0"
+        )
+    if (out["actuator.present"] or out["sensor.present"]) and not fixed:
+        problems.append(
+            f"sim.solver: an [actuator] or [sensor] runs on the fixed-step solvers (euler, heun, "
+            f"rk4), got {out['sim.solver']!r}"
+        )
+    tc = out["actuator.time_constant"]
+    if tc is not None:
+        floor = MIN_LAG_STEPS * float(out["sim.dt"])
+        if np.any(np.asarray(tc) < floor):
+            problems.append(
+                f"actuator.time_constant: expected at least {MIN_LAG_STEPS} steps of sim.dt "
+                f"({floor:g} s) for an accurate lag, got {np.asarray(tc).tolist()}; shorten "
+                "sim.dt or drop the lag"
+            )
+    if out["sensor.present"] and out["sensor.seed"] != int(out["sensor.seed"]):
+        problems.append(f"sensor.seed: expected a whole number, got {out['sensor.seed']}")
 
 
 def _resolve_precision(values: dict, out: dict, problems: list[str]) -> None:

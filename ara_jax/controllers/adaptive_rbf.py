@@ -5,7 +5,10 @@ Gaussian RBF networks estimate M, C and G element by element (Ge, Lee & Harris 1
 ``G_hat_k = W_G,k . xi_G(q)``;
 ``tau = M_hat ddq_r + C_hat dq_r + G_hat + Kp r + Ki int r dt + K sgn(r)``; the weights adapt as
 ``dW_M,kj = Gamma_M,k xi_M ddq_r,j r_k``, ``dW_C,kj = Gamma_C,k xi_C dq_r,j r_k``,
-``dW_G,k = Gamma_G,k xi_G r_k`` (read with the Lyapunov function of Eq. 48).
+``dW_G,k = Gamma_G,k xi_G r_k`` (read with the Lyapunov function of Eq. 48), each minus
+``sigma W`` when a leakage ``sigma`` (1/s, sigma-modification) is given: without excitation the
+weights then decay with time constant ``1/sigma``, so measurement noise cannot make them drift
+without bound (docs/actuator.md).
 
 The flat state is ``[z1, z2, W_M (C order), W_C, W_G]``.
 """
@@ -17,6 +20,7 @@ from jaxtyping import Array, Float
 
 from .._materialize import materialize
 from ..rbf.basis import GaussianBasis
+from .antiwindup import AbstractAntiWindup, NoAntiWindup
 from .base import (
     AbstractController,
     ControllerState,
@@ -33,7 +37,8 @@ class AdaptiveRBFController(AbstractController):
     """The paper's adaptive controller. Gains are 2-vectors; ``gamma_*`` (2,) per output row k.
 
     ``basis_M`` and ``basis_G`` take q (2 inputs), ``basis_C`` takes [q; dq] (4 inputs); their node
-    counts are static sizes.
+    counts are static sizes. ``leakage`` (scalar, 1/s) None: no leakage (the paper's);
+    ``anti_windup``: what the integral of r does while the actuator limits the torque.
     """
 
     Kp: Float[Array, 2]
@@ -47,6 +52,8 @@ class AdaptiveRBFController(AbstractController):
     basis_C: GaussianBasis
     basis_G: GaussianBasis
     sign: AbstractSign
+    leakage: Float[Array, ""] | None = None
+    anti_windup: AbstractAntiWindup = NoAntiWindup()
 
     def init(self, dtype=None):
         dtype = dtype or jnp.result_type(self.Kp)
@@ -105,7 +112,16 @@ class AdaptiveRBFController(AbstractController):
         dWM = [gr_M[k] * a[j] * x for k in range(2) for j in range(2) for x in xM]  # Eq. 45
         dWC = [gr_C[k] * v[j] * x for k in range(2) for j in range(2) for x in xC]  # Eq. 46
         dWG = [self.gamma_G[k] * r[k] * x for k in range(2) for x in xG]  # Eq. 47
+        if self.leakage is not None:  # sigma-modification, in the flat order of the weights
+            _, WM, WC, WG = self._split(s)
+            sig = self.leakage
+            dWM = [d - sig * w for d, w in zip(dWM, WM)]
+            dWC = [d - sig * w for d, w in zip(dWC, WC)]
+            dWG = [d - sig * w for d, w in zip(dWG, WG)]
         return tau, (*r, *dWM, *dWC, *dWG)
+
+    def integral_rate(self, ds, tau_cmd, tau_lim):
+        return (*self.anti_windup(ds[:2], tau_cmd, tau_lim, self.Ki), *ds[2:])
 
     def estimates(self, q, dq, state):
         Mh, Ch, Gh, _ = self._estimates_scalar((q[0], q[1]), (dq[0], dq[1]), flatten_scalars(state))

@@ -139,6 +139,12 @@ class AbstractController(eqx.Module):
         tau, ds = self.scalar_call(t, _pair(q), _pair(dq), r, flatten_scalars(state))
         return jnp.stack(tau), unflatten_scalars(ds, state)
 
+    def integral_rate(self, ds, tau_cmd, tau_lim):
+        """The flat state derivative ``ds`` of :meth:`scalar_call` once the actuator has limited
+        the command ``tau_cmd`` to ``tau_lim`` (2-tuples, N m): controllers with an integral of r
+        apply their anti-windup strategy to it; the others return ``ds`` unchanged."""
+        return ds
+
     @property
     def integral_gain(self):
         """``Ki`` (2,), for the Lyapunov diagnostic; zero where the controller has none."""

@@ -7,6 +7,7 @@ from jaxtyping import Array, Float
 
 from ..model.dynamics import mcg
 from ..model.plants import AbstractPlant
+from .antiwindup import AbstractAntiWindup, NoAntiWindup
 from .base import AbstractController, ControllerState, model_terms_scalar, sliding_scalars
 from .sign import AbstractSign
 
@@ -18,6 +19,7 @@ class RobustController(AbstractController):
 
     Gains are 2-vectors (the diagonals of the paper's diag matrices): ``Kp`` N m s/rad, ``Ki``
     N m/rad, ``K`` N m, ``mu`` 1/s. ``model`` is the controller's calculated plant (M_c, C_c, G_c).
+    ``anti_windup``: what the integral of r does while the actuator limits the torque.
     """
 
     Kp: Float[Array, 2]
@@ -26,6 +28,7 @@ class RobustController(AbstractController):
     mu: Float[Array, 2]
     model: AbstractPlant
     sign: AbstractSign
+    anti_windup: AbstractAntiWindup = NoAntiWindup()
 
     def init(self, dtype=None):
         return ControllerState(z=jnp.zeros(2, dtype or jnp.result_type(self.Kp)), W=None)
@@ -38,6 +41,9 @@ class RobustController(AbstractController):
             for k in range(2)
         )
         return tau, st.r  # d/dt int r = r
+
+    def integral_rate(self, ds, tau_cmd, tau_lim):
+        return (*self.anti_windup(ds[:2], tau_cmd, tau_lim, self.Ki), *ds[2:])
 
     def estimates(self, q, dq, state):
         return mcg(self.model, q, dq)

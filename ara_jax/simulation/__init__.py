@@ -5,7 +5,10 @@ from .closed_loop import Disturbance as Disturbance
 from .closed_loop import HoverMotion as HoverMotion
 from .closed_loop import LoopState as LoopState
 from .closed_loop import Scenario as Scenario
+from .closed_loop import required_torque as required_torque
 from .closed_loop import vector_field as vector_field
+from .hardware import Actuator as Actuator
+from .hardware import Sensor as Sensor
 from .reference import SineReference as SineReference
 from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
 from .simulate import METRIC_NAMES as METRIC_NAMES
@@ -14,6 +17,7 @@ from .simulate import Metrics as Metrics
 from .simulate import SimOutput as SimOutput
 from .simulate import SimSettings as SimSettings
 from .simulate import Trajectory as Trajectory
+from .simulate import reference_peak_torque as reference_peak_torque
 from .simulate import simulate as simulate
 from .simulate import simulate_batch as simulate_batch
 from .simulate import simulate_diffeqsolve as simulate_diffeqsolve

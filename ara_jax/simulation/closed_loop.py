@@ -1,8 +1,9 @@
 """The closed loop as one pure vector field (a diffrax ``ODETerm``).
 
-State: :class:`LoopState` = (q, dq, controller state, running integrals used by the metrics).
-``M ddq + C dq + G = tau - tau_ext`` (Eq. 25) with ``tau`` from the controller and
-``tau_ext = coulomb sgn(dq) + viscous dq + J_e^T V``.
+State: :class:`LoopState` = (q, dq, controller state, actuator lag, running integrals used by
+the metrics). ``M ddq + C dq + G = tau - tau_ext`` (Eq. 25) with ``tau`` the torque the actuator
+applies (the controller's command, limited and lagged by :class:`~.hardware.Actuator` when the
+scenario has one) and ``tau_ext = coulomb sgn(dq) + viscous dq + J_e^T V``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from ..model import kinematics as kin
 from ..model.base import BaseMotion, hover_base
 from ..model.dynamics import bias, mcg_scalars, solve2
 from ..model.plants import AbstractPlant
+from .hardware import Actuator, Sensor
 from .reference import SineReference
 
 __all__ = [
@@ -40,6 +42,8 @@ __all__ = [
     "flat_state",
     "loop_state",
     "plant_acceleration",
+    "limited_command",
+    "required_torque",
     "prepare",
 ]
 
@@ -90,41 +94,59 @@ class Scenario(eqx.Module):
     q0: Float[Array, 2]
     dq0: Float[Array, 2]
     base: HoverMotion | None = None
+    actuator: Actuator | None = None
+    sensor: Sensor | None = None
+
+    @property
+    def sat_tracked(self) -> bool:
+        """Whether the loop integrates the time each joint spends at its torque limit."""
+        return self.actuator is not None and self.actuator.tau_max is not None
 
 
 class Quadrature(NamedTuple):
-    """Running integrals over time, each (2,): of e^2, |e|, tau, tau^2."""
+    """Running integrals over time, each (2,): of e^2, |e|, the applied tau, tau^2 and, with a
+    torque limit, of the indicator of the limited command sitting at it (``sat``, else None)."""
 
     e2: Array
     ae: Array
     tau: Array
     tau2: Array
+    sat: Array | None = None
 
 
 class LoopState(NamedTuple):
+    """``act``: the actuator lag's output torque (2,), N m, or None without a lag."""
+
     q: Float[Array, 2]
     dq: Float[Array, 2]
     ctrl: ControllerState
     quad: Quadrature
+    act: Array | None = None
 
 
 #: The flat loop state (a tuple of scalars, what the fixed-step loop carries), defined once:
-#: q (2) and dq (2), the controller's state (its length depends on the controller), then the
-#: running integrals of :class:`Quadrature`, two scalars a field, in its field order.
+#: q (2) and dq (2), the controller's state (its length depends on the controller), the running
+#: integrals of :class:`Quadrature`, two scalars a field, in its field order (``sat`` only with a
+#: torque limit), then the actuator lag's two states (when it has one).
 ARM_STATES = 4
-QUAD_STATES = 2 * len(Quadrature._fields)
-QUAD_E2, QUAD_AE, QUAD_TAU, QUAD_TAU2 = (2 * i for i in range(len(Quadrature._fields)))
+QUAD_STATES = 8
+QUAD_E2, QUAD_AE, QUAD_TAU, QUAD_TAU2, QUAD_SAT = (2 * i for i in range(5))
 
 
 class FlatLayout(NamedTuple):
-    """Where each part of a flat loop state lies, for a controller state of ``n_ctrl``
-    scalars (``FlatLayout.of(y)`` reads it off a state)."""
+    """Where each part of a flat loop state lies: ``n_ctrl`` controller scalars, ``n_act``
+    actuator states (0 or 2), ``n_quad`` integrals (8, or 10 with a torque limit)."""
 
     n_ctrl: int
+    n_act: int = 0
+    n_quad: int = QUAD_STATES
 
     @classmethod
-    def of(cls, y) -> FlatLayout:
-        return cls(len(y) - ARM_STATES - QUAD_STATES)
+    def of(cls, y, scenario: Scenario) -> FlatLayout:
+        """The layout of a flat state ``y`` of ``scenario``."""
+        n_act = 0 if scenario.actuator is None else scenario.actuator.n_states
+        n_quad = QUAD_STATES + (2 if scenario.sat_tracked else 0)
+        return cls(len(y) - ARM_STATES - n_act - n_quad, n_act, n_quad)
 
     @property
     def ctrl(self) -> slice:
@@ -132,7 +154,13 @@ class FlatLayout(NamedTuple):
 
     @property
     def quad(self) -> slice:
-        return slice(ARM_STATES + self.n_ctrl, None)
+        start = ARM_STATES + self.n_ctrl
+        return slice(start, start + self.n_quad)
+
+    @property
+    def act(self) -> slice:
+        start = ARM_STATES + self.n_ctrl + self.n_quad
+        return slice(start, start + self.n_act)
 
 
 def _wrench_torque_level(l, q, V):
@@ -170,6 +198,24 @@ def plant_acceleration(scenario: Scenario, t, q, dq, tau):
     M, h = bias(plant, qa, dqa, base)
     b = jnp.stack(tau) - jnp.stack(tau_ext) - J_e.T @ jnp.asarray(dist.wrench) - h
     return solve2(M[0, 0], M[0, 1], M[1, 1], b[0], b[1])
+
+
+def required_torque(scenario: Scenario, t):
+    """The torque (2,), N m, that the true plant needs to follow the reference exactly at ``t``:
+    its inverse dynamics at ``(q_d, dq_d, ddq_d)`` (Eq. 25 solved for tau) plus the disturbance
+    there (friction at ``dq_d``, the wrench's joint torque). Above ``actuator.tau_max``, no
+    controller can follow the reference."""
+    plant, dist = scenario.plant, scenario.disturbance
+    ref = scenario.reference(t)
+    base = None if scenario.base is None else scenario.base(t)
+    M, h = bias(plant, ref.qd, ref.dqd, base)
+    if base is None:
+        w = jnp.stack(_wrench_torque_level(plant.lengths, ref.qd, dist.wrench))
+    else:
+        J_e = kin.end_effector_jacobian(plant.lengths, ref.qd, base.euler)
+        w = J_e.T @ jnp.asarray(dist.wrench)
+    friction = dist.coulomb * dist.sign(ref.dqd) + dist.viscous * ref.dqd
+    return M @ ref.ddqd + h + friction + w
 
 
 class PreparedPlant(AbstractPlant):
@@ -226,6 +272,8 @@ def prepare(scenario: Scenario) -> Scenario:
     plant = scenario.plant if scenario.base is not None else _prepared_plant(scenario.plant)
     dist = jax.tree_util.tree_map(_scalars, scenario.disturbance)
     ref = jax.tree_util.tree_map(_scalars, scenario.reference)
+    act = jax.tree_util.tree_map(_scalars, scenario.actuator)
+    sensor = jax.tree_util.tree_map(_scalars, scenario.sensor)
     return Scenario(
         plant=plant,
         controller=ctrl,
@@ -234,6 +282,8 @@ def prepare(scenario: Scenario) -> Scenario:
         q0=scenario.q0,
         dq0=scenario.dq0,
         base=scenario.base,
+        actuator=act,
+        sensor=sensor,
     )
 
 
@@ -246,24 +296,48 @@ def loop_state(flat, template: LoopState) -> LoopState:
     return unflatten_scalars(flat, template)
 
 
+def limited_command(scenario: Scenario, tau_cmd, ds, prev=None, Tc=None):
+    """The actuator's limited command and the controller's state derivative after anti-windup.
+
+    ``tau_cmd`` the controller's torque and ``ds`` its flat state derivative; ``prev`` the
+    previous sample's limited command and ``Tc`` the sample period (for a rate limit)."""
+    act = scenario.actuator
+    if act is None:
+        return tau_cmd, ds
+    u = act.limit(tau_cmd, prev, Tc)
+    return u, scenario.controller.integral_rate(ds, tau_cmd, u)
+
+
 def scalar_field(t, y: tuple, args) -> tuple:
     """``dy/dt`` on the flat state (the fixed-step loop's hot path). ``args = (scenario, hold)``.
 
     ``hold`` None: continuous control, the controller's state is integrated. Otherwise a 2-tuple:
-    the torque of a sampled controller held constant (zero-order hold), its state frozen.
+    the limited torque command of a sampled controller held constant (zero-order hold), its
+    state frozen.
     """
     scenario, tau_hold = args
-    ctrl = scenario.controller
+    ctrl, act = scenario.controller, scenario.actuator
+    layout = FlatLayout.of(y, scenario)
     q, dq = (y[0], y[1]), (y[2], y[3])
-    s = y[FlatLayout.of(y).ctrl]
+    s = y[layout.ctrl]
     # Each stage computed once and shared (see ara_jax._materialize): ~10x faster on CPU.
     ref = materialize(scenario.reference.scalars(t), t)
     if tau_hold is None:
-        tau, ds = ctrl.scalar_call(t, q, dq, ref, s)
+        if act is not None and act.rate_max is not None:
+            raise ValueError("actuator.rate_max: a rate limit needs sampled control")
+        tau_cmd, ds = ctrl.scalar_call(t, q, dq, ref, s)
+        u, ds = limited_command(scenario, tau_cmd, ds)
     else:
-        tau = tau_hold
+        u = tau_hold
         ds = tuple(x * 0.0 for x in s)
-    tau = materialize(tau, t)
+    u = materialize(u, t)
+    if layout.n_act:
+        tau_a = y[layout.act]
+        d_act = act.lag_rate(u, tau_a)
+        tau = (tau_a[0], tau_a[1])
+    else:
+        d_act = ()
+        tau = u
     ddq = materialize(plant_acceleration(scenario, t, q, dq, tau), t)
     e = (ref[0][0] - q[0], ref[0][1] - q[1])
     quad = (
@@ -276,7 +350,9 @@ def scalar_field(t, y: tuple, args) -> tuple:
         tau[0] * tau[0],
         tau[1] * tau[1],
     )
-    return (dq[0], dq[1], ddq[0], ddq[1], *ds, *quad)
+    if scenario.sat_tracked:
+        quad = (*quad, *act.at_limit(u))
+    return (dq[0], dq[1], ddq[0], ddq[1], *ds, *quad, *d_act)
 
 
 def vector_field(t, y: LoopState, args):

@@ -37,8 +37,10 @@ from .closed_loop import (
     Quadrature,
     Scenario,
     flat_state,
+    limited_command,
     loop_state,
     prepare,
+    required_torque,
     scalar_field,
     vector_field,
 )
@@ -54,6 +56,7 @@ __all__ = [
     "simulate_batch",
     "ADJOINTS",
     "simulate_diffeqsolve",
+    "reference_peak_torque",
     "METRIC_NAMES",
     "DIAGNOSTIC_NAMES",
     "PRECISIONS",
@@ -73,6 +76,7 @@ METRIC_NAMES = (
     "max_abs_torque",
     "rms_torque",
     "torque_variation",
+    "saturation_fraction",
 )
 #: The unit of each metric (per joint), as metrics.json, results.csv and the CLI report it.
 METRIC_UNITS = {
@@ -83,6 +87,7 @@ METRIC_UNITS = {
     "max_abs_torque": "N m",
     "rms_torque": "N m",
     "torque_variation": "N m/s",
+    "saturation_fraction": "1",
     "t_diverged": "s",
 }
 DIAGNOSTIC_NAMES = (
@@ -93,6 +98,7 @@ DIAGNOSTIC_NAMES = (
     "C_norm",
     "G_hat_norm",
     "G_norm",
+    "weight_norm",
 )
 
 
@@ -209,7 +215,9 @@ def _whole(x: float, key: str, what: str) -> None:
 
 
 class Metrics(NamedTuple):
-    """Per-joint metrics, each (2,); see the README for their definitions.
+    """Per-joint metrics, each (2,); see the README for their definitions. The torque metrics
+    are of the torque the plant receives (after the actuator); ``saturation_fraction`` is the
+    fraction of the run the limited command sits at ``tau_max`` (0 without a torque limit).
 
     ``diverged`` (bool): the state left the bounds or became non-finite, at ``t_diverged`` (s, NaN
     if never); ``nonfinite`` (bool): it diverged by becoming non-finite. A diverged run's metrics
@@ -223,13 +231,15 @@ class Metrics(NamedTuple):
     max_abs_torque: Array
     rms_torque: Array
     torque_variation: Array
+    saturation_fraction: Array
     diverged: Array
     t_diverged: Array
     nonfinite: Array
 
 
 class Trajectory(NamedTuple):
-    """Saved at ``t = 0, save_dt, ..., t_final``: q, dq, qd, dqd, tau (n, 2); diagnostics (n, 7)."""
+    """Saved at ``t = 0, save_dt, ..., t_final``: q, dq, qd, dqd, tau (n, 2) (tau: the torque
+    the plant receives); diagnostics (n, 8), :data:`DIAGNOSTIC_NAMES`."""
 
     t: Array
     q: Array
@@ -249,7 +259,9 @@ class _Acc(NamedTuple):
     """The metrics' accumulators (2-tuples per joint in the loop, (2,) arrays once finished).
 
     ``tv`` and ``e2_settled`` are running sums (compensated with ``tv_lo``, ``e2_settled_lo``
-    at ``precision = "compensated"``, zero otherwise)."""
+    at ``precision = "compensated"``, zero otherwise). ``tau_hold`` is a sampled controller's
+    limited command; ``meas_prev`` and ``dq_filt`` the sensor's velocity estimator (the last
+    measured angle and the filtered difference)."""
 
     tau_prev: Array
     tv: Array
@@ -262,6 +274,8 @@ class _Acc(NamedTuple):
     tau_hold: Array
     tv_lo: Array
     e2_settled_lo: Array
+    meas_prev: Array
+    dq_filt: Array
 
 
 def _fro(A):
@@ -269,7 +283,8 @@ def _fro(A):
 
 
 def diagnostics(scenario: Scenario, t, y: LoopState):
-    """Lyapunov part ``1/2 r^T M r + 1/2 z^T Ki z`` (Eq. 48) and estimate/true norms (Fig. 10)."""
+    """Lyapunov part ``1/2 r^T M r + 1/2 z^T Ki z`` (Eq. 48), estimate/true norms (Fig. 10) and
+    the Frobenius norm of every RBF weight (0 without a network)."""
     ctrl: AbstractController = scenario.controller
     ref = scenario.reference(t)
     e, de = ref.qd - y.q, ref.dqd - y.dq
@@ -277,17 +292,21 @@ def diagnostics(scenario: Scenario, t, y: LoopState):
     M, C, G = mcg(scenario.plant, y.q, y.dq)
     V = 0.5 * r @ (M @ r) + 0.5 * jnp.sum(ctrl.integral_gain * y.ctrl.z**2)
     Mh, Ch, Gh = ctrl.estimates(y.q, y.dq, y.ctrl)
-    return jnp.stack([V, _fro(Mh), _fro(M), _fro(Ch), _fro(C), _fro(Gh), _fro(G)])
+    W = jax.tree_util.tree_leaves(y.ctrl.W)
+    w_norm = jnp.sqrt(sum(jnp.sum(w * w) for w in W)) if W else jnp.zeros_like(V)
+    return jnp.stack([V, _fro(Mh), _fro(M), _fro(Ch), _fro(C), _fro(Gh), _fro(G), w_norm])
 
 
 def _initial_state(scenario: Scenario) -> LoopState:
     dtype = jnp.result_type(scenario.q0)
     z2 = jnp.zeros(2, dtype)
+    lag = scenario.actuator is not None and scenario.actuator.n_states
     return LoopState(
         q=scenario.q0,
         dq=scenario.dq0,
         ctrl=scenario.controller.init(dtype),
-        quad=Quadrature(z2, z2, z2, z2),
+        quad=Quadrature(z2, z2, z2, z2, z2 if scenario.sat_tracked else None),
+        act=z2 if lag else None,
     )
 
 
@@ -311,6 +330,7 @@ def _finalize(settings: SimSettings, quad: Quadrature, acc: _Acc) -> Metrics:
         max_abs_torque=pick(acc.max_tau),
         rms_torque=pick(jnp.sqrt(quad.tau2 / T)),
         torque_variation=pick((acc.tv + acc.tv_lo) / T),
+        saturation_fraction=pick(jnp.zeros_like(quad.e2) if quad.sat is None else quad.sat / T),
         diverged=div,
         t_diverged=acc.t_diverged,
         nonfinite=acc.nonfinite,
@@ -358,6 +378,8 @@ def _loop_start(scenario: Scenario, settings: SimSettings):
         tau_hold=z2,
         tv_lo=z2,
         e2_settled_lo=z2,
+        meas_prev=z2,
+        dq_filt=z2,
     )
     return (y0, lo0, acc0), prepare(scenario)
 
@@ -371,7 +393,7 @@ def _finish(settings: SimSettings, scenario: Scenario, carry) -> Metrics:
     return _finalize(settings, loop_state(yT, _initial_state(scenario)).quad, accT)
 
 
-def _make_step(settings: SimSettings, n_ctrl: int, dtype):
+def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
     """``step(n, carry, scenario) -> carry``: one solver step of one trajectory and the
     metrics' accumulators, on the flat carry ``(y, lo, acc)`` of :func:`_loop_start`. Pure;
     closes over static values only (so it can go through
@@ -383,7 +405,7 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
     from the difference of two large running integrals, which in float32 loses digits.
     """
     solver = FIXED_STEP[settings.solver](dt=settings.dt)
-    layout = FlatLayout(n_ctrl)
+    n_ctrl = layout.n_ctrl
     term = diffrax.ODETerm(scalar_field)
     dt = jnp.asarray(settings.dt, dtype)
     hold = settings.hold_steps
@@ -398,20 +420,30 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
         return two_sum_add(x, x_lo, dx) if comp else (x + dx, x_lo)
 
     def control_update(n, t0, y, lo, acc, scen):
-        """Sampled control: at a sample instant, new torque and one Euler step of its state."""
+        """Sampled control: at a sample instant, the sensor's reading, the new limited command
+        and one Euler step of the controller's state."""
         s = y[layout.ctrl]
-        tau, ds = scen.controller.scalar_call(
-            t0, (y[0], y[1]), (y[2], y[3]), scen.reference.scalars(t0), s
-        )
         Tc = dt * hold
+        q, dq = (y[0], y[1]), (y[2], y[3])
+        sens = scen.sensor
         now = (n % hold) == 0
+        if sens is not None:
+            q, dq, q_prev, dq_filt = sens.measure(
+                n // hold, q, dq, acc.meas_prev, acc.dq_filt, Tc, n == 0
+            )
+            acc = acc._replace(
+                meas_prev=tuple(where(now, a, b) for a, b in zip(q_prev, acc.meas_prev)),
+                dq_filt=tuple(where(now, a, b) for a, b in zip(dq_filt, acc.dq_filt)),
+            )
+        tau, ds = scen.controller.scalar_call(t0, q, dq, scen.reference.scalars(t0), s)
+        tau, ds = limited_command(scen, tau, ds, acc.tau_hold, Tc)
         s_lo = lo[layout.ctrl] if comp else (None,) * n_ctrl
         new = [add(a, a_lo, Tc * d) for a, a_lo, d in zip(s, s_lo, ds)]
-        arm, rest = slice(0, ARM_STATES), layout.quad
-        y = (*y[arm], *(where(now, x, a) for (x, _), a in zip(new, s)), *y[rest])
+        before, rest = slice(0, ARM_STATES), slice(layout.ctrl.stop, None)
+        y = (*y[before], *(where(now, x, a) for (x, _), a in zip(new, s)), *y[rest])
         if comp:
             s_lo = tuple(where(now, x_lo, a) for (_, x_lo), a in zip(new, s_lo))
-            lo = (*lo[arm], *s_lo, *lo[rest])
+            lo = (*lo[before], *s_lo, *lo[rest])
         tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.tau_hold))
         return y, lo, acc._replace(tau_hold=tau_hold)
 
@@ -481,10 +513,13 @@ def _make_step(settings: SimSettings, n_ctrl: int, dtype):
             tau_hold=acc.tau_hold,
             tv_lo=tuple(x for _, x in tv),
             e2_settled_lo=tuple(x for _, x in e2s),
+            meas_prev=acc.meas_prev,
+            dq_filt=acc.dq_filt,
         )
         new = jax.tree_util.tree_map(lambda a, b: where(acc.diverged, a, b), acc, new)
         return y_next, lo_next, new
 
+    one_step.control_update = control_update  # the rows of a saved trajectory reuse it
     return one_step
 
 
@@ -506,11 +541,10 @@ def simulate_trajectory(
     template = _initial_state(scenario)
     dtype = jnp.result_type(scenario.q0)
     dt = jnp.asarray(settings.dt, dtype)
-    n_ctrl = FlatLayout.of(y0).n_ctrl
+    layout = FlatLayout.of(y0, scenario)
     hold = settings.hold_steps
     sampled = hold > 0
-    where = jnp.where
-    one_step = _make_step(settings, n_ctrl, dtype)
+    one_step = _make_step(settings, layout, dtype)
     full, scenario = scenario, prepared  # diagnostics at save points use the array form
     ctrl = scenario.controller
     every = settings.save_every
@@ -521,33 +555,50 @@ def simulate_trajectory(
         # A static trip count, so reverse mode differentiates it (as a scan).
         return jax.lax.fori_loop(0, every, lambda i, c: one_step(n0 + i, c, scenario), carry)
 
-    def instant_tau(t, y, acc, n):
-        s = y[FlatLayout(n_ctrl).ctrl]
-        tau, _ = ctrl.scalar_call(t, (y[0], y[1]), (y[2], y[3]), scenario.reference.scalars(t), s)
+    def instant_tau(t, y, lo, acc, n):
+        """The torque the plant receives at ``t = n dt`` (after the actuator)."""
         if sampled:
-            tau = tuple(where((n % hold) == 0, a, b) for a, b in zip(tau, acc.tau_hold))
-        return jnp.stack(tau)
+            u = one_step.control_update(n, t, y, lo, acc, scenario)[2].tau_hold
+        else:
+            s = y[layout.ctrl]
+            ref = scenario.reference.scalars(t)
+            tau, ds = ctrl.scalar_call(t, (y[0], y[1]), (y[2], y[3]), ref, s)
+            u, _ = limited_command(scenario, tau, ds)
+        if layout.n_act:
+            u = y[layout.act]
+        return jnp.stack(u)
 
-    def row(t, y, acc, n):
-        return _row(full, t, loop_state(y, template), instant_tau(t, y, acc, n))
+    def row(t, y, lo, acc, n):
+        return _row(full, t, loop_state(y, template), instant_tau(t, y, lo, acc, n))
 
     def segment(carry, k):
         carry = segment_body(carry, k)
         if not save_trajectory:
             return carry, None
-        y, _, acc = carry
+        y, lo, acc = carry
         n = (k + 1) * every
-        return carry, row(n * dt, y, acc, n)
+        return carry, row(n * dt, y, lo, acc, n)
 
     ks = jnp.arange(settings.n_save)
     carryT, rows = jax.lax.scan(segment, carry0, ks)
     metrics = _finish(settings, full, carryT)
     if not save_trajectory:
         return SimOutput(metrics, None)
-    row0 = row(jnp.zeros((), dtype), y0, acc0, 0)
+    row0 = row(jnp.zeros((), dtype), y0, carry0[1], acc0, 0)
     cat = [jnp.concatenate([r0[None], r], axis=0) for r0, r in zip(row0, rows)]
     t = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     return SimOutput(metrics, Trajectory(t, *cat))
+
+
+def reference_peak_torque(scenario: Scenario, settings: SimSettings, step: float = 1e-3):
+    """The peak over ``[0, t_final]`` of |:func:`~.closed_loop.required_torque`| per joint (2,),
+    N m: what following the reference demands of the actuator. Sampled every ``step`` s (or
+    ``save_dt``, if finer). One trajectory; vmap it for a batch."""
+    h = min(step, settings.save_dt)
+    n = max(1, int(math.ceil(settings.t_final / h)))
+    ts = jnp.linspace(0.0, settings.t_final, n + 1, dtype=jnp.result_type(scenario.q0))
+    tau = jax.vmap(lambda t: required_torque(scenario, t))(ts)
+    return jnp.max(jnp.abs(tau), axis=0)
 
 
 ADJOINTS = ("checkpoint", "discrete")
@@ -573,7 +624,7 @@ def simulate_batch(
         return jax.vmap(lambda s: simulate_trajectory(s, settings, False).metrics)(scenarios)
     carry0, prepared = jax.vmap(lambda s: _loop_start(s, settings))(scenarios)
     y0 = carry0[0]
-    step = _make_step(settings, FlatLayout.of(y0).n_ctrl, y0[0].dtype)
+    step = _make_step(settings, FlatLayout.of(y0, scenarios), y0[0].dtype)
     step_b = jax.vmap(step, in_axes=(None, 0, 0))
     n = settings.n_steps
     carryT = fixed_step_loop(step_b, carry0, prepared, n, block_length(n))
@@ -627,6 +678,8 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
         tau_hold=tau[-1],
         tv_lo=zero2,
         e2_settled_lo=zero2,
+        meas_prev=zero2,
+        dq_filt=zero2,
     )
     return SimOutput(_finalize(settings, yT.quad, acc), traj)
 
