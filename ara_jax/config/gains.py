@@ -47,6 +47,9 @@ CTRL = {"kind", *GAINS, "sign", "sign_width"}
 NETS = {"M": 2, "C": 4, "G": 2}
 KINDS = ("robust", "adaptive_rbf", "pd", "computed_torque")
 SIGNS = ("exact", "sign", "sat", "tanh")
+#: Optional controller fields (written when they differ from the paper's controller).
+OPTIONAL = {"anti_windup", "anti_windup_gain"}
+ANTI_WINDUPS = ("none", "conditional", "back_calculation")
 
 
 def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
@@ -56,6 +59,9 @@ def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict |
         c[g] = [float(x) for x in np.asarray(cfg[f"controller.{g}"], float)]
     c["sign"] = "exact" if cfg["controller.sign"] == "sign" else cfg["controller.sign"]
     c["sign_width"] = float(cfg["controller.sign_width"])
+    if cfg.get("controller.anti_windup", "none") != "none":
+        c["anti_windup"] = cfg["controller.anti_windup"]
+        c["anti_windup_gain"] = float(cfg["controller.anti_windup_gain"])
     if cfg["controller.kind"] == "adaptive_rbf":
         nmax = min(np.asarray(cfg[f"controller.rbf.centres_{n}"]).shape[1] for n in NETS)
         nodes = cfg.get("controller.rbf.nodes")
@@ -70,6 +76,8 @@ def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict |
             cen = cen[:, :n]
             gam = np.broadcast_to(np.asarray(cfg[f"controller.rbf.gamma_{net}"], float), (2,))
             rbf[net] = {"centres": cen.tolist(), "widths": wid[:n].tolist(), "gamma": gam.tolist()}
+        if cfg.get("controller.rbf.leakage") is not None:
+            rbf["leakage"] = float(cfg["controller.rbf.leakage"])
         c["rbf"] = rbf
     return {
         "schema": SCHEMA_NAME,
@@ -99,15 +107,22 @@ def _vec(where: str, v, n: int, problems: list, positive=True):
         problems.append(f"{where}: expected values > 0, got {v!r}")
 
 
-def _fields(where: str, d, required: set, problems: list) -> bool:
+def _fields(where: str, d, required: set, problems: list, optional: set = frozenset()) -> bool:
     if not isinstance(d, dict):
         problems.append(f"{where}: expected an object")
         return False
     for k in sorted(required - set(d)):
         problems.append(f"{where}.{k}: missing field")
-    for k in sorted(set(d) - required):
+    for k in sorted(set(d) - required - optional):
         problems.append(f"{where}.{k}: unknown field")
     return True
+
+
+def _number(where: str, v, problems: list, lo: float = 0.0, open_: bool = True) -> None:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if not ok or (v <= lo if open_ else v < lo):
+        bound = f"> {lo:g}" if open_ else f">= {lo:g}"
+        problems.append(f"{where}: expected a finite number {bound}, got {v!r}")
 
 
 def validate_gains(doc: Any, source: str = "gains") -> dict:
@@ -134,7 +149,14 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
     if isinstance(c, dict):
         kind = c.get("kind")
         req = set(CTRL) | ({"rbf"} if kind == "adaptive_rbf" else set())
-        _fields(f"{source}.controller", c, req, p)
+        _fields(f"{source}.controller", c, req, p, OPTIONAL)
+        if "anti_windup" in c and c["anti_windup"] not in ANTI_WINDUPS:
+            p.append(
+                f"{source}.controller.anti_windup: expected one of {list(ANTI_WINDUPS)}, "
+                f"got {c['anti_windup']!r}"
+            )
+        if "anti_windup_gain" in c:
+            _number(f"{source}.controller.anti_windup_gain", c["anti_windup_gain"], p)
         if kind not in KINDS:
             p.append(f"{source}.controller.kind: expected one of {list(KINDS)}, got {kind!r}")
         for g in GAINS:
@@ -152,7 +174,9 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
             p.append(f"{source}.controller.sign_width: expected a finite number > 0, got {sw!r}")
         if kind == "adaptive_rbf" and "rbf" in c:
             rbf = c["rbf"]
-            if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p):
+            if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p, {"leakage"}):
+                if "leakage" in rbf:
+                    _number(f"{source}.controller.rbf.leakage", rbf["leakage"], p, open_=False)
                 n = rbf.get("nodes")
                 if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                     p.append(f"{source}.controller.rbf.nodes: expected an integer >= 1, got {n!r}")
@@ -205,12 +229,17 @@ def apply_gains(raw: dict, doc: dict) -> dict:
         ctrl[g] = list(c[g])
     ctrl["sign"] = c["sign"]
     ctrl["sign_width"] = c["sign_width"]
+    for k in OPTIONAL:
+        if k in c:
+            ctrl[k] = c[k]
     if c["kind"] == "adaptive_rbf":
         rbf = {}
         for net in NETS:
             rbf[f"centres_{net}"] = [list(r) for r in c["rbf"][net]["centres"]]
             rbf[f"width_{net}"] = list(c["rbf"][net]["widths"])
             rbf[f"gamma_{net}"] = list(c["rbf"][net]["gamma"])
+        if "leakage" in c["rbf"]:
+            rbf["leakage"] = c["rbf"]["leakage"]
         ctrl["rbf"] = rbf
     return raw
 

@@ -77,6 +77,7 @@ METRIC_NAMES = (
     "rms_torque",
     "torque_variation",
     "saturation_fraction",
+    "itse",
 )
 #: The unit of each metric (per joint), as metrics.json, results.csv and the CLI report it.
 METRIC_UNITS = {
@@ -88,6 +89,7 @@ METRIC_UNITS = {
     "rms_torque": "N m",
     "torque_variation": "N m/s",
     "saturation_fraction": "1",
+    "itse": "rad^2 s^2",
     "t_diverged": "s",
 }
 DIAGNOSTIC_NAMES = (
@@ -217,7 +219,8 @@ def _whole(x: float, key: str, what: str) -> None:
 class Metrics(NamedTuple):
     """Per-joint metrics, each (2,); see the README for their definitions. The torque metrics
     are of the torque the plant receives (after the actuator); ``saturation_fraction`` is the
-    fraction of the run the limited command sits at ``tau_max`` (0 without a torque limit).
+    fraction of the run the limited command sits at ``tau_max`` (0 without a torque limit);
+    ``itse`` the integral of ``t e^2`` over the run.
 
     ``diverged`` (bool): the state left the bounds or became non-finite, at ``t_diverged`` (s, NaN
     if never); ``nonfinite`` (bool): it diverged by becoming non-finite. A diverged run's metrics
@@ -232,9 +235,15 @@ class Metrics(NamedTuple):
     rms_torque: Array
     torque_variation: Array
     saturation_fraction: Array
+    itse: Array
     diverged: Array
     t_diverged: Array
     nonfinite: Array
+    #: The integrals of e^2 from the settle time and of t e^2 from 0 (2,) up to the end or, for a
+    #: diverged run, up to its last good state: finite and differentiable where the metrics
+    #: above are NaN (the tuner's penalty of a diverged scenario uses them).
+    e2_settled_integral: Array
+    te2_integral: Array
 
 
 class Trajectory(NamedTuple):
@@ -276,6 +285,8 @@ class _Acc(NamedTuple):
     e2_settled_lo: Array
     meas_prev: Array
     dq_filt: Array
+    te2: Array
+    te2_lo: Array
 
 
 def _fro(A):
@@ -322,18 +333,23 @@ def _finalize(settings: SimSettings, quad: Quadrature, acc: _Acc) -> Metrics:
     nan = jnp.full_like(quad.e2, jnp.nan)
     div = acc.diverged
     pick = lambda x: jnp.where(div, nan, x)  # noqa: E731 - a diverged run reports no numbers
+    e2s = jnp.maximum(acc.e2_settled + acc.e2_settled_lo, 0.0)
+    te2 = acc.te2 + acc.te2_lo
     return Metrics(
         rms_error=pick(jnp.sqrt(quad.e2 / T)),
-        rms_error_settled=pick(jnp.sqrt(jnp.maximum(acc.e2_settled + acc.e2_settled_lo, 0.0) / Ts)),
+        rms_error_settled=pick(jnp.sqrt(e2s / Ts)),
         max_abs_error_settled=pick(acc.max_e_settled),
         iae=pick(quad.ae),
         max_abs_torque=pick(acc.max_tau),
         rms_torque=pick(jnp.sqrt(quad.tau2 / T)),
         torque_variation=pick((acc.tv + acc.tv_lo) / T),
         saturation_fraction=pick(jnp.zeros_like(quad.e2) if quad.sat is None else quad.sat / T),
+        itse=pick(te2),
         diverged=div,
         t_diverged=acc.t_diverged,
         nonfinite=acc.nonfinite,
+        e2_settled_integral=e2s,
+        te2_integral=te2,
     )
 
 
@@ -380,6 +396,8 @@ def _loop_start(scenario: Scenario, settings: SimSettings):
         e2_settled_lo=z2,
         meas_prev=z2,
         dq_filt=z2,
+        te2=z2,
+        te2_lo=z2,
     )
     return (y0, lo0, acc0), prepare(scenario)
 
@@ -489,6 +507,8 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
             )
             for k in range(2)
         ]
+        t_mid = t0 + 0.5 * dt
+        te2 = [add(acc.te2[k], acc.te2_lo[k], t_mid * dquad[QUAD_E2 + k]) for k in range(2)]
         # q, dq and the torque integral: a blow-up of the controller state shows in the torque.
         quad1 = y1[layout.quad]
         watch = (*y1[:ARM_STATES], quad1[QUAD_TAU], quad1[QUAD_TAU + 1])
@@ -515,6 +535,8 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
             e2_settled_lo=tuple(x for _, x in e2s),
             meas_prev=acc.meas_prev,
             dq_filt=acc.dq_filt,
+            te2=tuple(x for x, _ in te2),
+            te2_lo=tuple(x for _, x in te2),
         )
         new = jax.tree_util.tree_map(lambda a, b: where(acc.diverged, a, b), acc, new)
         return y_next, lo_next, new
@@ -680,8 +702,14 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
         e2_settled_lo=zero2,
         meas_prev=zero2,
         dq_filt=zero2,
+        te2=_trapezoid(ts[:, None] * e**2, ts),
+        te2_lo=zero2,
     )
     return SimOutput(_finalize(settings, yT.quad, acc), traj)
+
+
+def _trapezoid(y, t):
+    return jnp.sum(0.5 * (y[1:] + y[:-1]) * jnp.diff(t)[:, None], axis=0)
 
 
 def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):

@@ -14,9 +14,15 @@
     train_sign = "tanh"            # the smooth sign while training
     train_sign_width = 0.05
     t_final = 3.0                  # training horizon (evaluation uses sim.t_final)
-    weight_torque = 1e-8           # loss = int |e|^2 + w_tau int |tau|^2 + w_tv TV(tau)
+    loss_from = 2.0                # s: the tracking term integrates |e|^2 from here (default
+                                   # sim.settle_time, capped at half the training horizon)
+    loss_weighting = "uniform"     # or "time": int t |e|^2 dt from 0 (ITSE)
+    weight_torque = 1e-8           # loss = tracking + w_tau int |tau|^2 + w_tv TV(tau)
     weight_variation = 1e-9
-    divergence_penalty = 1.0       # added, finite, for a diverged scenario
+    divergence_penalty = 1.0       # a diverged scenario: penalty (1 + (T - t_div) / T) plus its
+                                   # tracking term up to its last good state
+    aggregate = "mean"             # over the scenarios: mean, max or cvar
+    cvar_alpha = 0.25              # cvar: the mean of the worst alpha fraction
     checkpoint_every = 10
     patience = 0                   # early stopping on the validation loss (0: off)
     seed = 0
@@ -34,6 +40,9 @@
 
     [tune.validate]
     ...
+
+    [tune.holdout]                 # optional: a large held-out set, evaluated before and after
+    ...                            # (median, 95th percentile, worst, divergences)
 
     [tune.structure]
     nodes = [3, 5, 7, 9, 11]       # tune each node count (a mask over the maximum)
@@ -71,7 +80,11 @@ PARAM_KEYS = {
     },
     **{f"controller.rbf.gamma_{n}": f"log adaptation gain of the {n} network" for n in "MCG"},
     **{f"controller.{g}": f"log {g}, per joint" for g in ("Kp", "Ki", "K", "mu")},
+    "controller.anti_windup_gain": "log back-calculation gain",
+    "controller.rbf.leakage": "log leakage (sigma-modification)",
 }
+AGGREGATES = ("mean", "max", "cvar")
+LOSS_WEIGHTINGS = ("uniform", "time")
 
 TUNE_KEYS = {
     "method",
@@ -84,6 +97,11 @@ TUNE_KEYS = {
     "train_sign",
     "train_sign_width",
     "t_final",
+    "loss_from",
+    "loss_weighting",
+    "aggregate",
+    "cvar_alpha",
+    "holdout",
     "weight_torque",
     "weight_variation",
     "divergence_penalty",
@@ -114,6 +132,11 @@ class TuneSpec:
     train_sign: str = "tanh"
     train_sign_width: float = 0.05
     t_final: float = 3.0
+    loss_from: float | None = None
+    loss_weighting: str = "uniform"
+    aggregate: str = "mean"
+    cvar_alpha: float = 0.25
+    holdout: SweepSpec | None = None
     weight_torque: float = 1e-8
     weight_variation: float = 1e-9
     divergence_penalty: float = 1.0
@@ -130,6 +153,15 @@ class TuneSpec:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         return d
+
+    def loss_start(self, settle_time: float) -> float:
+        """The time (s) the tracking term integrates from: ``loss_from`` or the config's settle
+        time capped at half the training horizon; 0 for ITSE."""
+        if self.loss_weighting == "time":
+            return 0.0
+        if self.loss_from is not None:
+            return float(self.loss_from)
+        return min(float(settle_time), 0.5 * self.t_final)
 
 
 def _num(x):
@@ -192,6 +224,20 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         get(k, lambda v: _num(v) and v > 0, "a number > 0")
     get("train_sign", lambda v: v in ("tanh", "sat", "exact", "sign"), "'tanh', 'sat' or 'exact'")
     get("centres", lambda v: v in ("free", "ordered"), "'free' or 'ordered'")
+    get("aggregate", lambda v: v in AGGREGATES, "'mean', 'max' or 'cvar'")
+    get("loss_weighting", lambda v: v in LOSS_WEIGHTINGS, "'uniform' or 'time'")
+    get("cvar_alpha", lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]")
+    get("loss_from", lambda v: _num(v) and v >= 0, "a number >= 0 (s)")
+    horizon = vals.get("t_final", t.get("t_final", 3.0)) if _num(t.get("t_final", 3.0)) else 3.0
+    if "loss_from" in vals and vals["loss_from"] >= horizon:
+        p.append(
+            f"tune.loss_from: expected a time before the training horizon tune.t_final "
+            f"({horizon:g} s), got {vals['loss_from']!r}"
+        )
+    if "loss_from" in vals and vals.get("loss_weighting") == "time":
+        p.append("tune.loss_from: loss_weighting = 'time' integrates from 0; drop one")
+    if "cvar_alpha" in vals and vals.get("aggregate", "mean") != "cvar":
+        p.append("tune.cvar_alpha: only aggregate = 'cvar' reads it")
     get("gradient", lambda v: v in ("auto", "forward", "reverse"), "'auto', 'forward' or 'reverse'")
     params = t.get("params")
     if not (isinstance(params, list) and params and all(isinstance(x, str) for x in params)):
@@ -222,7 +268,11 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
             p.append(f"tune.params: {rbf[0]} needs controller.kind = 'adaptive_rbf'")
     if cfg is not None:
         for k in params:
-            if k.startswith("controller.") and not k.startswith("controller.rbf.") and k in cfg:
+            if k in ("controller.rbf.leakage", "controller.anti_windup_gain") and (
+                cfg.get(k) is None or cfg[k] <= 0
+            ):
+                p.append(f"tune.params: {k} is tuned from its config value; give one > 0")
+            elif k.startswith("controller.") and not k.startswith("controller.rbf.") and k in cfg:
                 if np.any(np.asarray(cfg[k]) <= 0):
                     p.append(
                         f"tune.params: {k} starts at {np.asarray(cfg[k]).tolist()}; its log "
@@ -238,6 +288,15 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
             sets[name] = parse_sweep({"sweep": sub}, cfg, table=f"tune.{name}")
         except ConfigError as e:
             p += e.problems
+    holdout = None
+    if "holdout" in t:
+        if not isinstance(t["holdout"], dict):
+            p.append("tune.holdout: expected a [tune.holdout] table (a scenario set)")
+        else:
+            try:
+                holdout = parse_sweep({"sweep": t["holdout"]}, cfg, table="tune.holdout")
+            except ConfigError as e:
+                p += e.problems
     if len(sets) == 2:
         a, b = sets["train"], sets["validate"]
         if {x.key for x in a.axes} == {x.key for x in b.axes}:
@@ -275,5 +334,6 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         validate=sets["validate"],
         nodes=tuple(nodes) if nodes else None,
         structure_batched=bool(batched),
+        holdout=holdout,
         **vals,
     )

@@ -2,9 +2,14 @@
 
 Both methods minimise the same loss over the same batched scenario sets::
 
-    L = mean over scenarios of [ int |e|^2 dt + w_tau int |tau|^2 dt + w_tv TV(tau) ]
+    L = aggregate over scenarios of [ tracking + w_tau int |tau|^2 dt + w_tv TV(tau) ]
 
-with a finite ``divergence_penalty`` in place of a diverged scenario's terms. Training runs on
+where tracking is ``int_{loss_from}^T |e|^2 dt`` (from the settle time by default, so that the
+start-up transient, which the reaching gains set, does not drown what the RBF structure does) or
+``int_0^T t |e|^2 dt`` (``loss_weighting = "time"``, ITSE); the aggregate is the mean, the worst
+case or the CVaR (the mean of the worst ``cvar_alpha`` fraction, :func:`aggregate`). A diverged
+scenario costs ``divergence_penalty (1 + (T - t_div) / T)`` plus its tracking term up to its last
+good state, which keeps a gradient. Training runs on
 ``[tune.train]`` with the smooth ``train_sign``; early stopping watches the same loss on
 ``[tune.validate]``; the before/after metrics use the controller's own sign and the full
 ``sim.t_final``. Gradients: forward mode (one tangent per parameter) for few parameters; reverse
@@ -38,7 +43,7 @@ from ..sweeps.run import base_numeric, chunk_numeric, run_sweep
 from ..sweeps.spec import SweepSpec, axis_targets, config_hash
 from .spec import TuneSpec
 
-__all__ = ["TuneProblem", "TuneResult", "tune", "evaluate"]
+__all__ = ["TuneProblem", "TuneResult", "tune", "evaluate", "aggregate"]
 
 NETS = ("M", "C", "G")
 
@@ -70,7 +75,8 @@ class TuneProblem:
         sim = train_raw.setdefault("sim", {})
         sim["t_final"] = spec.t_final
         sim["save_dt"] = spec.t_final
-        sim["settle_time"] = 0.0
+        self.loss_from = spec.loss_start(self.cfg_eval["sim.settle_time"])
+        sim["settle_time"] = self.loss_from
         self.cfg_train = resolve(train_raw)
         self.dtype = config_dtype(self.cfg_train)
         self.settings = sim_settings(self.cfg_train)
@@ -156,11 +162,16 @@ class TuneProblem:
         decode = self.decode
 
         def per_scenario(m):
-            e2 = jnp.sum(m.rms_error**2) * T
+            if spec.loss_weighting == "time":
+                track = jnp.sum(m.te2_integral)
+            else:
+                track = jnp.sum(m.e2_settled_integral)
             tau2 = jnp.sum(m.rms_torque**2) * T
             tv = jnp.sum(m.torque_variation) * T
-            L = jnp.nan_to_num(e2 + spec.weight_torque * tau2 + spec.weight_variation * tv)
-            return jnp.where(m.diverged, spec.divergence_penalty, L)
+            L = jnp.nan_to_num(track + spec.weight_torque * tau2 + spec.weight_variation * tv)
+            early = (T - jnp.nan_to_num(m.t_diverged, nan=T)) / T
+            L_div = spec.divergence_penalty * (1.0 + early) + jnp.nan_to_num(track)
+            return jnp.where(m.diverged, L_div, L)
 
         def loss(theta, numeric):
             over = jax.vmap(lambda n: decode(theta, n))(numeric)  # (B, ...) each
@@ -168,9 +179,33 @@ class TuneProblem:
             for k, v in over.items():
                 batch[k] = jnp.asarray(v, dtype)
             scenarios = jax.vmap(lambda n: build_scenario({**static, **n}, dtype))(batch)
-            return jnp.mean(jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint)))
+            losses = jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint))
+            return aggregate(losses, spec.aggregate, spec.cvar_alpha)
 
         return loss
+
+
+def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
+    """One number from per-scenario losses (B,): their mean, their maximum, or their CVaR.
+
+    CVaR at ``alpha``: the mean of the worst ``m = alpha B`` scenarios, the ``floor(m) + 1``-th
+    worst counted with the weight ``m - floor(m)`` (so it moves continuously with alpha); when
+    ``m <= 1`` that is the worst scenario alone, so on a small set CVaR is the maximum. alpha = 1
+    is the mean. Gradients flow to the scenarios counted, as they do for the maximum."""
+    if kind == "mean":
+        return jnp.mean(losses)
+    if kind == "max":
+        return jnp.max(losses)
+    if kind != "cvar":
+        raise ValueError(f"tune.aggregate: expected mean, max or cvar, got {kind!r}")
+    B = losses.shape[0]
+    m = max(alpha * B, 1.0)
+    k = int(np.floor(m + 1e-9))
+    worst = jnp.sort(losses)[::-1]
+    total = jnp.sum(worst[:k])
+    if k < B:
+        total = total + (m - k) * worst[k]
+    return total / m
 
 
 def _with_nodes(raw: dict, n: int, n_max: int) -> dict:
@@ -200,9 +235,19 @@ def evaluate(raw: dict, sspec: SweepSpec) -> dict:
     res = run_sweep(cfg, sspec, None, progress=False)
     ok = np.asarray([s == "ok" for s in res.status])
     e = res.metrics["rms_error_settled"]
+
+    def per_joint(x, fn):
+        return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
+
     return {
         "scenarios": int(len(ok)),
         "diverged": int((~ok).sum()),
+        "rms_error_settled_median": per_joint(e, np.median),
+        "rms_error_settled_p95": per_joint(e, lambda x, axis: np.percentile(x, 95, axis=axis)),
+        "rms_error_settled_worst": per_joint(e, np.max),
+        "torque_variation_median": per_joint(res.metrics["torque_variation"], np.median),
+        "max_abs_torque_worst": per_joint(res.metrics["max_abs_torque"], np.max),
+        "saturation_fraction_mean": per_joint(res.metrics["saturation_fraction"], np.mean),
         "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
         "rms_error_settled_max": float(np.max(e[ok])) if ok.any() else None,
         "rms_torque_mean": float(np.mean(res.metrics["rms_torque"][ok])) if ok.any() else None,
@@ -648,10 +693,11 @@ def tune(
     before_raw = copy.deepcopy(raw)
     before_raw.pop("sweep", None)
     before_raw.pop("tune", None)
-    progress("evaluating before and after on the train and validation sets ...")
+    sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
+    progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
     metrics = {
-        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in ("train", "validate")},
-        "after": {s: evaluate(tuned_raw, getattr(spec, s)) for s in ("train", "validate")},
+        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in sets},
+        "after": {s: evaluate(tuned_raw, getattr(spec, s)) for s in sets},
         "loss": {
             "best_validation": best_val,
             "first_train": history[0]["train_loss"],
@@ -670,6 +716,7 @@ def tune(
         "wall_s": wall,
         "train": spec.train.to_json(),
         "validate": spec.validate.to_json(),
+        "holdout": spec.holdout.to_json() if spec.holdout is not None else None,
         "timing": timing,
         "structure": structure or None,
     }
