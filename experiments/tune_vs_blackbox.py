@@ -7,8 +7,13 @@ same wall-clock budget, on two problems:
 
 Each method minimises the training loss of experiments/tune_paper.toml's scenario set; the plot
 shows the best training loss found against wall time, the table the best loss at the budget.
+A fourth method is a hybrid none of the libraries offers alone: CMA-ES for the first half of the
+budget, then Adam from CMA-ES's best candidate for the second half.
 
     python experiments/tune_vs_blackbox.py --budget 60 --out out/tune_vs_blackbox
+    # the actuated, noisy problem with the study's own parameters (one problem):
+    python experiments/tune_vs_blackbox.py --config experiments/tune_actuated.toml \
+        --problems study --budget 120 --out out/tune_vs_blackbox_actuated
 
 Optuna comes with the ``.[bench]`` extra, evosax with ``.[es]``.
 """
@@ -49,12 +54,12 @@ def make(params, config):
     return prob, spec, loss_j, vg_j, pop_j, train, theta0
 
 
-def gradient(prob, spec, loss_j, vg_j, train, theta0, budget):
+def gradient(prob, spec, loss_j, vg_j, train, theta0, budget, t_offset=0.0):
     opt = _optimizer(spec)
     state = opt.init(theta0)
     theta, best, trace = theta0, np.inf, []
     jax.block_until_ready(vg_j(theta, train))  # compile outside the budget
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - t_offset
     while time.perf_counter() - t0 < budget:
         loss, g = vg_j(theta, train)
         best = min(best, float(loss))
@@ -64,7 +69,7 @@ def gradient(prob, spec, loss_j, vg_j, train, theta0, budget):
     return trace
 
 
-def cmaes(spec, pop_j, train, theta0, budget, popsize=16):
+def cmaes(spec, pop_j, train, theta0, budget, popsize=16, keep=None):
     from evosax.algorithms import CMA_ES
 
     flat0, unravel = ravel_pytree(theta0)
@@ -83,9 +88,22 @@ def cmaes(spec, pop_j, train, theta0, budget, popsize=16):
         pop, state = ask(ka, state, params)
         fit = evaluate(pop)
         state, _ = tell(kt, pop, fit, state, params)
-        best = min(best, float(jnp.min(fit)))
+        i = int(jnp.argmin(fit))
+        if float(fit[i]) < best and keep is not None:
+            keep["theta"] = unravel(pop[i])
+        best = min(best, float(fit[i]))
         trace.append((time.perf_counter() - t0, best))
     return trace
+
+
+def hybrid(prob, spec, loss_j, vg_j, pop_j, train, theta0, budget, popsize=16):
+    """CMA-ES for half the budget, then Adam from its best candidate for the other half."""
+    keep = {"theta": theta0}
+    first = cmaes(spec, pop_j, train, theta0, budget / 2, popsize, keep)
+    t_half = first[-1][0] if first else 0.0
+    second = gradient(prob, spec, loss_j, vg_j, train, keep["theta"], budget - t_half, t_half)
+    best = first[-1][1] if first else np.inf
+    return first + [(t, min(b, best)) for t, b in second]
 
 
 def optuna_tpe(loss_j, train, theta0, budget, spread=1.0):
@@ -118,6 +136,12 @@ def main():
     ap.add_argument("--budget", type=float, default=60.0, help="seconds per method and problem")
     ap.add_argument("--out", default="out/tune_vs_blackbox")
     ap.add_argument("--config", default=str(Path(__file__).parent / "tune_paper.toml"))
+    ap.add_argument(
+        "--problems",
+        choices=("probe", "study"),
+        default="probe",
+        help="probe: the 5-parameter and the per-node problems; study: the config's own params",
+    )
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -127,15 +151,24 @@ def main():
     import matplotlib.pyplot as plt
 
     results = {}
-    for name, params in (("5 parameters", FIVE), ("per node (80 parameters)", PER_NODE)):
+    if a.problems == "study":
+        own = list(load_raw(a.config, [])["tune"]["params"])
+        problems = [(f"{Path(a.config).stem}'s parameters", own)]
+    else:
+        problems = [("5 parameters", FIVE), ("per node (80 parameters)", PER_NODE)]
+    for name, params in problems:
         prob, spec, loss_j, vg_j, pop_j, train, theta0 = make(params, a.config)
+        popsize = spec.population
         n = int(ravel_pytree(theta0)[0].size)
         start = float(loss_j(theta0, train))
         print(f"{name}: {n} parameters, starting loss {start:.6g}", flush=True)
         traces = {
             "gradient (adam)": gradient(prob, spec, loss_j, vg_j, train, theta0, a.budget),
-            "CMA-ES (evosax)": cmaes(spec, pop_j, train, theta0, a.budget),
+            "CMA-ES (evosax)": cmaes(spec, pop_j, train, theta0, a.budget, popsize),
             "TPE (optuna)": optuna_tpe(loss_j, train, theta0, a.budget),
+            "CMA-ES then Adam": hybrid(
+                prob, spec, loss_j, vg_j, pop_j, train, theta0, a.budget, popsize
+            ),
         }
         results[name] = {
             "n_params": n,

@@ -34,9 +34,29 @@ def run_tune_command(args, progress=print) -> int:
     def rad(v):
         return "n/a (every scenario diverged)" if v is None else f"{v:.6g} rad"
 
+    if "holdout" in m["before"]:
+        for line in holdout_table(m["before"]["holdout"], m["after"]["holdout"]):
+            progress(line)
     print(
         f"validation settled RMS error (mean over scenarios and joints): "
         f"before {rad(b['rms_error_settled_mean'])}, after {rad(a['rms_error_settled_mean'])}; "
         f"tuned gains in {out}/tuned.json"
     )
     return 0
+
+
+def holdout_table(before: dict, after: dict) -> list[str]:
+    """The held-out report as text lines: settled RMS error per joint (median, 95th percentile,
+    worst) and divergences, before and after."""
+
+    def fmt(v):
+        return "n/a" if v is None else "/".join(f"{x:.4g}" for x in v)
+
+    lines = [
+        f"held-out set ({before['scenarios']} scenarios), settled RMS error per joint (rad):",
+        "           median              p95                 worst               diverged",
+    ]
+    for name, d in (("before", before), ("after", after)):
+        cols = [fmt(d[f"rms_error_settled_{s}"]) for s in ("median", "p95", "worst")]
+        lines.append(f"  {name:7s}  " + "  ".join(f"{c:18s}" for c in cols) + f"  {d['diverged']}")
+    return lines
