@@ -1,6 +1,8 @@
 """The tuning study's held-out figures at float64 beside the default precision.
 
     python experiments/tuned_precision.py experiments/tune_paper.toml out/tune_paper/tuned.json
+    python experiments/tuned_precision.py experiments/tune_actuated.toml \
+        out/tune_actuated/tuned.json holdout       # the held-out grid instead
 
 Simulates the paper's settings (the config without gains) and the tuned gains on the study's
 validation set ([tune.validate], the evaluation horizon and exact signs of [sim]) at each
@@ -28,7 +30,7 @@ ROWS = (
 )
 
 
-def main(config: str, tuned: str) -> None:
+def main(config: str, tuned: str, which: str = "validate") -> None:
     raw = load_toml(config)
     spec = parse_tune(raw, resolve({k: v for k, v in raw.items() if k not in ("tune",)}))
     base = copy.deepcopy(raw)
@@ -39,15 +41,20 @@ def main(config: str, tuned: str) -> None:
         for name, r in (("before", base), ("after", after)):
             r = copy.deepcopy(r)
             r.setdefault("sim", {})["precision"] = precision
-            res[name] = evaluate(r, spec.validate)
+            res[name] = evaluate(r, getattr(spec, which))
         div = f"{res['before']['diverged']}/{res['after']['diverged']}"
         n = res["after"]["scenarios"]
-        print(f"\nprecision = {precision}: {n} validation scenarios, diverged before/after {div}")
+        print(f"\nprecision = {precision}: {n} {which} scenarios, diverged before/after {div}")
+        for stat in ("median", "p95", "worst"):
+            key = f"rms_error_settled_{stat}"
+            b, a = res["before"][key], res["after"][key]
+            print(f"rms_error_settled {stat} per joint (rad): before {b}, after {a}")
         print("| | paper settings | tuned | change |\n|---|---|---|---|")
         for key, label, fmt in ROWS:
             b, a = res["before"][key], res["after"][key]
+            label = label.replace("validation", which)
             print(f"| {label} | {fmt.format(b)} | {fmt.format(a)} | {100 * (a / b - 1):+.0f}% |")
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:4])

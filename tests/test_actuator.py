@@ -167,3 +167,27 @@ def test_anti_windup_cuts_overshoot_of_a_saturated_step():
         ov, st, _ = _step_response(kind)
         assert ov[0] < 0.7 * ov0[0], (kind, ov, ov0)
         assert st[0] < st0[0], (kind, st, st0)
+
+
+def test_actuator_keys_are_sweepable_a_robustness_map():
+    """tau_max is a numeric sweep axis (one program for every value): the time at the limit falls
+    as the limit rises, and the values equal single runs."""
+    from ara_jax.sweeps.run import run_sweep
+    from ara_jax.sweeps.spec import parse_sweep
+
+    flat = {
+        "actuator.tau_max": [120.0, 80.0],
+        "sim.t_final": 0.4,
+        "sim.save_dt": 0.02,
+        "sim.settle_time": 0.2,
+        "sim.precision": "float64",
+    }
+    raw = nested(flat)
+    raw["sweep"] = {"mode": "grid", "axes": {"actuator.tau_max[0]": {"values": [90.0, 200.0]}}}
+    cfg = resolve({k: v for k, v in raw.items() if k != "sweep"})
+    res = run_sweep(cfg, parse_sweep(raw, cfg), None, progress=False)
+    sat = res.metrics["saturation_fraction"][:, 0]
+    assert sat[0] > sat[1] >= 0.0
+    _, sc, settings = make({**flat, "actuator.tau_max": [90.0, 80.0]})
+    alone = SIM(sc, settings, False).metrics
+    np.testing.assert_allclose(res.metrics["rms_error"][0], alone.rms_error, rtol=1e-12)
