@@ -191,3 +191,20 @@ def test_actuator_keys_are_sweepable_a_robustness_map():
     _, sc, settings = make({**flat, "actuator.tau_max": [90.0, 80.0]})
     alone = SIM(sc, settings, False).metrics
     np.testing.assert_allclose(res.metrics["rms_error"][0], alone.rms_error, rtol=1e-12)
+
+
+def test_simulate_warns_before_an_infeasible_run_and_reports_the_peak(tmp_path, capsys):
+    import json
+
+    from ara_jax.cli.main import main
+
+    out = tmp_path / "s"
+    args = ["simulate", "--out", str(out), "--set", "actuator.tau_max=[95, 60]"]
+    for s in ("sim.t_final=2.0", "sim.settle_time=1.0", "sim.save_dt=0.05"):  # a period
+        args += ["--set", s]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "notice: actuator.tau_max: following the reference needs up to [123.8, 73.7]" in err
+    m = json.loads((out / "metrics.json").read_text())
+    np.testing.assert_allclose(m["reference_peak_torque"], [123.76, 73.69], atol=0.05)
+    assert m["saturation_fraction"][0] > 0 and m["units"]["saturation_fraction"] == "1"

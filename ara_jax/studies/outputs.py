@@ -31,6 +31,8 @@ def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = ""
         "wall_s": result.wall_s,
     }
     units = {k: METRIC_UNITS[k] for k in (*METRIC_NAMES, "t_diverged")}
+    if "reference_peak_torque" in result.metrics:
+        units["reference_peak_torque"] = "N m"
     doc = {**result.metrics, "units": units, "run": meta}
     written.append(write_json(out_dir / "metrics.json", doc))
     written.append(write_json(out_dir / "config.json", config_jsonable(cfg)))

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .._errors import ConfigError
+from .._errors import AraNotice, ConfigError
 from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import prepare_out_dir, save_figure
@@ -133,6 +134,12 @@ def run_sweep_command(args, progress=print) -> int:
             + f"), chunks of {spec.chunk_size}, "
             f"{len(jax.devices())} device(s), {jax.process_count()} process(es) -> {out}/"
         )
+    if jax.process_index() == 0 and cfg.get("actuator.tau_max") is not None:
+        from ..config.load import feasibility
+
+        _, message = feasibility(cfg)
+        if message:  # checked on the config's own values; the sweep's scenarios vary them
+            warnings.warn(f"{message} (at the config's own values)", AraNotice, stacklevel=2)
     res = run_structured_sweep(raw, spec, out, threads=getattr(args, "threads", None))
     if jax.process_index() == 0:
         if not args.no_plots:
