@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import ConfigError
+from ..controllers.antiwindup import ANTI_WINDUP_KINDS
 
 __all__ = [
     "SCHEMA_NAME",
@@ -49,7 +50,6 @@ KINDS = ("robust", "adaptive_rbf", "pd", "computed_torque")
 SIGNS = ("exact", "sign", "sat", "tanh")
 #: Optional controller fields (written when they differ from the paper's controller).
 OPTIONAL = {"anti_windup", "anti_windup_gain"}
-ANTI_WINDUPS = ("none", "conditional", "back_calculation")
 
 
 def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
@@ -150,9 +150,9 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
         kind = c.get("kind")
         req = set(CTRL) | ({"rbf"} if kind == "adaptive_rbf" else set())
         _fields(f"{source}.controller", c, req, p, OPTIONAL)
-        if "anti_windup" in c and c["anti_windup"] not in ANTI_WINDUPS:
+        if "anti_windup" in c and c["anti_windup"] not in ANTI_WINDUP_KINDS:
             p.append(
-                f"{source}.controller.anti_windup: expected one of {list(ANTI_WINDUPS)}, "
+                f"{source}.controller.anti_windup: expected one of {list(ANTI_WINDUP_KINDS)}, "
                 f"got {c['anti_windup']!r}"
             )
         if "anti_windup_gain" in c:

@@ -254,12 +254,13 @@ def trajectory_table(traj: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray
 _PEAK = jax.jit(reference_peak_torque, static_argnums=(1,))
 
 
-def feasibility(cfg: dict) -> tuple[list[float], str | None]:
+def feasibility(cfg: dict, scenario=None) -> tuple[list[float], str | None]:
     """``(reference_peak_torque, warning)`` of a resolved config: the peak torque (per joint,
     N m) that following its reference demands (the true plant's inverse dynamics plus the
     disturbance, :func:`~ara_jax.simulation.required_torque`), and a one-line warning when it
-    exceeds ``actuator.tau_max`` (else None)."""
-    scenario = build_scenario(cfg, config_dtype(cfg))
+    exceeds ``actuator.tau_max`` (else None). ``scenario``: the config's, if already built."""
+    if scenario is None:
+        scenario = build_scenario(cfg, config_dtype(cfg))
     peak = np.asarray(_PEAK(scenario, sim_settings(cfg)), float)
     tau_max = cfg.get("actuator.tau_max")
     message = None
@@ -280,7 +281,7 @@ def run(cfg: dict, save_trajectory: bool = True) -> RunResult:
     dtype = config_dtype(cfg)
     scenario = build_scenario(cfg, dtype)
     settings = sim_settings(cfg)
-    peak, message = feasibility(cfg)
+    peak, message = feasibility(cfg, scenario)
     if message:
         warnings.warn(message, AraNotice, stacklevel=2)
     t0 = time.perf_counter()

@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from .._errors import ConfigError
+from ..controllers.antiwindup import ANTI_WINDUP_KINDS
+from ..simulation.hardware import DQ_ESTIMATES
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -33,7 +35,6 @@ __all__ = [
 ]
 
 PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
-DQ_ESTIMATES = ("measured", "difference")
 ACTUATOR_KEYS = ("tau_max", "rate_max", "time_constant")
 #: A [sensor] table's defaults: a perfect sensor, until a noise is given.
 SENSOR_DEFAULTS = {
@@ -190,7 +191,7 @@ SCHEMA.update(
         "controller.control_rate_hz": Field("float", numeric=False, **NONNEG),
         "controller.anti_windup": Field(
             "str",
-            choices=("none", "conditional", "back_calculation"),
+            choices=ANTI_WINDUP_KINDS,
             numeric=False,
             doc="what the integral of r does while the actuator limits the torque",
         ),
@@ -747,8 +748,10 @@ def _resolve_hardware(raw: dict, values: dict, out: dict) -> None:
 
 
 def _check_hardware(out: dict, problems: list[str]) -> None:
+    from ..simulation.solvers import FIXED_STEP
+
     sampled = out["controller.control_rate_hz"] > 0
-    fixed = out["sim.solver"] in ("euler", "heun", "rk4")
+    fixed = out["sim.solver"] in FIXED_STEP
     if out["sensor.present"] and not sampled:
         problems.append(
             "controller.control_rate_hz: a [sensor] reads the arm at the controller's sample "
@@ -761,8 +764,8 @@ def _check_hardware(out: dict, problems: list[str]) -> None:
         )
     if (out["actuator.present"] or out["sensor.present"]) and not fixed:
         problems.append(
-            f"sim.solver: an [actuator] or [sensor] runs on the fixed-step solvers (euler, heun, "
-            f"rk4), got {out['sim.solver']!r}"
+            f"sim.solver: an [actuator] or [sensor] runs on the fixed-step solvers "
+            f"({', '.join(FIXED_STEP)}), got {out['sim.solver']!r}"
         )
     tc = out["actuator.time_constant"]
     if tc is not None:

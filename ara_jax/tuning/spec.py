@@ -228,7 +228,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
     get("loss_weighting", lambda v: v in LOSS_WEIGHTINGS, "'uniform' or 'time'")
     get("cvar_alpha", lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]")
     get("loss_from", lambda v: _num(v) and v >= 0, "a number >= 0 (s)")
-    horizon = vals.get("t_final", t.get("t_final", 3.0)) if _num(t.get("t_final", 3.0)) else 3.0
+    horizon = vals.get("t_final", TuneSpec.t_final)  # a bad t_final is reported above
     if "loss_from" in vals and vals["loss_from"] >= horizon:
         p.append(
             f"tune.loss_from: expected a time before the training horizon tune.t_final "
