@@ -69,25 +69,27 @@ def anti_windup():
 
 
 def leakage():
-    print("leakage  weight norm at 0, 2, 5, 10, 20, 30, 40 s   settled RMS error (rad)")
+    print("leakage  precision    weight norm at 0, 2, 5, 10, 20, 30, 40 s   settled RMS error")
     for leak in (None, 0.05, 0.2):
-        flat = {
-            "controller.control_rate_hz": 1000.0,
-            "sensor.q_noise_std": [3e-4, 3e-4],
-            "sensor.dq_estimate": "difference",
-            "sensor.seed": 1,
-            "sim.t_final": 40.0,
-            "sim.save_dt": 0.5,
-            "sim.settle_time": 2.0,
-        }
-        if leak is not None:
-            flat["controller.rbf.leakage"] = leak
-        out = run(flat, jnp.float32)
-        w = np.asarray(out.trajectory.diagnostics[:, 7])
-        print(
-            f"{leak!s:7s}  {w[[0, 4, 10, 20, 40, 60, 80]].round(2)}  "
-            f"{np.asarray(out.metrics.rms_error_settled).round(5)}"
-        )
+        for precision in ("compensated", "float64"):
+            flat = {
+                "controller.control_rate_hz": 1000.0,
+                "sensor.q_noise_std": [3e-4, 3e-4],
+                "sensor.dq_estimate": "difference",
+                "sensor.seed": 1,
+                "sim.t_final": 40.0,
+                "sim.save_dt": 0.5,
+                "sim.settle_time": 2.0,
+                "sim.precision": precision,
+            }
+            if leak is not None:
+                flat["controller.rbf.leakage"] = leak
+            out = run(flat, jnp.float64 if precision == "float64" else jnp.float32)
+            w = np.asarray(out.trajectory.diagnostics[:, 7])
+            print(
+                f"{leak!s:7s}  {precision:11s}  {w[[0, 4, 10, 20, 40, 60, 80]].round(2)}  "
+                f"{np.asarray(out.metrics.rms_error_settled).round(5)}"
+            )
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@ shows the held-out median settled error against the median torque variation, one
 weight, with the paper's settings for reference.
 
     python experiments/tradeoff.py --out out/tradeoff
+    python experiments/tradeoff.py --out out/tradeoff --float64-check   # re-evaluate its tuned
+        # gains (and the paper's settings) on the same held-out grid at float64
 """
 
 from __future__ import annotations
@@ -35,7 +37,10 @@ def main():
     ap.add_argument("--out", default="out/tradeoff")
     ap.add_argument("--config", default=str(HERE / "tune_actuated.toml"))
     ap.add_argument("--weights", type=float, nargs="*", default=list(WEIGHTS))
+    ap.add_argument("--float64-check", action="store_true", help="re-evaluate --out at float64")
     a = ap.parse_args()
+    if a.float64_check:
+        return float64_check(a)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,6 +105,41 @@ def main():
     fig.suptitle("Held-out trade-off: one tuning run per weight_variation (labels)")
     fig.savefig(out / "tradeoff.png", dpi=120, bbox_inches="tight")
     print(f"wrote {out}/tradeoff.csv and tradeoff.png")
+
+
+def float64_check(a):
+    """The held-out medians of each tuned.json under --out (and the paper's settings), at the
+    default precision and at float64, side by side."""
+    import copy
+
+    from ara_jax.config.gains import apply_gains, load_gains
+    from ara_jax.config.load import load_raw
+    from ara_jax.config.schema import resolve
+    from ara_jax.tuning.spec import parse_tune
+    from ara_jax.tuning.tune import evaluate
+
+    raw = shorten(load_raw(a.config, SHORT))
+    holdout = parse_tune(raw, resolve(raw)).holdout
+    base = {k: v for k, v in raw.items() if k != "tune"}
+    cases = [("paper settings", base)]
+    for w in a.weights:
+        doc = load_gains(Path(a.out) / f"w_{w:g}" / "tuned.json")
+        cases.append((f"{w:g}", apply_gains(copy.deepcopy(base), doc)))
+    print(
+        "| weight_variation | precision | settled RMS error, median (rad) "
+        "| torque variation (N m/s) |"
+    )
+    print("|---|---|---|---|")
+    for name, r in cases:
+        for precision in ("compensated", "float64"):
+            r = copy.deepcopy(r)
+            r.setdefault("sim", {})["precision"] = precision
+            m = evaluate(r, holdout)
+            e, tv = m["rms_error_settled_median"], m["torque_variation_median"]
+            print(
+                f"| {name} | {precision} | {e[0]:.4g} / {e[1]:.4g} | {tv[0]:.0f} / {tv[1]:.0f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":
