@@ -35,6 +35,8 @@ __all__ = [
     "run_structured_sweep",
     "make_chunk_runner",
     "chunk_numeric",
+    "shared_numeric",
+    "swept_keys",
     "base_numeric",
     "cpu_threads",
 ]
@@ -57,14 +59,29 @@ class SweepResult(NamedTuple):
     scenarios_computed: int = 0  # by this call (scenarios_per_s is theirs)
 
 
+def swept_keys(base: dict[str, np.ndarray], targets) -> tuple[str, ...]:
+    """The numeric keys some axis sets (sorted): the batched inputs of the sweep program. With
+    no axis, the first base key, so that the program still has a batch to map."""
+    keys = sorted({k for tlist in targets for k, _ in tlist})
+    return tuple(keys) if keys else tuple(sorted(base))[:1]
+
+
+def shared_numeric(base: dict[str, np.ndarray], targets) -> dict[str, np.ndarray]:
+    """The numeric values no axis sets: one copy for the whole sweep, not one per scenario."""
+    swept = set(swept_keys(base, targets))
+    return {k: np.asarray(v, np.float64) for k, v in base.items() if k not in swept}
+
+
 def chunk_numeric(
-    base: dict[str, np.ndarray], targets, values: np.ndarray
+    base: dict[str, np.ndarray], targets, values: np.ndarray, keys=None
 ) -> dict[str, np.ndarray]:
-    """Numeric config of a batch: the base values broadcast to (B, ...) with the axes applied."""
+    """Numeric config of a batch: the base values broadcast to (B, ...) with the axes applied;
+    only ``keys`` of it when given (:func:`swept_keys` for the sweep program)."""
     B = values.shape[0]
     out = {
         k: np.broadcast_to(np.asarray(v, np.float64), (B, *np.shape(v))).copy()
         for k, v in base.items()
+        if keys is None or k in keys
     }
     for a, tlist in enumerate(targets):
         col = values[:, a]
@@ -132,15 +149,17 @@ def _freeze(v):
     return (type(v).__name__, v)
 
 
-def _grouped(numeric, static: _Static, settings, dtype_name: str):
+def _grouped(numeric, shared, static: _Static, settings, dtype_name: str):
     dtype = np.dtype(dtype_name)
     g = group_width(dtype)
 
-    def one(numeric):
-        scenario = build_scenario({**static.config, **numeric}, dtype)
+    def one(numeric, shared):
+        scenario = build_scenario({**static.config, **shared, **numeric}, dtype)
         return simulate_trajectory(scenario, settings, False).metrics
 
-    group = jax.vmap(one)
+    # The values no axis sets enter unbatched: what depends on them alone (the reference's
+    # sines at a time step, products of gains) is computed once per group, not once per lane.
+    group = jax.vmap(one, in_axes=(0, None))
     n = jax.tree_util.tree_leaves(numeric)[0].shape[0]
     pad = -n % g  # padded with copies of its last scenario: the kernel sees whole groups
 
@@ -149,17 +168,20 @@ def _grouped(numeric, static: _Static, settings, dtype_name: str):
             x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
         return x.reshape(-1, g, *x.shape[1:])
 
-    out = jax.lax.map(group, jax.tree_util.tree_map(shape, numeric))
+    out = jax.lax.map(lambda b: group(b, shared), jax.tree_util.tree_map(shape, numeric))
     return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:])[:n], out)
 
 
 #: The sweep's one program: JAX's jit cache, keyed by the static structure, settings and dtype
 #: (``_CHUNK_PROGRAM._cache_size()`` counts its traces; tests check a sweep traces once).
-_CHUNK_PROGRAM = jax.jit(_grouped, static_argnums=(1, 2, 3))
+_CHUNK_PROGRAM = jax.jit(_grouped, static_argnums=(2, 3, 4))
 
 
 def make_chunk_runner(static: dict, settings, dtype):
-    """A jitted ``numeric batch -> metrics batch`` for this sweep's structure.
+    """A jitted ``(numeric batch, shared) -> metrics batch`` for this sweep's structure.
+
+    ``numeric``: arrays of shape (B, ...) (the swept values); ``shared``: the values every
+    scenario has in common, unbatched (default none: then every value is in ``numeric``).
 
     The batch (each device's share of it) is padded to whole groups of a fixed width and mapped
     group by group, each group ``vmap`` of the one-trajectory simulation. Every scenario is so
@@ -171,10 +193,12 @@ def make_chunk_runner(static: dict, settings, dtype):
     """
     key, name = _Static(static), np.dtype(dtype).name
 
-    def runner(numeric):
-        return _CHUNK_PROGRAM(numeric, key, settings, name)
+    def runner(numeric, shared=None):
+        return _CHUNK_PROGRAM(numeric, shared or {}, key, settings, name)
 
-    runner.lower = lambda numeric: _CHUNK_PROGRAM.lower(numeric, key, settings, name)
+    runner.lower = lambda numeric, shared=None: _CHUNK_PROGRAM.lower(
+        numeric, shared or {}, key, settings, name
+    )
     return runner
 
 
@@ -304,6 +328,8 @@ def run_sweep(
     chunk = int(math.ceil(min(spec.chunk_size, max(n, 1)) / n_dev) * n_dev)
     n_chunks = int(math.ceil(n / chunk))
     runner = make_chunk_runner(static, settings, dtype)
+    swept = swept_keys(base, targets)
+    shared = {k: v.astype(np.dtype(dtype)) for k, v in shared_numeric(base, targets).items()}
     multi = jax.process_count() > 1
     # Each device runs the same one-device program on its share of every chunk (not one SPMD
     # program partitioned over devices, whose code XLA specialises to the partition).
@@ -378,6 +404,7 @@ def run_sweep(
             f"compiling the sweep program ({chunk} scenarios a chunk, {settings.n_steps} steps); "
             "the first chunk includes it ..."
         )
+    on_device = {d: jax.device_put(shared, d) for _, d in mine}
     computed = 0
     n_computed = 0
     t_compute = time.perf_counter()
@@ -388,12 +415,12 @@ def run_sweep(
                 continue
             idx = np.arange(lo, lo + chunk)
             idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
-            numeric = chunk_numeric(base, targets, values[idx])
+            numeric = chunk_numeric(base, targets, values[idx], swept)
             numeric = {k: v.astype(np.dtype(dtype)) for k, v in numeric.items()}
 
             def piece(start, size, d):
                 lanes = _lanes(numeric, start, size, lo + start, width_sub)
-                return runner(jax.device_put(lanes, d))
+                return runner(jax.device_put(lanes, d), on_device[d])
 
             if pool is None:  # dispatched asynchronously: the devices run at once
                 outs = [piece(*pc) for pc in pieces]
@@ -520,6 +547,8 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
             "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
             "devices": [str(d) for d in devices],
             "processes": jax.process_count(),
+            # Results are the same bit for bit under the same jaxlib and XLA flags.
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "chunks": {"computed": res.chunks_computed, "skipped": res.chunks_skipped},
             # Timing of the work this run did (a resumed run: its chunks only, not the skipped).
             "wall_s": res.wall_s,
