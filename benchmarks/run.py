@@ -84,6 +84,10 @@ def main(argv=None) -> int:
     ap.add_argument("--force", action="store_true", help="reuse --out even if not ours")
     args = ap.parse_args(argv)
 
+    # As the `ara-jax` command starts its process: XLA's small-loop option, before JAX starts.
+    from ara_jax.cli._xla import configure_process
+
+    small_loops = configure_process(os.environ)
     import jax
     import numba_loop
     import numpy_batch_last
@@ -106,6 +110,7 @@ def main(argv=None) -> int:
     B = args.batch
     rows = {}
     print(f"CPU: {cpu_model()}, {os.cpu_count()} cores; jax {jax.__version__}; B = {B}")
+    print(f"XLA_FLAGS: {os.environ.get('XLA_FLAGS', '')!r}")
     print("ara-jax sweep (defaults) ...", flush=True)
     rows["ara-jax sweep (defaults)"] = slope(ara_jax_sweep, B, (0.2, 0.6), args.repeat)
     print("ara-jax sweep, --threads 1 ...", flush=True)
@@ -139,6 +144,8 @@ def main(argv=None) -> int:
     lines = [
         f"CPU: {cpu_model()}, {os.cpu_count()} cores; jax {jax.__version__}; "
         f"case 7.2, Heun, dt = {DT:g}, B = {B}",
+        f"XLA small-loop option: {'on' if small_loops else 'off'} "
+        f"(XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r})",
         "",
         "| implementation | trajectory-steps/s | vs NumPy (batch last) | vs Numba (1 thread) |",
         "|---|---|---|---|",
@@ -157,6 +164,7 @@ def main(argv=None) -> int:
         "jax": jax.__version__,
         "batch": B,
         "dt": DT,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "rows": {k: {"steps_per_s": v[0], "walls_s": v[2]} for k, v in rows.items()},
         "agreement": agree,
     }

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -192,3 +193,37 @@ def test_subprocess_exit_status_and_no_traceback(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0 and "controller.Kp" in r.stderr
+
+
+def test_xla_options_compose_with_the_users_flags():
+    """The command adds its two XLA options to XLA_FLAGS and leaves any the user set."""
+    from ara_jax.cli._xla import SMALL_LOOP_FLAG, VECTOR_WIDTH_FLAG, has_avx512, with_fast_loops
+
+    assert with_fast_loops("", avx512=True) == f"{SMALL_LOOP_FLAG} {VECTOR_WIDTH_FLAG}"
+    assert with_fast_loops("", avx512=False) == SMALL_LOOP_FLAG
+    mine = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
+    assert with_fast_loops(mine, avx512=False) == mine
+    other = "--xla_force_host_platform_device_count=4 --xla_cpu_prefer_vector_width=256"
+    assert with_fast_loops(other, avx512=True) == f"{other} {SMALL_LOOP_FLAG}"
+    assert has_avx512("flags\t\t: fpu sse2 avx2 avx512f avx512dq\n")
+    assert not has_avx512("flags\t\t: fpu sse2 avx2\n")
+
+
+def test_command_process_compiles_loops_into_one_function(tmp_path):
+    """In a process started as the command starts it, XLA runs a small loop as one function
+    (an `xla_cpu_small_call` in the compiled program); with the user's own setting, not."""
+    code = (
+        "import os; from ara_jax.cli._xla import configure_process; "
+        "assert configure_process(os.environ); import jax, jax.numpy as jnp; "
+        "f = jax.jit(lambda x: jax.lax.fori_loop(0, 10, lambda i, x: jnp.sin(x) * x, x)); "
+        "print('xla_cpu_small_call' in f.lower(jnp.ones(128)).compile().as_text())"
+    )
+    env = {**os.environ, "XLA_FLAGS": ""}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "True"
+    env["XLA_FLAGS"] = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
+    code = code.replace("assert configure_process", "assert not configure_process")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"

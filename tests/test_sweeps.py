@@ -314,7 +314,10 @@ def test_two_processes_equal_one(tmp_path, precision):
         assert p.returncode == 0, err
     import json
 
-    assert json.loads((tmp_path / "mp" / "manifest.json").read_text())["processes"] == 2
+    manifest = json.loads((tmp_path / "mp" / "manifest.json").read_text())
+    assert manifest["processes"] == 2
+    # The command's processes run with XLA's small-loop option, and say so.
+    assert "xla_cpu_small_while_loop_byte_threshold" in manifest["xla_flags"]
     _same_results(tmp_path / "mp" / "results.csv", tmp_path / "sp" / "results.csv", 9)
 
 

@@ -336,5 +336,14 @@ def main(argv=None) -> int:
         return 130
 
 
+def entry() -> int:
+    """The ``ara-jax`` command (and ``python -m ara_jax``): :func:`main` in a process started
+    with XLA's small-loop option (``cli/_xla.py``), set before JAX starts its backend."""
+    from ._xla import configure_process
+
+    configure_process(os.environ)
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())
