@@ -511,3 +511,41 @@ def test_table2_lumped_p_matches_mapping():
         lumped_from_physical(aj.presets.table2(dtype=jnp.float64)),
         atol=1e-15,
     )
+
+
+def test_sincos_float32_within_two_roundings_of_float64():
+    """The float32 sincos (one range reduction, two polynomials, vectorisable) against float64
+    sin and cos: within 2 x 2^-24 absolute for |x| < 1e4 rad, at random points and at the
+    multiples of pi/4 where the quadrant changes; float64 is jnp.sin/jnp.cos exactly."""
+    from ara_jax.model.trig import sincos
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate(
+        [
+            rng.uniform(-1e4, 1e4, 100_000),
+            rng.uniform(-4.0, 4.0, 100_000),
+            np.pi / 4 * np.arange(-64, 65),
+        ]
+    ).astype(np.float32)
+    s, c = jax.jit(sincos)(jnp.asarray(x))
+    assert s.dtype == c.dtype == jnp.float32
+    x64 = x.astype(np.float64)
+    assert np.max(np.abs(np.asarray(s, np.float64) - np.sin(x64))) < 2 * 2.0**-24
+    assert np.max(np.abs(np.asarray(c, np.float64) - np.cos(x64))) < 2 * 2.0**-24
+    s64, c64 = sincos(jnp.asarray(x64))
+    np.testing.assert_array_equal(s64, np.sin(x64))
+    np.testing.assert_array_equal(c64, np.cos(x64))
+
+
+def test_sincos_float32_derivatives():
+    """d sin = cos dx and d cos = -sin dx (custom JVP), forward and reverse, against float64."""
+    from ara_jax.model.trig import sincos
+
+    x = jnp.linspace(-7.0, 7.0, 57, dtype=jnp.float32)
+    ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(x)
+    dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(x)
+    x64 = np.asarray(x, np.float64)
+    np.testing.assert_allclose(ds, np.cos(x64), atol=3e-7)
+    np.testing.assert_allclose(dc, -np.sin(x64), atol=3e-7)
+    _, t = jax.jvp(lambda v: sincos(v), (x,), (jnp.ones_like(x),))
+    np.testing.assert_allclose(t[0], np.cos(x64), atol=3e-7)

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from . import kinematics as kin
 from .base import BaseMotion, fixed_base
 from .plants import AbstractPlant, LumpedArm, PhysicalArm
+from .trig import sincos
 
 __all__ = [
     "mcg",
@@ -47,8 +48,8 @@ def mcg_scalars(p, g, q1, q2, dq1, dq2):
     ``p`` is the lumped parameter vector (5,), ``g`` gravity. Returns
     ``(M11, M12, M22, Cdq1, Cdq2, G1, G2)`` and the C matrix entries ``(C11, C12, C21)`` (C22 = 0).
     """
-    c2, s2 = jnp.cos(q2), jnp.sin(q2)
-    c1, c12 = jnp.cos(q1), jnp.cos(q1 + q2)
+    s2, c2 = sincos(q2)
+    c1, c12 = sincos(q1)[1], sincos(q1 + q2)[1]
     p1, p2, p3, p4, p5 = p[0], p[1], p[2], p[3], p[4]
     M11 = p1 + p2 + 2.0 * p3 * c2
     M12 = p2 + p3 * c2

@@ -27,6 +27,7 @@ from ..model import kinematics as kin
 from ..model.base import BaseMotion, hover_base
 from ..model.dynamics import bias, mcg_scalars, solve2
 from ..model.plants import AbstractPlant
+from ..model.trig import sincos
 from .hardware import Actuator, Sensor
 from .reference import SineReference
 
@@ -168,8 +169,8 @@ def _wrench_torque_level(l, q, V):
 
     Returns a 2-tuple; ``q`` may be an array or a 2-tuple.
     """
-    s1, c1 = jnp.sin(q[0]), jnp.cos(q[0])
-    s12, c12 = jnp.sin(q[0] + q[1]), jnp.cos(q[0] + q[1])
+    s1, c1 = sincos(q[0])
+    s12, c12 = sincos(q[0] + q[1])
     a1, a2 = l[0], l[1]
     Fx, Fz, My = V[0], V[2], V[4]
     t1 = (-a1 * s1 - a2 * s12) * Fx + (a1 * c1 + a2 * c12) * Fz - My

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..controllers.base import Reference
+from ..model.trig import sincos
 
 __all__ = ["SineReference"]
 
@@ -28,7 +29,7 @@ class SineReference(eqx.Module):
         for k in range(2):
             w = 2.0 * jnp.pi * self.frequency_hz[k]
             arg = w * t + self.phase[k]
-            s, c = jnp.sin(arg), jnp.cos(arg)
+            s, c = sincos(arg)
             a = self.amplitude[k]
             out.append((self.offset[k] + a * s, a * w * c, -a * w * w * s))
         return tuple(tuple(o[i] for o in out) for i in range(3))
@@ -36,7 +37,7 @@ class SineReference(eqx.Module):
     def __call__(self, t) -> Reference:
         w = 2.0 * jnp.pi * self.frequency_hz
         arg = w * t + self.phase
-        s, c = jnp.sin(arg), jnp.cos(arg)
+        s, c = sincos(arg)
         return Reference(
             qd=self.offset + self.amplitude * s,
             dqd=self.amplitude * w * c,
