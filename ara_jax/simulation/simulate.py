@@ -516,6 +516,11 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
         out = jnp.maximum(jnp.abs(y1[0]), jnp.abs(y1[1])) > settings.q_bound
         out = out | (jnp.maximum(jnp.abs(y1[2]), jnp.abs(y1[3])) > settings.dq_bound)
         bad = ~finite | out
+        # Computed once and shared: every state's select below reads the flag, and XLA had
+        # copied the whole check (y1 of q and dq, |.|, the bounds) into each of them (~170
+        # times a step). A square root is an op XLA does not duplicate (sqrt of 0 or 1 is
+        # exact); ara_jax._materialize's division is rewritten away for this value.
+        bad = jnp.sqrt(bad.astype(dtype)) > 0
         newly = bad & ~acc.diverged
         diverged = acc.diverged | bad
         # A diverged run is frozen at its last good state, so nothing downstream turns into NaN.
