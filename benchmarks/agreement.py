@@ -13,6 +13,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 
+import os  # noqa: E402
+
+from ara_jax.cli._xla import configure_process  # noqa: E402
+
+configure_process(os.environ)  # as `ara-jax sweep` and `make bench` run it
 import numba_loop  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy_batch_last  # noqa: E402

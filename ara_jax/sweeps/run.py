@@ -113,14 +113,17 @@ def base_numeric(cfg: dict, targets) -> tuple[dict, dict]:
     return static, numeric
 
 
-#: Bytes of one lane vector of the group kernel: XLA's CPU runtime runs a loop body's kernels
-#: one after another (no scheduling overhead) only while every buffer is at most 512 bytes.
-GROUP_BYTES = 512
+#: Scenarios per group of the sweep kernel, in every precision. XLA's CPU runtime runs a loop
+#: body's kernels one after another (no scheduling overhead) while every buffer is at most 512
+#: bytes, so groups were 512 bytes wide (64 lanes in float64); with the command's small-loop
+#: option (cli/_xla.py) each group's loop is one function whatever its width, and 64 float64
+#: lanes with 512-bit vectors made LLVM take over 20 GB to compile it (128 or 32: 0.4 GB).
+GROUP_LANES = 128
 
 
 def group_width(dtype) -> int:
-    """Scenarios per group of the sweep kernel: 128 in float32, 64 in float64 (512 bytes)."""
-    return GROUP_BYTES // np.dtype(dtype).itemsize
+    """Scenarios per group of the sweep kernel: 128 (``dtype`` kept for the callers)."""
+    return GROUP_LANES
 
 
 class _Static:
