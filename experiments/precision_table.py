@@ -8,7 +8,8 @@ Error: single runs of (a) the acceptance run, 10 s at dt = 1e-4 of a five-node R
 signs). For each: the largest difference of the tracking error e = q_d - q from float64's along
 the saved trajectory (rad), and the largest relative difference of any metric of metrics.json.
 
-Throughput: the sweep's chunk program (as ``ara-jax sweep`` runs it: the group kernel) on
+Throughput: the sweep's chunk program (as ``ara-jax sweep`` runs it: the group kernel, the
+command's XLA options, a payload axis batched and the other values shared) on
 ``--batch`` scenarios of case 7.2, timed at two horizons (0.2 s and 0.6 s) so that start-up
 and compilation cancel: trajectory-steps/s = batch * extra steps / extra time, best of 3.
 """
@@ -23,6 +24,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from ara_jax.cli._xla import configure_process  # noqa: E402
+
+configure_process(os.environ)  # the XLA options the `ara-jax` command runs with
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -30,7 +34,14 @@ import numpy as np  # noqa: E402
 from ara_jax.config.build import build_scenario  # noqa: E402
 from ara_jax.config.schema import resolve, sim_settings  # noqa: E402
 from ara_jax.simulation import METRIC_NAMES, simulate  # noqa: E402
-from ara_jax.sweeps.run import base_numeric, chunk_numeric, make_chunk_runner  # noqa: E402
+from ara_jax.sweeps.run import (  # noqa: E402
+    base_numeric,
+    chunk_numeric,
+    make_chunk_runner,
+    shared_numeric,
+    swept_keys,
+)
+from ara_jax.sweeps.spec import axis_targets  # noqa: E402
 from benchmarks.machine import cpu_model  # noqa: E402
 
 PRECISIONS = ("float64", "compensated", "float32")
@@ -82,15 +93,19 @@ def throughput(batch: int):
         for T in (0.2, 0.6):
             cfg = resolve({"sim": {"t_final": T, "save_dt": T, "settle_time": 0.0, "precision": p}})
             st = sim_settings(cfg)
-            static, base = base_numeric(cfg, [])
-            num = chunk_numeric(base, [], np.zeros((batch, 0)))
+            # As a sweep over the payload runs it: the swept value batched, the rest shared.
+            targets = [axis_targets("plant.payload_mass", cfg)]
+            static, base = base_numeric(cfg, targets)
+            values = np.linspace(0.0, 2.0, batch)[:, None]
+            num = chunk_numeric(base, targets, values, swept_keys(base, targets))
             num = {k: jnp.asarray(v, st.dtype) for k, v in num.items()}
+            shared = {k: jnp.asarray(v, st.dtype) for k, v in shared_numeric(base, targets).items()}
             fn = make_chunk_runner(static, st, st.dtype)
-            jax.block_until_ready(fn(num))
+            jax.block_until_ready(fn(num, shared))
             best = np.inf
             for _ in range(3):
                 t0 = time.perf_counter()
-                jax.block_until_ready(fn(num))
+                jax.block_until_ready(fn(num, shared))
                 best = min(best, time.perf_counter() - t0)
             walls[T] = best
         steps = round(0.4 / 2e-4)

@@ -546,18 +546,20 @@ def test_float64_sweep_compiles_within_memory_under_the_commands_xla_options(tmp
     """With the command's XLA options (small-loop kernels, 512-bit vectors), a float64 group of
     64 lanes made LLVM take over 20 GB; groups are 128 lanes now. The command's own process,
     capped at 6 GB of address space, finishes a float64 sweep."""
-    import resource
-
     cfg_path = tmp_path / "r.toml"
     cfg_path.write_text(_with_precision("float64"))
     cap = 6 * 1024**3
+    args = [str(cfg_path), "--out", str(tmp_path / "o"), "--no-plots"]
+    code = (
+        "import resource, runpy, sys; "
+        f"resource.setrlimit(resource.RLIMIT_AS, ({cap}, {cap})); "
+        f"sys.argv = ['ara-jax', 'sweep', *{args!r}]; "
+        "runpy.run_module('ara_jax', run_name='__main__')"
+    )
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": ""}
     r = subprocess.run(
-        [sys.executable, "-m", "ara_jax", "sweep", str(cfg_path), "--out", str(tmp_path / "o"),
-         "--no-plots"],
-        env=env, capture_output=True, text=True, timeout=600,
-        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (cap, cap)),
-    )  # fmt: skip
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
     assert manifest["precision"] == "float64" and manifest["group_width"] == 128
