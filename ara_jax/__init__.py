@@ -34,6 +34,9 @@ from .model import dynamics as dynamics
 from .model import kinematics as kinematics
 from .model import lumped_arm as lumped_arm
 from .model import physical_arm as physical_arm
+from .simulation import AbstractAdjoint as AbstractAdjoint
+from .simulation import CheckpointAdjoint as CheckpointAdjoint
+from .simulation import DiscreteAdjoint as DiscreteAdjoint
 from .simulation import Scenario as Scenario
 from .simulation import SimSettings as SimSettings
 from .simulation import simulate as simulate

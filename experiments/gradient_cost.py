@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
+import ara_jax as aj
 from ara_jax.config.load import load_raw
 from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
 from ara_jax.tuning.tune import TuneProblem, forward_value_and_grad
@@ -72,8 +73,8 @@ def main(argv=None):
         ways = {}
         if n <= 32:
             ways["forward mode"] = forward_value_and_grad(prob.loss_fn())
-        ways["reverse, checkpoint"] = jax.value_and_grad(prob.loss_fn("checkpoint"))
-        ways["reverse, discrete adjoint"] = jax.value_and_grad(prob.loss_fn("discrete"))
+        ways["reverse, checkpoint"] = jax.value_and_grad(prob.loss_fn(aj.CheckpointAdjoint()))
+        ways["reverse, discrete adjoint"] = jax.value_and_grad(prob.loss_fn(aj.DiscreteAdjoint()))
         rows.append({"problem": name, "params": n, "way": "forward pass", **fwd, "ratio": 1.0})
         print(f"{n} params: forward pass {fwd['run_s']:.3f} s", flush=True)
         for way, fn in ways.items():

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from helpers import SIM, make
 
+import ara_jax as aj
 from ara_jax.simulation import simulate_batch
 from ara_jax.simulation.adjoint import block_length, fixed_step_loop
 
@@ -106,8 +107,8 @@ def test_discrete_adjoint_gradient_equals_checkpointed_autodiff():
         )
 
     theta = {k: jnp.asarray(v) for k, v in {"kp": 1.1, "cs": 0.9, "w": 1.2, "gG": 0.8}.items()}
-    v_d, g_d = jax.jit(jax.value_and_grad(lambda t: loss(t, "discrete")))(theta)
-    v_c, g_c = jax.jit(jax.value_and_grad(lambda t: loss(t, "checkpoint")))(theta)
+    v_d, g_d = jax.jit(jax.value_and_grad(lambda t: loss(t, aj.DiscreteAdjoint())))(theta)
+    v_c, g_c = jax.jit(jax.value_and_grad(lambda t: loss(t, aj.CheckpointAdjoint())))(theta)
     np.testing.assert_allclose(v_d, v_c, rtol=1e-13)
     for k in theta:
         assert abs(float(g_c[k])) > 0, k
@@ -125,3 +126,22 @@ def test_discrete_adjoint_is_reverse_mode_only_and_checks_its_name():
 
     with pytest.raises(TypeError):
         jax.jvp(f, (jnp.asarray(1.0),), (jnp.asarray(1.0),))
+
+
+def test_adjoint_strategies_and_their_names_are_the_same_programs():
+    """The strategy objects and the names kept from version 0.1 give the same metrics, bit for
+    bit; anything else is refused with the parameter's name."""
+    from ara_jax.simulation.simulate import ADJOINTS
+
+    scen, settings = _batch(ADAPTIVE, [0.4, 1.1])
+    for name, cls in ADJOINTS.items():
+        assert issubclass(cls, aj.AbstractAdjoint)
+        a = simulate_batch(scen, settings, name)
+        b = simulate_batch(scen, settings, cls())
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    default = simulate_batch(scen, settings)
+    named = simulate_batch(scen, settings, "checkpoint")
+    np.testing.assert_array_equal(default.rms_error, named.rms_error)
+    with pytest.raises(TypeError, match="adjoint"):
+        simulate_batch(scen, settings, 3)

@@ -13,6 +13,9 @@ from .reference import SineReference as SineReference
 from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
 from .simulate import METRIC_NAMES as METRIC_NAMES
 from .simulate import PRECISIONS as PRECISIONS
+from .simulate import AbstractAdjoint as AbstractAdjoint
+from .simulate import CheckpointAdjoint as CheckpointAdjoint
+from .simulate import DiscreteAdjoint as DiscreteAdjoint
 from .simulate import Metrics as Metrics
 from .simulate import SimOutput as SimOutput
 from .simulate import SimSettings as SimSettings

@@ -5,7 +5,7 @@ solver steps (``solver.step`` of a diffrax solver). Metrics accumulate inside th
 does not grow with the number of steps; the inner loop is rematerialised (``jax.checkpoint``) so
 reverse-mode gradients keep one state per save interval, but every step's residuals within an
 interval (with one interval over the whole run that is every step's: 608 MiB for 16 scenarios of
-3 s). :func:`simulate_batch` with ``adjoint="discrete"`` runs the same step through the discrete
+3 s). :func:`simulate_batch` with ``DiscreteAdjoint()`` runs the same step through the discrete
 adjoint of :mod:`ara_jax.simulation.adjoint` instead: ~2 sqrt(steps) states, 1.6x faster.
 
 One trajectory, unbatched; batch scenarios with ``jax.vmap`` (or :func:`simulate_batch`).
@@ -15,11 +15,13 @@ does not.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 from typing import NamedTuple
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array
@@ -55,6 +57,9 @@ __all__ = [
     "simulate_trajectory",
     "simulate_batch",
     "ADJOINTS",
+    "AbstractAdjoint",
+    "CheckpointAdjoint",
+    "DiscreteAdjoint",
     "simulate_diffeqsolve",
     "reference_peak_torque",
     "METRIC_NAMES",
@@ -557,7 +562,7 @@ def simulate_trajectory(
 
     The same result as :func:`simulate`; sweeps vmap this function. Reverse-mode gradients go
     through JAX's transpose of the loop, checkpointed per save interval; for gradients of a
-    batch's metrics, :func:`simulate_batch` with ``adjoint="discrete"`` is 1.6x faster and its
+    batch's metrics, :func:`simulate_batch` with ``DiscreteAdjoint()`` is 1.6x faster and its
     memory grows as sqrt(steps) instead of with every step's residuals (docs/tuning.md).
     """
     settings.check_dtype(jnp.result_type(scenario.q0))
@@ -628,34 +633,64 @@ def reference_peak_torque(scenario: Scenario, settings: SimSettings, step: float
     return jnp.max(jnp.abs(tau), axis=0)
 
 
-ADJOINTS = ("checkpoint", "discrete")
+class AbstractAdjoint(eqx.Module):
+    """How reverse-mode gradients go through the fixed-step loop of :func:`simulate_batch`
+    (values are the same whichever is used), as diffrax passes ``adjoint=...`` objects."""
+
+    @abc.abstractmethod
+    def batch_metrics(self, scenarios: Scenario, settings: SimSettings) -> Metrics:
+        """Metrics of a batch (every leaf of ``scenarios`` with a leading axis B)."""
+
+
+class CheckpointAdjoint(AbstractAdjoint):
+    """``vmap`` of :func:`simulate_trajectory`: JAX's transpose of the loop, one state kept per
+    save interval; forward mode (``jax.jvp``) works too. Also used for adaptive solvers."""
+
+    def batch_metrics(self, scenarios, settings):
+        return jax.vmap(lambda s: simulate_trajectory(s, settings, False).metrics)(scenarios)
+
+
+class DiscreteAdjoint(AbstractAdjoint):
+    """The discrete adjoint of :mod:`ara_jax.simulation.adjoint`, run on the whole batch at once
+    (the step is ``vmap`` of the one-trajectory step): about ``2 sqrt(steps)`` states of memory;
+    reverse mode only. The tuner's reverse-mode gradients use it. An adaptive solver falls back
+    to :class:`CheckpointAdjoint`."""
+
+    def batch_metrics(self, scenarios, settings):
+        if not settings.fixed_step:
+            return CheckpointAdjoint().batch_metrics(scenarios, settings)
+        carry0, prepared = jax.vmap(lambda s: _loop_start(s, settings))(scenarios)
+        y0 = carry0[0]
+        step = _make_step(settings, FlatLayout.of(y0, scenarios), y0[0].dtype)
+        step_b = jax.vmap(step, in_axes=(None, 0, 0))
+        n = settings.n_steps
+        carryT = fixed_step_loop(step_b, carry0, prepared, n, block_length(n))
+        return jax.vmap(lambda s, c: _finish(settings, s, c))(scenarios, carryT)
+
+
+#: The spellings ``simulate_batch`` also takes for its strategies (names kept from version 0.1).
+ADJOINTS = {"checkpoint": CheckpointAdjoint, "discrete": DiscreteAdjoint}
 
 
 def simulate_batch(
-    scenarios: Scenario, settings: SimSettings, adjoint: str = "checkpoint"
+    scenarios: Scenario,
+    settings: SimSettings,
+    adjoint: AbstractAdjoint | str | None = None,
 ) -> Metrics:
     """Metrics of a batch of scenarios: every leaf of ``scenarios`` has a leading axis B.
 
-    ``adjoint`` says how reverse-mode gradients go through the fixed-step loop (values are the
-    same either way):
-
-    * ``"checkpoint"``: ``vmap`` of :func:`simulate_trajectory` (JAX's transpose of the loop,
-      one state kept per save interval); forward mode (``jax.jvp``) works too.
-    * ``"discrete"``: the discrete adjoint of :mod:`ara_jax.simulation.adjoint` run on the whole
-      batch at once (the step is ``vmap`` of the one-trajectory step), about ``2 sqrt(steps)``
-      states of memory; reverse mode only. The tuner's reverse-mode gradients use it.
+    ``adjoint``: an :class:`AbstractAdjoint` (:class:`CheckpointAdjoint`, the default, or
+    :class:`DiscreteAdjoint`), or its name in :data:`ADJOINTS`.
     """
-    if adjoint not in ADJOINTS:
-        raise ValueError(f"adjoint: expected one of {ADJOINTS}, got {adjoint!r}")
-    if adjoint == "checkpoint" or not settings.fixed_step:
-        return jax.vmap(lambda s: simulate_trajectory(s, settings, False).metrics)(scenarios)
-    carry0, prepared = jax.vmap(lambda s: _loop_start(s, settings))(scenarios)
-    y0 = carry0[0]
-    step = _make_step(settings, FlatLayout.of(y0, scenarios), y0[0].dtype)
-    step_b = jax.vmap(step, in_axes=(None, 0, 0))
-    n = settings.n_steps
-    carryT = fixed_step_loop(step_b, carry0, prepared, n, block_length(n))
-    return jax.vmap(lambda s, c: _finish(settings, s, c))(scenarios, carryT)
+    if adjoint is None:
+        adjoint = CheckpointAdjoint()
+    if isinstance(adjoint, str):
+        if adjoint not in ADJOINTS:
+            raise ValueError(f"adjoint: expected one of {tuple(ADJOINTS)}, got {adjoint!r}")
+        adjoint = ADJOINTS[adjoint]()
+    if not isinstance(adjoint, AbstractAdjoint):
+        raise TypeError(f"adjoint: expected an AbstractAdjoint, got {type(adjoint).__name__}")
+    return adjoint.batch_metrics(scenarios, settings)
 
 
 def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:

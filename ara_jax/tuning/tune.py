@@ -14,7 +14,7 @@ good state, which keeps a gradient. Training runs on
 ``[tune.validate]``; the before/after metrics use the controller's own sign and the full
 ``sim.t_final``. Gradients: forward mode (one tangent per parameter) for few parameters; reverse
 mode through the discrete adjoint of the fixed-step loop (:func:`simulate_batch` with
-``adjoint="discrete"``: about ``2 sqrt(steps)`` states of memory, where JAX's transpose of the
+``DiscreteAdjoint()``: about ``2 sqrt(steps)`` states of memory, where JAX's transpose of the
 loop kept every step's residuals, 608 MiB for the shipped study's 16 scenarios of 3 s).
 """
 
@@ -38,7 +38,7 @@ from ..config.gains import gains_from_config, write_gains
 from ..config.load import config_dtype
 from ..config.schema import resolve, sim_settings
 from ..io.files import atomic_write_bytes, mark_out_dir, save_figure, write_csv
-from ..simulation.simulate import simulate_batch
+from ..simulation.simulate import AbstractAdjoint, DiscreteAdjoint, simulate_batch
 from ..sweeps.run import base_numeric, chunk_numeric, run_sweep
 from ..sweeps.spec import SweepSpec, axis_targets, config_hash
 from .spec import TuneSpec
@@ -151,7 +151,7 @@ class TuneProblem:
         num = chunk_numeric(base, targets, sspec.values())
         return static, {k: jnp.asarray(v, self.dtype) for k, v in num.items()}
 
-    def loss_fn(self, adjoint: str = "checkpoint"):
+    def loss_fn(self, adjoint: AbstractAdjoint | None = None):
         """``loss(theta, numeric_batch)``: the mean loss over a batch (pure, jittable).
 
         ``adjoint``: how reverse mode differentiates the loop (:func:`simulate_batch`).
@@ -341,7 +341,7 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
         if mode == "forward":
             vg = forward_value_and_grad(loss)
         else:
-            vg = jax.value_and_grad(problem.loss_fn("discrete"))
+            vg = jax.value_and_grad(problem.loss_fn(DiscreteAdjoint()))
         raw = (loss, vg, jax.vmap(loss, in_axes=(0, None)))
         programs.entries[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": {}}
     entry = programs.entries[key]
