@@ -4,15 +4,17 @@
   as a separate task and pays a scheduling cost for each (a fraction of a microsecond) at every
   time step; one step of a group of 128 trajectories is a few hundred kernels. With the
   threshold raised, XLA compiles each such loop into one function and runs it without that
-  cost: the sweep's group program ran 2x faster at the default precision.
+  cost: the sweep's group program ran 1.5x faster at the default precision.
 - ``xla_cpu_prefer_vector_width=512`` where the CPU has AVX-512 (XLA prefers 256-bit vectors
-  by default): a further 1.4x on the CI machine type's Intel Xeon.
+  by default): a further 1.2x on the CI machine type's Intel Xeon; both together on today's
+  code, 1.6x.
 
-Both are measured in docs/benchmarks.md. They are process-wide options that XLA reads once,
-from ``XLA_FLAGS``, when JAX starts its CPU backend (a per-program ``compiler_options`` refuses
-the first and did not change the code for the second), so the command sets them for its own
-process at start-up, before any array exists. The library leaves the process alone: a script
-that imports ara_jax sets ``XLA_FLAGS`` itself (:func:`with_fast_loops` gives the value).
+Both are measured in docs/benchmarks.md (``python benchmarks/ladder.py``). They are
+process-wide options that XLA reads once, from ``XLA_FLAGS``, when JAX starts its CPU backend (a
+per-program ``compiler_options`` refuses the first and did not change the code for the second),
+so the command sets them for its own process at start-up, before any array exists. The library
+leaves the process alone: a script that imports ara_jax sets ``XLA_FLAGS`` itself
+(:func:`with_fast_loops` gives the value).
 """
 
 from __future__ import annotations

@@ -121,11 +121,6 @@ def base_numeric(cfg: dict, targets) -> tuple[dict, dict]:
 GROUP_LANES = 128
 
 
-def group_width(dtype) -> int:
-    """Scenarios per group of the sweep kernel: 128 (``dtype`` kept for the callers)."""
-    return GROUP_LANES
-
-
 class _Static:
     """A sweep's structural config as a hashable static argument: programs of equal structure
     (and settings and dtype) are one entry of ``jax.jit``'s cache, traced and compiled once per
@@ -154,7 +149,7 @@ def _freeze(v):
 
 def _grouped(numeric, shared, static: _Static, settings, dtype_name: str):
     dtype = np.dtype(dtype_name)
-    g = group_width(dtype)
+    g = GROUP_LANES
 
     def one(numeric, shared):
         scenario = build_scenario({**static.config, **shared, **numeric}, dtype)
@@ -248,7 +243,7 @@ def _lanes(numeric: dict, start: int, share: int, first: int, width: int) -> dic
     out = {}
     for k, v in numeric.items():
         rows = v[start : start + share]
-        off = first % group_width(v.dtype)
+        off = first % GROUP_LANES
         full = np.broadcast_to(rows[:1], (width, *rows.shape[1:])).copy()
         full[off : off + share] = rows
         out[k] = full
@@ -340,7 +335,7 @@ def run_sweep(
     # Scenario i always runs in lane i mod g of a group (on the floating base the lane's position
     # changed a float32 result by one rounding): a share starting off a group boundary is shifted
     # into place, which needs one group more unless every share starts on a boundary.
-    g_w = group_width(dtype)
+    g_w = GROUP_LANES
     aligned = chunk % g_w == 0 and share % g_w == 0
     mine = [(i, d) for i, d in enumerate(devices) if d.process_index == jax.process_index()]
     writer = jax.process_index() == 0
@@ -544,7 +539,7 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
             "config_sha256": h,
             "scenarios": int(res.values.shape[0]),
             "precision": cfg["sim.precision"],
-            "group_width": group_width(config_dtype(cfg)),
+            "group_width": GROUP_LANES,
             "status_counts": counts,
             "units": results_units(spec),
             "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
