@@ -10,7 +10,6 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import presets as presets
 from ._errors import AraError as AraError
 from ._errors import ConfigError as ConfigError
 from ._errors import ParameterError as ParameterError
@@ -19,13 +18,13 @@ from .config import build_scenario as build_scenario
 from .config.gains import load_gains as load_gains
 from .config.load import load_config as load_config
 from .config.load import run as run
-from .controllers import AdaptiveRBFController as AdaptiveRBFController
-from .controllers import ComputedTorqueController as ComputedTorqueController
-from .controllers import ExactSign as ExactSign
-from .controllers import PDGravityController as PDGravityController
-from .controllers import RobustController as RobustController
-from .controllers import SatSign as SatSign
-from .controllers import TanhSign as TanhSign
+from .control import AdaptiveRBFController as AdaptiveRBFController
+from .control import ComputedTorqueController as ComputedTorqueController
+from .control import ExactSign as ExactSign
+from .control import PDGravityController as PDGravityController
+from .control import RobustController as RobustController
+from .control import SatSign as SatSign
+from .control import TanhSign as TanhSign
 from .model import AbstractPlant as AbstractPlant
 from .model import BaseMotion as BaseMotion
 from .model import LumpedArm as LumpedArm
@@ -34,11 +33,12 @@ from .model import dynamics as dynamics
 from .model import kinematics as kinematics
 from .model import lumped_arm as lumped_arm
 from .model import physical_arm as physical_arm
-from .simulation import AbstractAdjoint as AbstractAdjoint
-from .simulation import CheckpointAdjoint as CheckpointAdjoint
-from .simulation import DiscreteAdjoint as DiscreteAdjoint
-from .simulation import Scenario as Scenario
-from .simulation import SimSettings as SimSettings
-from .simulation import simulate as simulate
-from .simulation import simulate_batch as simulate_batch
-from .simulation import simulate_trajectory as simulate_trajectory
+from .model import presets as presets
+from .sim import AbstractAdjoint as AbstractAdjoint
+from .sim import CheckpointAdjoint as CheckpointAdjoint
+from .sim import DiscreteAdjoint as DiscreteAdjoint
+from .sim import Scenario as Scenario
+from .sim import SimSettings as SimSettings
+from .sim import simulate as simulate
+from .sim import simulate_batch as simulate_batch
+from .sim import simulate_trajectory as simulate_trajectory

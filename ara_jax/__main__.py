@@ -2,6 +2,6 @@
 
 import sys
 
-from .cli.main import entry
+from .app.main import entry
 
 sys.exit(entry())

@@ -15,16 +15,16 @@ sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 
 import os  # noqa: E402
 
-from ara_jax.cli._xla import configure_process  # noqa: E402
+from ara_jax.app._xla import configure_process  # noqa: E402
 
 configure_process(os.environ)  # as `ara-jax sweep` and `make bench` run it
 import numba_loop  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy_batch_last  # noqa: E402
 
+from ara_jax.batch.run import run_sweep  # noqa: E402
+from ara_jax.batch.spec import parse_sweep  # noqa: E402
 from ara_jax.config.schema import resolve  # noqa: E402
-from ara_jax.sweeps.run import run_sweep  # noqa: E402
-from ara_jax.sweeps.spec import parse_sweep  # noqa: E402
 
 B, T = 64, 0.6
 

@@ -38,8 +38,16 @@ sys.path.insert(0, sys.argv[1] + "/benchmarks")
 sys.path.insert(1, sys.argv[1])
 from run import sweep_config
 from ara_jax.config.schema import resolve
-from ara_jax.sweeps.run import run_sweep
-from ara_jax.sweeps.spec import parse_sweep
+try:  # the layout since the folders became the layers
+    from ara_jax.app.sweep import run_sweep
+    from ara_jax.config.sweep import parse_sweep
+except ImportError:
+    try:
+        from ara_jax.batch.run import run_sweep
+        from ara_jax.batch.spec import parse_sweep
+    except ImportError:
+        from ara_jax.sweeps.run import run_sweep
+        from ara_jax.sweeps.spec import parse_sweep
 B, threads = int(sys.argv[2]), int(sys.argv[3])
 walls = []
 for T in (0.2, 0.6):

@@ -14,7 +14,7 @@ import numpy as np
 
 import ara_jax  # noqa: F401 - enables x64 once
 from ara_jax.config import build_scenario, resolve, sim_settings
-from ara_jax.simulation import simulate
+from ara_jax.sim import simulate
 
 SIM = jax.jit(simulate, static_argnums=(1, 2))
 

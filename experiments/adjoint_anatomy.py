@@ -34,12 +34,12 @@ import jax.numpy as jnp
 
 from ara_jax.config.build import build_scenario
 from ara_jax.config.load import load_raw
-from ara_jax.tuning.spec import parse_tune
-from ara_jax.tuning.tune import TuneProblem
+from ara_jax.tune.spec import parse_tune
+from ara_jax.tune.tune import TuneProblem
 
-# The modules (ara_jax.simulation re-exports a function named ``simulate``).
-A = importlib.import_module("ara_jax.simulation.adjoint")
-S = importlib.import_module("ara_jax.simulation.simulate")
+# The modules (ara_jax.sim re-exports a function named ``simulate``).
+A = importlib.import_module("ara_jax.sim.adjoint")
+S = importlib.import_module("ara_jax.sim.simulate")
 N = 15_000  # steps timed per variant (3 s at dt = 2e-4)
 
 

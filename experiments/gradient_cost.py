@@ -29,8 +29,8 @@ from jax.flatten_util import ravel_pytree
 
 import ara_jax as aj
 from ara_jax.config.load import load_raw
-from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
-from ara_jax.tuning.tune import TuneProblem, forward_value_and_grad
+from ara_jax.tune.spec import PROBE_PARAMS, parse_tune
+from ara_jax.tune.tune import TuneProblem, forward_value_and_grad
 
 FIVE = list(PROBE_PARAMS)
 

@@ -20,19 +20,15 @@ ROOT = Path(__file__).resolve().parents[1] / "ara_jax"
 #: The layers, bottom first: a package may import its own layer and those below it.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("base", ("_errors", "_version", "_materialize", "io")),
-    ("model", ("model", "presets")),
-    ("control", ("controllers", "rbf")),
-    ("sim", ("simulation",)),
-    ("batch and tune", ("sweeps", "tuning")),
+    ("model", ("model",)),
+    ("control", ("control",)),
+    ("sim", ("sim",)),
+    ("batch and tune", ("batch", "tune")),
     ("config", ("config",)),
-    ("app", ("cli", "studies", "plots", "__main__", "__init__")),
+    ("app", ("app", "__main__", "__init__")),
 ]
-#: Modules that sit in another layer than their folder's.
-MODULE_LAYER = {
-    "ara_jax.sweeps.cli": "app",  # the `ara-jax sweep` command and its figures
-    "ara_jax.sweeps.plots": "app",
-    "ara_jax.tuning.cli": "app",
-}
+#: Modules that sit in another layer than their folder's (none: the folders are the layers).
+MODULE_LAYER: dict[str, str] = {}
 
 
 def module_name(path: Path) -> str:

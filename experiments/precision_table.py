@@ -24,24 +24,24 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ara_jax.cli._xla import configure_process  # noqa: E402
+from ara_jax.app._xla import configure_process  # noqa: E402
 
 configure_process(os.environ)  # the XLA options the `ara-jax` command runs with
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ara_jax.config.build import build_scenario  # noqa: E402
-from ara_jax.config.schema import resolve, sim_settings  # noqa: E402
-from ara_jax.simulation import METRIC_NAMES, simulate  # noqa: E402
-from ara_jax.sweeps.run import (  # noqa: E402
+from ara_jax.batch.run import (  # noqa: E402
     base_numeric,
     chunk_numeric,
     make_chunk_runner,
     shared_numeric,
     swept_keys,
 )
-from ara_jax.sweeps.spec import axis_targets  # noqa: E402
+from ara_jax.batch.spec import axis_targets  # noqa: E402
+from ara_jax.config.build import build_scenario  # noqa: E402
+from ara_jax.config.schema import resolve, sim_settings  # noqa: E402
+from ara_jax.sim import METRIC_NAMES, simulate  # noqa: E402
 from benchmarks.machine import cpu_model  # noqa: E402
 
 PRECISIONS = ("float64", "compensated", "float32")

@@ -26,8 +26,8 @@ import numpy as np
 
 from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
-from ara_jax.tuning.spec import parse_tune
-from ara_jax.tuning.tune import TuneProblem, _run_method
+from ara_jax.tune.spec import parse_tune
+from ara_jax.tune.tune import TuneProblem, _run_method
 
 NODES = [3, 5, 7, 9, 11]
 

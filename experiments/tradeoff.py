@@ -49,8 +49,8 @@ def main():
     from ara_jax.config.load import load_raw
     from ara_jax.config.schema import resolve
     from ara_jax.io.files import prepare_out_dir
-    from ara_jax.tuning.spec import parse_tune
-    from ara_jax.tuning.tune import tune
+    from ara_jax.tune.spec import parse_tune
+    from ara_jax.tune.tune import tune
 
     out = prepare_out_dir(a.out, force=True)
     rows, before = [], None
@@ -115,8 +115,8 @@ def float64_check(a):
     from ara_jax.config.gains import apply_gains, load_gains
     from ara_jax.config.load import load_raw
     from ara_jax.config.schema import resolve
-    from ara_jax.tuning.spec import parse_tune
-    from ara_jax.tuning.tune import evaluate
+    from ara_jax.tune.spec import parse_tune
+    from ara_jax.tune.tune import evaluate
 
     raw = shorten(load_raw(a.config, SHORT))
     holdout = parse_tune(raw, resolve(raw)).holdout

@@ -32,8 +32,8 @@ from jax.flatten_util import ravel_pytree
 
 from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
-from ara_jax.tuning.spec import PROBE_PARAMS, parse_tune
-from ara_jax.tuning.tune import TuneProblem, _compiled, _optimizer
+from ara_jax.tune.spec import PROBE_PARAMS, parse_tune
+from ara_jax.tune.tune import TuneProblem, _compiled, _optimizer
 
 FIVE = list(PROBE_PARAMS)
 PER_NODE = [

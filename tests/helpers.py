@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 
 from ara_jax.config import build_scenario, resolve, sim_settings
-from ara_jax.simulation import simulate
+from ara_jax.sim import simulate
 
 SIM = jax.jit(simulate, static_argnums=(1, 2))
 

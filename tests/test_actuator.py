@@ -11,9 +11,9 @@ from helpers import SIM, make, nested
 from ara_jax._errors import ConfigError
 from ara_jax.config import resolve
 from ara_jax.config.load import feasibility
-from ara_jax.controllers import ControllerState, ExactSign
-from ara_jax.controllers.base import AbstractController
-from ara_jax.simulation import Actuator
+from ara_jax.control import ControllerState, ExactSign
+from ara_jax.control.base import AbstractController
+from ara_jax.sim import Actuator
 
 pytestmark = pytest.mark.check
 
@@ -111,7 +111,7 @@ def test_required_torque_by_hand_at_rest_reference():
     """A constant reference (amplitude 0) needs only gravity: G(q_d), no friction (sgn 0 = 0)."""
     cfg, sc, _ = make({"reference.amplitude": [0.0, 0.0], "reference.offset": [0.3, -0.2]})
     from ara_jax.model.dynamics import mcg
-    from ara_jax.simulation import required_torque
+    from ara_jax.sim import required_torque
 
     _, _, G = mcg(sc.plant, jnp.array([0.3, -0.2]), jnp.zeros(2))
     np.testing.assert_allclose(required_torque(sc, 0.7), G, rtol=1e-12)
@@ -172,8 +172,8 @@ def test_anti_windup_cuts_overshoot_of_a_saturated_step():
 def test_actuator_keys_are_sweepable_a_robustness_map():
     """tau_max is a numeric sweep axis (one program for every value): the time at the limit falls
     as the limit rises, and the values equal single runs."""
-    from ara_jax.sweeps.run import run_sweep
-    from ara_jax.sweeps.spec import parse_sweep
+    from ara_jax.batch.run import run_sweep
+    from ara_jax.batch.spec import parse_sweep
 
     flat = {
         "actuator.tau_max": [120.0, 80.0],
@@ -196,7 +196,7 @@ def test_actuator_keys_are_sweepable_a_robustness_map():
 def test_simulate_warns_before_an_infeasible_run_and_reports_the_peak(tmp_path, capsys):
     import json
 
-    from ara_jax.cli.main import main
+    from ara_jax.app.main import main
 
     out = tmp_path / "s"
     args = ["simulate", "--out", str(out), "--set", "actuator.tau_max=[95, 60]"]

@@ -1,4 +1,4 @@
-"""The discrete adjoint of the fixed-step loop (ara_jax.simulation.adjoint, simulate_batch)."""
+"""The discrete adjoint of the fixed-step loop (ara_jax.sim.adjoint, simulate_batch)."""
 
 import equinox as eqx
 import jax
@@ -8,8 +8,8 @@ import pytest
 from helpers import SIM, make
 
 import ara_jax as aj
-from ara_jax.simulation import simulate_batch
-from ara_jax.simulation.adjoint import block_length, fixed_step_loop
+from ara_jax.sim import simulate_batch
+from ara_jax.sim.adjoint import block_length, fixed_step_loop
 
 
 def _toy_step(n, carry, p):
@@ -131,7 +131,7 @@ def test_discrete_adjoint_is_reverse_mode_only_and_checks_its_name():
 def test_adjoint_strategies_and_their_names_are_the_same_programs():
     """The strategy objects and the names kept from version 0.1 give the same metrics, bit for
     bit; anything else is refused with the parameter's name."""
-    from ara_jax.simulation.simulate import ADJOINTS
+    from ara_jax.sim.simulate import ADJOINTS
 
     scen, settings = _batch(ADAPTIVE, [0.4, 1.1])
     for name, cls in ADJOINTS.items():

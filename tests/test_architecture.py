@@ -16,22 +16,22 @@ _spec.loader.exec_module(graph_mod)
 #: configs and builds scenarios with config.build (issue 13's typed tree is the fix), and the
 #: tuner draws its own figures. A new entry here needs a reason; removing one is progress.
 KNOWN_UPWARD = {
-    ("ara_jax.sweeps.run", "ara_jax.config.build"),
-    ("ara_jax.sweeps.run", "ara_jax.config.load"),
-    ("ara_jax.sweeps.run", "ara_jax.config.schema"),
-    ("ara_jax.sweeps.spec", "ara_jax.config.schema"),
-    ("ara_jax.tuning.tune", "ara_jax.config.build"),
-    ("ara_jax.tuning.tune", "ara_jax.config.gains"),
-    ("ara_jax.tuning.tune", "ara_jax.config.load"),
-    ("ara_jax.tuning.tune", "ara_jax.config.schema"),
-    ("ara_jax.tuning.tune", "ara_jax.plots.figures"),
+    ("ara_jax.batch.run", "ara_jax.config.build"),
+    ("ara_jax.batch.run", "ara_jax.config.load"),
+    ("ara_jax.batch.run", "ara_jax.config.schema"),
+    ("ara_jax.batch.spec", "ara_jax.config.schema"),
+    ("ara_jax.tune.tune", "ara_jax.config.build"),
+    ("ara_jax.tune.tune", "ara_jax.config.gains"),
+    ("ara_jax.tune.tune", "ara_jax.config.load"),
+    ("ara_jax.tune.tune", "ara_jax.config.schema"),
+    ("ara_jax.tune.tune", "ara_jax.app.figures"),
 }
 
 
 @pytest.mark.check
 def test_no_import_cycle():
     graph = graph_mod.imports()
-    assert "ara_jax.config.load" in graph["ara_jax.cli.main"]  # the reader sees local imports
+    assert "ara_jax.config.load" in graph["ara_jax.app.main"]  # the reader sees local imports
     assert graph_mod.cycles(graph) == []
 
 

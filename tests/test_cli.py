@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from ara_jax.cli.main import main
+from ara_jax.app.main import main
 
 # One pytest-xdist worker runs this group: its tests share compiled programs in-process.
 pytestmark = pytest.mark.xdist_group("cli")
@@ -151,7 +151,7 @@ def test_validate_reports_every_problem(tmp_path, capsys):
 
 @pytest.mark.check
 def test_validate_ok(tmp_path, capsys):
-    from ara_jax.cli.main import find_configs_dir
+    from ara_jax.app.main import find_configs_dir
 
     d = find_configs_dir()
     assert main(["validate", str(d / "paper_7_1.toml"), str(d / "paper_7_2.toml")]) == 0
@@ -162,7 +162,7 @@ def test_validate_ok(tmp_path, capsys):
 def test_every_shipped_toml_validates_without_notices(capsys):
     """Every TOML under experiments/ (configs, sweeps, tuning studies) is valid as shipped, and
     none sets a key its own options leave unused (no notice)."""
-    from ara_jax.cli.main import find_configs_dir
+    from ara_jax.app.main import find_configs_dir
 
     files = sorted(str(p) for p in find_configs_dir().parent.rglob("*.toml"))
     assert len(files) >= 5
@@ -197,7 +197,7 @@ def test_subprocess_exit_status_and_no_traceback(tmp_path):
 
 def test_xla_options_compose_with_the_users_flags():
     """The command adds its two XLA options to XLA_FLAGS and leaves any the user set."""
-    from ara_jax.cli._xla import SMALL_LOOP_FLAG, VECTOR_WIDTH_FLAG, has_avx512, with_fast_loops
+    from ara_jax.app._xla import SMALL_LOOP_FLAG, VECTOR_WIDTH_FLAG, has_avx512, with_fast_loops
 
     assert with_fast_loops("", avx512=True) == f"{SMALL_LOOP_FLAG} {VECTOR_WIDTH_FLAG}"
     assert with_fast_loops("", avx512=False) == SMALL_LOOP_FLAG
@@ -213,7 +213,7 @@ def test_command_process_compiles_loops_into_one_function(tmp_path):
     """In a process started as the command starts it, XLA runs a small loop as one function
     (an `xla_cpu_small_call` in the compiled program); with the user's own setting, not."""
     code = (
-        "import os; from ara_jax.cli._xla import configure_process; "
+        "import os; from ara_jax.app._xla import configure_process; "
         "assert configure_process(os.environ); import jax, jax.numpy as jnp; "
         "f = jax.jit(lambda x: jax.lax.fori_loop(0, 10, lambda i, x: jnp.sin(x) * x, x)); "
         "print('xla_cpu_small_call' in f.lower(jnp.ones(128)).compile().as_text())"

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from helpers import SIM, make
 
-from ara_jax.controllers import Reference
-from ara_jax.simulation import simulate, simulate_diffeqsolve
-from ara_jax.simulation.closed_loop import LoopState, vector_field
+from ara_jax.control import Reference
+from ara_jax.sim import simulate, simulate_diffeqsolve
+from ara_jax.sim.closed_loop import LoopState, vector_field
 
 
 def _t0_terms():

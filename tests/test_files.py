@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from ara_jax.cli.main import main
+from ara_jax.app.main import main
 from ara_jax.io.files import MARKER, atomic_write_text, prepare_out_dir
 
 # One pytest-xdist worker runs this group: its tests share compiled programs in-process.

@@ -11,7 +11,7 @@ from ara_jax import dynamics as dyn
 from ara_jax import kinematics as kin
 from ara_jax.model import lumped_from_physical
 from ara_jax.model.base import fixed_base
-from ara_jax.simulation.closed_loop import _wrench_torque_level
+from ara_jax.sim.closed_loop import _wrench_torque_level
 
 RNG = np.random.default_rng(0)
 
@@ -235,7 +235,7 @@ def _free_rollout(plant, solver, dt, T, q0, dq0):
 
 @pytest.mark.parametrize("solver_name,order", [("heun", 2), ("rk4", 4)])
 def test_free_motion_conserves_energy_at_solver_order(solver_name, order):
-    from ara_jax.simulation.solvers import FIXED_STEP
+    from ara_jax.sim.solvers import FIXED_STEP
 
     plant = aj.presets.table2(payload_mass=0.5, dtype=jnp.float64)
     q0, dq0 = jnp.array([0.3, 0.5]), jnp.array([0.0, 0.0])
@@ -504,7 +504,7 @@ def test_fixed_base_default():
 
 @pytest.mark.check
 def test_table2_lumped_p_matches_mapping():
-    from ara_jax.presets import table2_lumped_p
+    from ara_jax.model.presets import table2_lumped_p
 
     np.testing.assert_allclose(
         table2_lumped_p(),

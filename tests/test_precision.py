@@ -13,13 +13,13 @@ import pytest
 from helpers import SIM, make
 
 from ara_jax._errors import ConfigError
-from ara_jax.cli.main import find_configs_dir
+from ara_jax.app.main import find_configs_dir
+from ara_jax.batch.run import base_numeric, chunk_numeric, make_chunk_runner, run_sweep
+from ara_jax.batch.spec import parse_sweep
 from ara_jax.config.load import config_dtype
 from ara_jax.config.schema import load_toml, resolve, sim_settings
-from ara_jax.simulation import METRIC_NAMES, simulate_batch, simulate_diffeqsolve
-from ara_jax.simulation.solvers import two_sum_add
-from ara_jax.sweeps.run import base_numeric, chunk_numeric, make_chunk_runner, run_sweep
-from ara_jax.sweeps.spec import parse_sweep
+from ara_jax.sim import METRIC_NAMES, simulate_batch, simulate_diffeqsolve
+from ara_jax.sim.solvers import two_sum_add
 
 F32, F64 = jnp.float32, jnp.float64
 
@@ -276,7 +276,7 @@ def test_large_chunk_equals_small_chunk(base):
     _bitwise(*out)
     # The sweep maps groups of 128, so no kernel sees the large batch; a plain jit(vmap) does.
     from ara_jax.config.build import build_scenario
-    from ara_jax.simulation import simulate_trajectory
+    from ara_jax.sim import simulate_trajectory
 
     settings = sim_settings(cfg)
     static, base_num = base_numeric(cfg, [])

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from helpers import SIM, make
 
+from ara_jax.batch.run import run_sweep
+from ara_jax.batch.spec import parse_sweep
 from ara_jax.config import resolve
-from ara_jax.simulation import Sensor
-from ara_jax.sweeps.run import run_sweep
-from ara_jax.sweeps.spec import parse_sweep
+from ara_jax.sim import Sensor
 
 SAMPLED = {"controller.control_rate_hz": 1000.0}
 NOISY = {

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from ara_jax.cli.main import find_configs_dir, main
+from ara_jax.app.main import find_configs_dir, main
 
 
 @pytest.mark.slow
@@ -25,7 +25,7 @@ def test_payload_sweep_adaptive_beats_robust(tmp_path):
     median over payload 0-2 kg and Coulomb 10-40 N m."""
     import numpy as np
 
-    from ara_jax.studies.payload import payload_study
+    from ara_jax.app.payload import payload_study
 
     res = payload_study(
         tmp_path, find_configs_dir().parent / "payload_sweep.toml", progress=lambda *_: None

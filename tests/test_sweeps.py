@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from ara_jax.cli.main import main
+from ara_jax.app.main import main
+from ara_jax.batch import run as sweep_run
+from ara_jax.batch.run import run_sweep
+from ara_jax.batch.spec import parse_sweep
 from ara_jax.config.load import load_config, run
 from ara_jax.config.schema import resolve
-from ara_jax.sweeps import run as sweep_run
-from ara_jax.sweeps.run import run_sweep
-from ara_jax.sweeps.spec import parse_sweep
 
 # One pytest-xdist worker runs this group: its tests share compiled programs in-process.
 pytestmark = pytest.mark.xdist_group("sweeps")
@@ -430,7 +430,7 @@ def test_bad_plot_metric_exits_2(tmp_path, capsys):
 def test_plots_read_at_realistic_sizes(tmp_path):
     """An 80 x 50 grid: at most 10 tick labels an axis, units on the axes and the colour bar, a
     colour bar instead of a 50-entry legend, the diverged cells explained in words."""
-    from ara_jax.sweeps.plots import MAX_TICKS, plot_heatmap, plot_metric_lines
+    from ara_jax.app.sweep_plots import MAX_TICKS, plot_heatmap, plot_metric_lines
 
     m, c = np.meshgrid(np.linspace(0, 2, 80), np.linspace(10, 40, 50), indexing="ij")
     values = np.stack([m.ravel(), c.ravel()], 1)

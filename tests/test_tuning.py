@@ -8,12 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ara_jax.cli.main import main
+from ara_jax.app.main import main
 from ara_jax.config.gains import apply_gains, gains_from_config, load_gains, write_gains
 from ara_jax.config.schema import resolve
-from ara_jax.tuning import tune as tune_mod
-from ara_jax.tuning.spec import parse_tune
-from ara_jax.tuning.tune import TuneProblem, _compiled, evaluate
+from ara_jax.tune import tune as tune_mod
+from ara_jax.tune.spec import parse_tune
+from ara_jax.tune.tune import TuneProblem, _compiled, evaluate
 
 # Plain float32 where a test is not about precision (half the compile time of the default).
 TUNE = """

@@ -10,9 +10,9 @@ from helpers import SIM, make
 from test_tuning import TUNE, problem
 
 from ara_jax._errors import ConfigError
-from ara_jax.cli.main import main
+from ara_jax.app.main import main
 from ara_jax.config.gains import load_gains
-from ara_jax.tuning.tune import TuneProblem, _compiled, aggregate
+from ara_jax.tune.tune import TuneProblem, _compiled, aggregate
 
 
 @pytest.mark.check

@@ -1,4 +1,4 @@
-"""From a resolved flat config to a :class:`~ara_jax.simulation.Scenario` (traceable).
+"""From a resolved flat config to a :class:`~ara_jax.sim.Scenario` (traceable).
 
 :func:`build_scenario` only does array arithmetic on the numeric values, so it runs under ``jit``
 and ``vmap``: a sweep passes a batch of numeric values and builds a batch of scenarios inside one
@@ -14,19 +14,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..controllers import (
+from ..control import (
     AdaptiveRBFController,
     ComputedTorqueController,
     PDGravityController,
     RobustController,
     make_sign,
 )
-from ..controllers.antiwindup import make_anti_windup
+from ..control.antiwindup import make_anti_windup
+from ..control.basis import GaussianBasis
 from ..model.plants import AbstractPlant, LumpedArm, PhysicalArm, bar_inertia
-from ..rbf.basis import GaussianBasis
-from ..simulation.closed_loop import Disturbance, HoverMotion, Scenario
-from ..simulation.hardware import Actuator, Sensor
-from ..simulation.reference import SineReference
+from ..sim.closed_loop import Disturbance, HoverMotion, Scenario
+from ..sim.hardware import Actuator, Sensor
+from ..sim.reference import SineReference
 from .schema import numeric_keys
 
 __all__ = ["build_scenario", "split_config", "build_plant"]

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import ConfigError
-from ..controllers.antiwindup import ANTI_WINDUP_KINDS
+from ..control.antiwindup import ANTI_WINDUP_KINDS
 
 __all__ = [
     "SCHEMA_NAME",

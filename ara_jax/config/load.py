@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import AraNotice, ConfigError
-from ..simulation.simulate import (
+from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
     SimOutput,
@@ -257,7 +257,7 @@ _PEAK = jax.jit(reference_peak_torque, static_argnums=(1,))
 def feasibility(cfg: dict, scenario=None) -> tuple[list[float], str | None]:
     """``(reference_peak_torque, warning)`` of a resolved config: the peak torque (per joint,
     N m) that following its reference demands (the true plant's inverse dynamics plus the
-    disturbance, :func:`~ara_jax.simulation.required_torque`), and a one-line warning when it
+    disturbance, :func:`~ara_jax.sim.required_torque`), and a one-line warning when it
     exceeds ``actuator.tau_max`` (else None). ``scenario``: the config's, if already built."""
     if scenario is None:
         scenario = build_scenario(cfg, config_dtype(cfg))

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from .._errors import ConfigError
-from ..controllers.antiwindup import ANTI_WINDUP_KINDS
-from ..simulation.hardware import DQ_ESTIMATES
+from ..control.antiwindup import ANTI_WINDUP_KINDS
+from ..sim.hardware import DQ_ESTIMATES
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -578,7 +578,7 @@ def numeric_keys() -> list[str]:
 
 # --------------------------------------------------------------------------- resolution
 def _plant_defaults(model: str, preset: str | None, prefix: str, problems: list[str]):
-    from ..presets import G_PAPER, P_7_2, table2_lumped_p
+    from ..model.presets import G_PAPER, P_7_2, table2_lumped_p
 
     if preset is None:
         preset = "paper_7_2" if model == "lumped" else "table2"
@@ -715,7 +715,7 @@ def resolve(raw: dict) -> dict[str, Any]:
     if not problems:
         _check_hardware(out, problems)
     if not problems:
-        from ..simulation.simulate import SimSettings
+        from ..sim.simulate import SimSettings
 
         try:
             sim_settings(out, SimSettings)
@@ -748,7 +748,7 @@ def _resolve_hardware(raw: dict, values: dict, out: dict) -> None:
 
 
 def _check_hardware(out: dict, problems: list[str]) -> None:
-    from ..simulation.solvers import FIXED_STEP
+    from ..sim.solvers import FIXED_STEP
 
     sampled = out["controller.control_rate_hz"] > 0
     fixed = out["sim.solver"] in FIXED_STEP
@@ -797,9 +797,9 @@ def _resolve_precision(values: dict, out: dict, problems: list[str]) -> None:
 
 
 def sim_settings(cfg: dict, cls=None):
-    """The static :class:`~ara_jax.simulation.SimSettings` of a resolved config."""
+    """The static :class:`~ara_jax.sim.SimSettings` of a resolved config."""
     if cls is None:
-        from ..simulation.simulate import SimSettings as cls
+        from ..sim.simulate import SimSettings as cls
     return cls(
         t_final=float(cfg["sim.t_final"]),
         dt=float(cfg["sim.dt"]),

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import AraNotice, ConfigError
+from ..batch.spec import parse_sweep
 from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import prepare_out_dir, save_figure
-from .spec import parse_sweep
 
 __all__ = ["run_sweep_command", "sweep_plots", "sweep_summary"]
 
@@ -54,8 +54,8 @@ def sweep_plots(out_dir: Path, spec, res, metric="rms_error_settled") -> list[Pa
 
 def _plots(out_dir: Path, spec, res, metric, said: str = "", tag: str = "") -> list[Path]:
     from ..config.schema import key_unit
-    from ..simulation.simulate import METRIC_UNITS
-    from .plots import plot_heatmap, plot_metric_lines, plot_scatter
+    from ..sim.simulate import METRIC_UNITS
+    from .sweep_plots import plot_heatmap, plot_metric_lines, plot_scatter
 
     if not spec.axes:
         return []
@@ -114,8 +114,8 @@ def run_sweep_command(args, progress=print) -> int:
     _init_distributed(args)
     import jax
 
-    from ..simulation.simulate import METRIC_NAMES
-    from .run import run_structured_sweep
+    from ..batch.run import run_structured_sweep
+    from ..sim.simulate import METRIC_NAMES
 
     metric = getattr(args, "metric", "rms_error_settled")
     if metric not in METRIC_NAMES:

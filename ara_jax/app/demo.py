@@ -43,8 +43,8 @@ def short_tuning(out: Path, config: Path, progress=print) -> None:
     from ..config.load import load_raw
     from ..config.schema import resolve
     from ..io.files import atomic_write_bytes
-    from ..tuning.spec import parse_tune
-    from ..tuning.tune import tune
+    from ..tune.spec import parse_tune
+    from ..tune.tune import tune
 
     raw = load_raw(config, SHORT_TUNING)
     spec = parse_tune(raw, resolve(raw))

@@ -19,7 +19,6 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._materialize import materialize
-from ..rbf.basis import GaussianBasis
 from .antiwindup import AbstractAntiWindup, NoAntiWindup
 from .base import (
     AbstractController,
@@ -28,6 +27,7 @@ from .base import (
     flatten_scalars,
     sliding_scalars,
 )
+from .basis import GaussianBasis
 from .sign import AbstractSign
 
 __all__ = ["AdaptiveRBFController"]

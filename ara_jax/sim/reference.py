@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..controllers.base import Reference
+from ..control.base import Reference
 from ..model.trig import sincos
 
 __all__ = ["SineReference"]

@@ -6,7 +6,7 @@ does not grow with the number of steps; the inner loop is rematerialised (``jax.
 reverse-mode gradients keep one state per save interval, but every step's residuals within an
 interval (with one interval over the whole run that is every step's: 608 MiB for 16 scenarios of
 3 s). :func:`simulate_batch` with ``DiscreteAdjoint()`` runs the same step through the discrete
-adjoint of :mod:`ara_jax.simulation.adjoint` instead: ~2 sqrt(steps) states, 1.6x faster.
+adjoint of :mod:`ara_jax.sim.adjoint` instead: ~2 sqrt(steps) states, 1.6x faster.
 
 One trajectory, unbatched; batch scenarios with ``jax.vmap`` (or :func:`simulate_batch`).
 :class:`SimSettings` is static (hashable): changing it recompiles, changing any scenario value
@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ..controllers.base import AbstractController
+from ..control.base import AbstractController
 from ..model.dynamics import mcg
 from .adjoint import block_length, fixed_step_loop
 from .closed_loop import (
@@ -420,7 +420,7 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
     """``step(n, carry, scenario) -> carry``: one solver step of one trajectory and the
     metrics' accumulators, on the flat carry ``(y, lo, acc)`` of :func:`_loop_start`. Pure;
     closes over static values only (so it can go through
-    :func:`~ara_jax.simulation.adjoint.fixed_step_loop`).
+    :func:`~ara_jax.sim.adjoint.fixed_step_loop`).
 
     The solver's increment ``dy`` is added to the state by compensated summation at
     ``precision = "compensated"`` (``lo`` the compensation), plainly otherwise. The torque and
@@ -651,7 +651,7 @@ class CheckpointAdjoint(AbstractAdjoint):
 
 
 class DiscreteAdjoint(AbstractAdjoint):
-    """The discrete adjoint of :mod:`ara_jax.simulation.adjoint`, run on the whole batch at once
+    """The discrete adjoint of :mod:`ara_jax.sim.adjoint`, run on the whole batch at once
     (the step is ``vmap`` of the one-trajectory step): about ``2 sqrt(steps)`` states of memory;
     reverse mode only. The tuner's reverse-mode gradients use it. An adaptive solver falls back
     to :class:`CheckpointAdjoint`."""

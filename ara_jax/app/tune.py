@@ -5,13 +5,13 @@ from __future__ import annotations
 from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import prepare_out_dir
-from .spec import parse_tune
+from ..tune.spec import parse_tune
 
 __all__ = ["run_tune_command"]
 
 
 def run_tune_command(args, progress=print) -> int:
-    from .tune import tune
+    from ..tune.tune import tune
 
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg = resolve(raw)

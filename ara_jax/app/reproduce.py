@@ -13,7 +13,7 @@ from pathlib import Path
 from .._errors import AraNotice
 from ..config.load import load_config, run
 from ..io.files import atomic_write_text, mark_out_dir, save_figure, write_json
-from ..plots import figures as figs
+from . import figures as figs
 from .outputs import write_run
 
 __all__ = ["reproduce", "CLAIM", "claim_check"]

@@ -4,7 +4,7 @@ diffrax's stock ``Heun`` is an adaptive Runge-Kutta pair: in constant-step mode 
 its embedded error estimate, which costs about 2.5x (measured in the brief). These solvers compute
 their stages and nothing else, return no error estimate, and so can only run with a constant step.
 They plug into ``diffrax.diffeqsolve`` like any other solver and drive ara-jax's own fixed-step
-loop (:mod:`ara_jax.simulation.simulate`) through the same ``increment`` method.
+loop (:mod:`ara_jax.sim.simulate`) through the same ``increment`` method.
 
 Precision. A fixed-step solver adds a small increment ``dy = h sum_i b_i k_i`` to the state at
 every step. In float32 each addition rounds to the state's own precision (7 digits): over 1e5

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..batch.run import run_structured_sweep
+from ..batch.spec import parse_sweep
 from ..config.load import load_raw
 from ..config.schema import resolve
 from ..io.files import atomic_write_text, mark_out_dir, save_figure
-from ..sweeps.cli import sweep_plots
-from ..sweeps.run import run_structured_sweep
-from ..sweeps.spec import parse_sweep
+from .sweep import sweep_plots
 
 __all__ = ["payload_study"]
 
@@ -50,7 +50,7 @@ def payload_study(out: Path, config: Path, overrides=(), progress=print) -> dict
 def _compare(results, settle_time: float):
     import matplotlib.pyplot as plt
 
-    from ..sweeps.plots import grid_view
+    from .sweep_plots import grid_view
 
     names = list(results)
     fig, axes = plt.subplots(1, len(names) + 1, figsize=(5.4 * (len(names) + 1), 4.8))

@@ -8,14 +8,14 @@ from pathlib import Path
 from .._version import __version__
 from ..config.load import RunResult, config_jsonable, trajectory_table
 from ..io.files import mark_out_dir, save_figure, write_csv, write_json
-from ..simulation.simulate import METRIC_NAMES, METRIC_UNITS
+from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
 
 __all__ = ["write_run"]
 
 
 def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = "") -> list[Path]:
     """Write metrics.json, trajectory.csv, config.json and the figures of one run."""
-    from ..plots import figures as figs
+    from . import figures as figs
 
     out_dir = mark_out_dir(out_dir)
     written = []

@@ -56,7 +56,7 @@ import dataclasses
 import numpy as np
 
 from .._errors import ConfigError
-from ..sweeps.spec import SweepSpec, parse_sweep
+from ..batch.spec import SweepSpec, parse_sweep
 
 __all__ = ["TuneSpec", "parse_tune", "PARAM_KEYS", "PROBE_PARAMS"]
 

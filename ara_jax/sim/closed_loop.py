@@ -16,13 +16,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._materialize import materialize
-from ..controllers.base import (
+from ..control.base import (
     AbstractController,
     ControllerState,
     flatten_scalars,
     unflatten_scalars,
 )
-from ..controllers.sign import AbstractSign
+from ..control.sign import AbstractSign
 from ..model import kinematics as kin
 from ..model.base import BaseMotion, hover_base
 from ..model.dynamics import bias, mcg_scalars, solve2

@@ -53,11 +53,11 @@ def cmd_validate(args) -> int:
             raw = load_raw(path)  # notices (a key the options leave unused) are shown too
             resolve(raw)
             if "sweep" in raw:
-                from ..sweeps.spec import parse_sweep
+                from ..batch.spec import parse_sweep
 
                 parse_sweep(raw)
             if "tune" in raw:
-                from ..tuning.spec import parse_tune
+                from ..tune.spec import parse_tune
 
                 parse_tune(raw)
         except ConfigError as e:
@@ -73,7 +73,7 @@ def cmd_validate(args) -> int:
 
 def cmd_simulate(args) -> int:
     from ..config.load import load_config, run
-    from ..studies.outputs import write_run
+    from .outputs import write_run
 
     cfg = load_config(args.config, args.set or (), args.gains)
     out = prepare_out_dir(args.out, force=args.force)
@@ -90,7 +90,7 @@ def cmd_simulate(args) -> int:
 
 
 def _print_metrics(m: dict) -> None:
-    from ..simulation.simulate import METRIC_UNITS
+    from ..sim.simulate import METRIC_UNITS
 
     if m["diverged"]:
         print(f"DIVERGED at t = {m['t_diverged']} s: no metrics are reported")
@@ -102,7 +102,7 @@ def _print_metrics(m: dict) -> None:
 
 
 def cmd_reproduce(args) -> int:
-    from ..studies.reproduce import reproduce
+    from .reproduce import reproduce
 
     configs = find_configs_dir(args.configs)
     out = prepare_out_dir(args.out, force=args.force)
@@ -111,7 +111,7 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from ..studies.demo import demo
+    from .demo import demo
 
     out = prepare_out_dir(args.out, force=args.force)
     demo(out, find_configs_dir(None), progress=_progress)
@@ -119,7 +119,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from ..sweeps.cli import run_sweep_command
+    from .sweep import run_sweep_command
 
     return run_sweep_command(args, progress=_progress)
 
@@ -150,7 +150,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from ..tuning.cli import run_tune_command
+    from .tune import run_tune_command
 
     return run_tune_command(args, progress=_progress)
 
@@ -159,10 +159,10 @@ def cmd_export(args) -> int:
     import json
 
     from .._version import __version__
+    from ..batch.spec import SweepSpec, config_hash
     from ..config.gains import gains_from_config, validate_gains, write_gains
     from ..config.load import load_config
     from ..io.files import check_out_file, to_jsonable
-    from ..sweeps.spec import SweepSpec, config_hash
 
     if args.out is not None:
         check_out_file(args.out, force=args.force)

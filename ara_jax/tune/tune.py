@@ -33,14 +33,14 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .._errors import ConfigError
+from ..batch.run import base_numeric, chunk_numeric, run_sweep
+from ..batch.spec import SweepSpec, axis_targets, config_hash
 from ..config.build import build_scenario
 from ..config.gains import gains_from_config, write_gains
 from ..config.load import config_dtype
 from ..config.schema import resolve, sim_settings
 from ..io.files import atomic_write_bytes, mark_out_dir, save_figure, write_csv
-from ..simulation.simulate import AbstractAdjoint, DiscreteAdjoint, simulate_batch
-from ..sweeps.run import base_numeric, chunk_numeric, run_sweep
-from ..sweeps.spec import SweepSpec, axis_targets, config_hash
+from ..sim.simulate import AbstractAdjoint, DiscreteAdjoint, simulate_batch
 from .spec import TuneSpec
 
 __all__ = ["TuneProblem", "TuneResult", "tune", "evaluate", "aggregate"]
@@ -737,8 +737,8 @@ def tune(
 def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw, tuned_raw):
     import matplotlib.pyplot as plt
 
+    from ..app.figures import plot_errors
     from ..config.load import run
-    from ..plots.figures import plot_errors
 
     write_gains(out / "tuned.json", res.gains)
     keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]

@@ -26,7 +26,7 @@ from ..config.build import build_scenario, split_config
 from ..config.load import config_dtype, config_jsonable
 from ..config.schema import key_unit, sim_settings
 from ..io.files import atomic_write_bytes, mark_out_dir, write_csv, write_json
-from ..simulation.simulate import METRIC_NAMES, METRIC_UNITS, simulate_trajectory
+from ..sim.simulate import METRIC_NAMES, METRIC_UNITS, simulate_trajectory
 from .spec import SweepSpec, axis_targets, config_hash
 
 __all__ = [

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .model.plants import LumpedArm, PhysicalArm, lumped_arm, physical_arm
+from .plants import LumpedArm, PhysicalArm, lumped_arm, physical_arm
 
 __all__ = ["table2", "paper_7_2", "G_PAPER", "P_7_2"]
 

@@ -1,3 +1,0 @@
-"""The ``ara-jax`` command line."""
-
-from .main import main as main

@@ -1,3 +1,0 @@
-"""The Gaussian RBF basis of the adaptive controller."""
-
-from .basis import GaussianBasis as GaussianBasis

@@ -1,1 +1,0 @@
-"""Studies behind the CLI: the paper's reproduction and the demo."""
