@@ -22,9 +22,9 @@ import numba_loop  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy_batch_last  # noqa: E402
 
-from ara_jax.batch.run import run_sweep  # noqa: E402
-from ara_jax.batch.spec import parse_sweep  # noqa: E402
+from ara_jax.app.sweep import run_sweep  # noqa: E402
 from ara_jax.config.schema import resolve  # noqa: E402
+from ara_jax.config.sweep import parse_sweep  # noqa: E402
 
 B, T = 64, 0.6
 

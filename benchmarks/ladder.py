@@ -41,13 +41,9 @@ from ara_jax.config.schema import resolve
 try:  # the layout since the folders became the layers
     from ara_jax.app.sweep import run_sweep
     from ara_jax.config.sweep import parse_sweep
-except ImportError:
-    try:
-        from ara_jax.batch.run import run_sweep
-        from ara_jax.batch.spec import parse_sweep
-    except ImportError:
-        from ara_jax.sweeps.run import run_sweep
-        from ara_jax.sweeps.spec import parse_sweep
+except ImportError:  # commits before it
+    from ara_jax.sweeps.run import run_sweep
+    from ara_jax.sweeps.spec import parse_sweep
 B, threads = int(sys.argv[2]), int(sys.argv[3])
 walls = []
 for T in (0.2, 0.6):

@@ -49,9 +49,9 @@ def sweep_config(B: int, t_final: float) -> dict:
 def ara_jax_sweep(B: int, t_final: float, threads: int | None = None):
     """(rms_error (B, 2), wall_s) of one warm run_sweep (its program compiled by a first run);
     ``threads`` as ``ara-jax sweep --threads`` (default: one per CPU)."""
-    from ara_jax.batch.run import run_sweep
-    from ara_jax.batch.spec import parse_sweep
+    from ara_jax.app.sweep import run_sweep
     from ara_jax.config.schema import resolve
+    from ara_jax.config.sweep import parse_sweep
 
     raw = sweep_config(B, t_final)
     cfg = resolve(raw)

@@ -32,10 +32,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ara_jax.config.build import build_scenario
 from ara_jax.config.load import load_raw
-from ara_jax.tune.spec import parse_tune
-from ara_jax.tune.tune import TuneProblem
+from ara_jax.config.tune import make_problem, parse_tune
+from ara_jax.sim.params import build
 
 # The modules (ara_jax.sim re-exports a function named ``simulate``).
 A = importlib.import_module("ara_jax.sim.adjoint")
@@ -46,9 +45,8 @@ N = 15_000  # steps timed per variant (3 s at dt = 2e-4)
 def setup():
     raw = load_raw(Path(__file__).with_name("tune_paper.toml"))
     raw["tune"]["method"] = "gradient"
-    prob = TuneProblem(copy.deepcopy(raw), parse_tune(raw))
-    static, numeric = prob.batches["train"]
-    scen = jax.vmap(lambda n: build_scenario({**static, **n}, prob.dtype))(numeric)
+    prob = make_problem(copy.deepcopy(raw), parse_tune(raw)).problem
+    scen = jax.vmap(lambda t: build(t, prob.dtype))(prob.batches["train"])
     carry0, prepared = jax.vmap(lambda s: S._loop_start(s, prob.settings))(scen)
     y0 = carry0[0]
     step = S._make_step(prob.settings, S.FlatLayout.of(y0, scen), y0[0].dtype)

@@ -29,8 +29,8 @@ from jax.flatten_util import ravel_pytree
 
 import ara_jax as aj
 from ara_jax.config.load import load_raw
-from ara_jax.tune.spec import PROBE_PARAMS, parse_tune
-from ara_jax.tune.tune import TuneProblem, forward_value_and_grad
+from ara_jax.config.tune import PROBE_PARAMS, make_problem, parse_tune
+from ara_jax.tune.tune import forward_value_and_grad
 
 FIVE = list(PROBE_PARAMS)
 
@@ -65,8 +65,8 @@ def main(argv=None):
         r = copy.deepcopy(raw)
         if params:
             r["tune"]["params"] = params
-        prob = TuneProblem(r, parse_tune(r))
-        batch = prob.batches["train"][1]
+        prob = make_problem(r, parse_tune(r)).problem
+        batch = prob.batches["train"]
         theta = {k: jnp.asarray(v, prob.dtype) for k, v in prob.theta0.items()}
         n = int(ravel_pytree(theta)[0].size)
         fwd = measure(prob.loss_fn(), theta, batch)

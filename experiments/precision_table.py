@@ -31,17 +31,11 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ara_jax.batch.run import (  # noqa: E402
-    base_numeric,
-    chunk_numeric,
-    make_chunk_runner,
-    shared_numeric,
-    swept_keys,
-)
-from ara_jax.batch.spec import axis_targets  # noqa: E402
-from ara_jax.config.build import build_scenario  # noqa: E402
+from ara_jax.batch.run import make_chunk_runner  # noqa: E402
+from ara_jax.config.build import accessor, build_scenario, params_from_config  # noqa: E402
 from ara_jax.config.schema import resolve, sim_settings  # noqa: E402
 from ara_jax.sim import METRIC_NAMES, simulate  # noqa: E402
+from ara_jax.sim.params import cast  # noqa: E402
 from benchmarks.machine import cpu_model  # noqa: E402
 
 PRECISIONS = ("float64", "compensated", "float32")
@@ -94,13 +88,9 @@ def throughput(batch: int):
             cfg = resolve({"sim": {"t_final": T, "save_dt": T, "settle_time": 0.0, "precision": p}})
             st = sim_settings(cfg)
             # As a sweep over the payload runs it: the swept value batched, the rest shared.
-            targets = [axis_targets("plant.payload_mass", cfg)]
-            static, base = base_numeric(cfg, targets)
-            values = np.linspace(0.0, 2.0, batch)[:, None]
-            num = chunk_numeric(base, targets, values, swept_keys(base, targets))
-            num = {k: jnp.asarray(v, st.dtype) for k, v in num.items()}
-            shared = {k: jnp.asarray(v, st.dtype) for k, v in shared_numeric(base, targets).items()}
-            fn = make_chunk_runner(static, st, st.dtype)
+            shared = cast(params_from_config(cfg), st.dtype)
+            num = jnp.asarray(np.linspace(0.0, 2.0, batch)[:, None], st.dtype)
+            fn = make_chunk_runner(((accessor("plant.payload_mass"),),), st, st.dtype)
             jax.block_until_ready(fn(num, shared))
             best = np.inf
             for _ in range(3):

@@ -26,22 +26,23 @@ import numpy as np
 
 from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
-from ara_jax.tune.spec import parse_tune
-from ara_jax.tune.tune import TuneProblem, _run_method
+from ara_jax.config.tune import make_problem, method_of, parse_tune
+from ara_jax.tune.tune import optimise
 
 NODES = [3, 5, 7, 9, 11]
 
 
 def search(raw, batched: bool):
     spec = parse_tune(raw, resolve(raw))
-    probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
+    probs = [make_problem(raw, spec, nodes=n).problem for n in spec.nodes]
+    how = method_of(spec)
     quiet = lambda s: None  # noqa: E731
     t0 = time.perf_counter()
     if batched:
-        runs, timing = _run_method(probs, None, False, quiet)
+        runs, timing = optimise(probs, *how, None, False, quiet)
         steps_s = max(h[-1]["wall_s"] for _, h, _ in runs)
     else:
-        outs = [_run_method([p], None, False, quiet) for p in probs]
+        outs = [optimise([p], *how, None, False, quiet) for p in probs]
         runs, timing = [o[0][0] for o in outs], outs[0][1]  # the first count compiles
         steps_s = sum(h[-1]["wall_s"] for _, h, _ in runs)
     compile_s = timing.get("compile_gradient_s")  # the gradient's compile + first call

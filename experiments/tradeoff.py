@@ -46,11 +46,11 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ara_jax.app.tune import tune
     from ara_jax.config.load import load_raw
     from ara_jax.config.schema import resolve
+    from ara_jax.config.tune import parse_tune
     from ara_jax.io.files import prepare_out_dir
-    from ara_jax.tune.spec import parse_tune
-    from ara_jax.tune.tune import tune
 
     out = prepare_out_dir(a.out, force=True)
     rows, before = [], None
@@ -115,8 +115,7 @@ def float64_check(a):
     from ara_jax.config.gains import apply_gains, load_gains
     from ara_jax.config.load import load_raw
     from ara_jax.config.schema import resolve
-    from ara_jax.tune.spec import parse_tune
-    from ara_jax.tune.tune import evaluate
+    from ara_jax.config.tune import evaluate, parse_tune
 
     raw = shorten(load_raw(a.config, SHORT))
     holdout = parse_tune(raw, resolve(raw)).holdout

@@ -32,8 +32,8 @@ from jax.flatten_util import ravel_pytree
 
 from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
-from ara_jax.tune.spec import PROBE_PARAMS, parse_tune
-from ara_jax.tune.tune import TuneProblem, _compiled, _optimizer
+from ara_jax.config.tune import PROBE_PARAMS, _optimizer, make_problem, parse_tune
+from ara_jax.tune.tune import _compiled
 
 FIVE = list(PROBE_PARAMS)
 PER_NODE = [
@@ -47,9 +47,9 @@ def make(params, config):
     raw = load_raw(config, [])
     raw["tune"]["params"] = params
     spec = parse_tune(raw, resolve(raw))
-    prob = TuneProblem(raw, spec)
+    prob = make_problem(raw, spec).problem
     loss_j, vg_j, pop_j = _compiled(prob)
-    train = prob.batches["train"][1]
+    train = prob.batches["train"]
     theta0 = {k: jnp.asarray(v, prob.dtype) for k, v in prob.theta0.items()}
     return prob, spec, loss_j, vg_j, pop_j, train, theta0
 

@@ -20,8 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ara_jax.config.gains import apply_gains, load_gains  # noqa: E402
 from ara_jax.config.schema import load_toml, resolve  # noqa: E402
-from ara_jax.tune.spec import parse_tune  # noqa: E402
-from ara_jax.tune.tune import evaluate  # noqa: E402
+from ara_jax.config.tune import evaluate, parse_tune  # noqa: E402
 
 ROWS = (
     ("rms_error_settled_mean", "validation `rms_error_settled` (rad)", "{:.3g}"),

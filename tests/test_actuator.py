@@ -172,8 +172,8 @@ def test_anti_windup_cuts_overshoot_of_a_saturated_step():
 def test_actuator_keys_are_sweepable_a_robustness_map():
     """tau_max is a numeric sweep axis (one program for every value): the time at the limit falls
     as the limit rises, and the values equal single runs."""
-    from ara_jax.batch.run import run_sweep
-    from ara_jax.batch.spec import parse_sweep
+    from ara_jax.app.sweep import run_sweep
+    from ara_jax.config.sweep import parse_sweep
 
     flat = {
         "actuator.tau_max": [120.0, 80.0],

@@ -12,20 +12,9 @@ _spec = importlib.util.spec_from_file_location(
 graph_mod = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(graph_mod)
 
-#: Known imports up the layers: the batch and tune code still takes resolved "section.key"
-#: configs and builds scenarios with config.build (issue 13's typed tree is the fix), and the
-#: tuner draws its own figures. A new entry here needs a reason; removing one is progress.
-KNOWN_UPWARD = {
-    ("ara_jax.batch.run", "ara_jax.config.build"),
-    ("ara_jax.batch.run", "ara_jax.config.load"),
-    ("ara_jax.batch.run", "ara_jax.config.schema"),
-    ("ara_jax.batch.spec", "ara_jax.config.schema"),
-    ("ara_jax.tune.tune", "ara_jax.config.build"),
-    ("ara_jax.tune.tune", "ara_jax.config.gains"),
-    ("ara_jax.tune.tune", "ara_jax.config.load"),
-    ("ara_jax.tune.tune", "ara_jax.config.schema"),
-    ("ara_jax.tune.tune", "ara_jax.app.figures"),
-}
+#: Known imports up the layers: none since the typed parameter tree (issue 13). A new entry
+#: here needs a reason.
+KNOWN_UPWARD: set[tuple[str, str]] = set()
 
 
 @pytest.mark.check

@@ -14,11 +14,14 @@ from helpers import SIM, make
 
 from ara_jax._errors import ConfigError
 from ara_jax.app.main import find_configs_dir
-from ara_jax.batch.run import base_numeric, chunk_numeric, make_chunk_runner, run_sweep
-from ara_jax.batch.spec import parse_sweep
+from ara_jax.app.sweep import run_sweep
+from ara_jax.batch.run import make_chunk_runner
+from ara_jax.config.build import accessor, params_from_config
 from ara_jax.config.load import config_dtype
 from ara_jax.config.schema import load_toml, resolve, sim_settings
+from ara_jax.config.sweep import parse_sweep
 from ara_jax.sim import METRIC_NAMES, simulate_batch, simulate_diffeqsolve
+from ara_jax.sim.params import apply_axes, build, cast
 from ara_jax.sim.solvers import two_sum_add
 
 F32, F64 = jnp.float32, jnp.float64
@@ -106,17 +109,13 @@ def test_float32_programs_hold_no_float64_operation(precision):
     cfg = resolve({"sim": {"t_final": 0.02, "save_dt": 0.02, "settle_time": 0.01,
                            "precision": precision}})  # fmt: skip
     settings = sim_settings(cfg)
-    static, base = base_numeric(cfg, [])
-    num = chunk_numeric(base, [], np.zeros((128, 0)))
-    num = {k: jnp.asarray(v, F32) for k, v in num.items()}
-    runner = make_chunk_runner(static, settings, F32)
-    assert _f64_ops(runner.lower(num).as_text()) == []
+    base = cast(params_from_config(cfg), F32)
+    axes = ((accessor("plant.payload_mass"),),)
+    values = np.linspace(0.0, 2.0, 128, dtype=F32)[:, None]
+    runner = make_chunk_runner(axes, settings, F32)
+    assert _f64_ops(runner.lower(values, base).as_text()) == []
 
-    from ara_jax.config.build import build_scenario
-
-    scen = jax.vmap(lambda n: build_scenario({**static, **n}, F32))(
-        {k: v[:4] for k, v in num.items()}
-    )
+    scen = jax.vmap(lambda row: build(apply_axes(base, axes, row), F32))(values[:4])
 
     def loss(kp):
         s = eqx.tree_at(lambda x: x.controller.Kp, scen, kp)
@@ -275,20 +274,21 @@ def test_large_chunk_equals_small_chunk(base):
         out.append(run_sweep(cfg, parse_sweep(raw, cfg), None, progress=False))
     _bitwise(*out)
     # The sweep maps groups of 128, so no kernel sees the large batch; a plain jit(vmap) does.
-    from ara_jax.config.build import build_scenario
     from ara_jax.sim import simulate_trajectory
 
     settings = sim_settings(cfg)
-    static, base_num = base_numeric(cfg, [])
-    num = chunk_numeric(base_num, [], np.zeros((40000, 0)))
-    num["plant.payload_mass"] = np.linspace(0.0, 2.0, 40000)
-    num = {k: jnp.asarray(v, F32) for k, v in num.items()}
+    base = cast(params_from_config(cfg), F32)
+    axes = ((accessor("plant.payload_mass"),),)
+    values = np.linspace(0.0, 2.0, 40000, dtype=F32)[:, None]
     f = jax.jit(
         jax.vmap(
-            lambda n: simulate_trajectory(build_scenario({**static, **n}, F32), settings, False)
+            lambda row, base: simulate_trajectory(
+                build(apply_axes(base, axes, row), F32), settings, False
+            ),
+            in_axes=(0, None),
         )
     )
-    whole = f(num).metrics.rms_error
-    parts = [f({k: v[i : i + 1000] for k, v in num.items()}).metrics.rms_error
-             for i in range(0, 40000, 1000)]  # fmt: skip
+    num = values
+    whole = f(num, base).metrics.rms_error
+    parts = [f(num[i : i + 1000], base).metrics.rms_error for i in range(0, 40000, 1000)]
     np.testing.assert_allclose(whole, np.concatenate(parts), rtol=1e-4)

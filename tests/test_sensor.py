@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from helpers import SIM, make
 
-from ara_jax.batch.run import run_sweep
-from ara_jax.batch.spec import parse_sweep
+from ara_jax.app.sweep import run_sweep
 from ara_jax.config import resolve
+from ara_jax.config.sweep import parse_sweep
 from ara_jax.sim import Sensor
 
 SAMPLED = {"controller.control_rate_hz": 1000.0}

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from ara_jax.app.main import main
+from ara_jax.app.sweep import run_sweep
 from ara_jax.batch import run as sweep_run
-from ara_jax.batch.run import run_sweep
-from ara_jax.batch.spec import parse_sweep
 from ara_jax.config.load import load_config, run
 from ara_jax.config.schema import resolve
+from ara_jax.config.sweep import parse_sweep
 
 # One pytest-xdist worker runs this group: its tests share compiled programs in-process.
 pytestmark = pytest.mark.xdist_group("sweeps")

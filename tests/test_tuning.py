@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from ara_jax.app.main import main
+from ara_jax.app.tune import tune
 from ara_jax.config.gains import apply_gains, gains_from_config, load_gains, write_gains
 from ara_jax.config.schema import resolve
+from ara_jax.config.tune import evaluate, make_problem, method_of, parse_tune, tuned_raw
 from ara_jax.tune import tune as tune_mod
-from ara_jax.tune.spec import parse_tune
-from ara_jax.tune.tune import TuneProblem, _compiled, evaluate
+from ara_jax.tune.tune import _compiled, optimise
 
 # Plain float32 where a test is not about precision (half the compile time of the default).
 TUNE = """
@@ -63,9 +64,9 @@ def test_tuner_gradient_equals_finite_differences(mode):
     text += "\n[disturbance]\nsign = 'tanh'\nsign_width = 0.2\n"
     params = ["controller.rbf.width", "controller.rbf.gamma_M", "controller.Kp"]
     raw, spec = problem(text, params=params, gradient=mode, train_sign_width=0.2)
-    prob = TuneProblem(raw, spec)
+    prob = make_problem(raw, spec).problem
     loss_j, vg_j, _ = _compiled(prob)
-    train = prob.batches["train"][1]
+    train = prob.batches["train"]
     th = {k: jnp.asarray(v, jnp.float64) for k, v in prob.theta0.items()}
     val, g = vg_j(th, train)
     np.testing.assert_allclose(val, loss_j(th, train), rtol=1e-12)
@@ -141,7 +142,7 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     raw = tomllib.loads(text)
     spec = parse_tune(raw, resolve(raw))
     with pytest.raises(Interrupted):
-        tune_mod.tune(raw, spec, part, progress=lambda s: None, on_step=stop_after_2)
+        tune(raw, spec, part, progress=lambda s: None, on_step=stop_after_2)
     assert (part / "checkpoint.npz").exists() and not (part / "tuned.json").exists()
     capsys.readouterr()
     assert main(["tune", str(p), "--out", str(part), "--resume"]) == 0
@@ -190,14 +191,18 @@ def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     over = {"steps": 3, "method": method, "gradient": "reverse", "population": 4}
     raw, _ = problem(text + "\n[tune.structure]\nnodes = [3, 5]\n", **over)
     spec = parse_tune(raw, resolve(raw))
-    probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
+    probs = [make_problem(raw, spec, nodes=n).problem for n in spec.nodes]
     batched = tune_mod.Programs()  # the batched runs below share their programs
-    together, timing = tune_mod._run_method(probs, None, False, lambda s: None, programs=batched)
+    together, timing = optimise(
+        probs, *method_of(spec), None, False, lambda s: None, programs=batched
+    )
     assert timing["problems_batched"] == 2
     for prob, (theta, hist, best) in zip(probs, together):
         # Each count alone builds its own programs from its own problem (nothing shared that
         # could carry another count's values).
-        ((theta1, hist1, best1),), _ = tune_mod._run_method([prob], None, False, lambda s: None)
+        ((theta1, hist1, best1),), _ = optimise(
+            [prob], *method_of(spec), None, False, lambda s: None
+        )
         for key in ("train_loss", "val_loss", "grad_norm"):
             np.testing.assert_allclose(
                 [h[key] for h in hist], [h[key] for h in hist1], rtol=1e-9, equal_nan=True
@@ -208,10 +213,13 @@ def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
     # The two counts did differ: the test would not pass with one run copied twice.
     assert together[0][2] != together[1][2]
     if method == "gradient":  # resume the batch: 2 steps, then on to 3 = 3 steps at once
-        short = [TuneProblem(raw, dataclasses.replace(spec, steps=2), nodes=n) for n in spec.nodes]
-        tune_mod._run_method(short, tmp_path, False, lambda s: None, programs=batched)
+        spec2 = dataclasses.replace(spec, steps=2)
+        short = [make_problem(raw, spec2, nodes=n).problem for n in spec.nodes]
+        optimise(short, *method_of(spec2), tmp_path, False, lambda s: None, programs=batched)
         said = []
-        resumed, _ = tune_mod._run_method(probs, tmp_path, True, said.append, programs=batched)
+        resumed, _ = optimise(
+            probs, *method_of(spec), tmp_path, True, said.append, programs=batched
+        )
         assert "resumed from step 2" in said
         for (th_a, h_a, b_a), (th_b, h_b, b_b) in zip(together, resumed):
             assert [h["val_loss"] for h in h_a] == [h["val_loss"] for h in h_b] and b_a == b_b
@@ -323,8 +331,8 @@ def test_structure_winner_below_the_maximum_exports_its_nodes(tmp_path):
     padded maximum are cut to the active nodes, and the document loads back."""
     raw, _ = problem(TUNE + "\n[tune.structure]\nnodes = [3, 5]\n")
     spec = parse_tune(raw, resolve(raw))
-    prob = TuneProblem(raw, spec, nodes=3)
-    doc = gains_from_config(resolve(tune_mod._tuned_raw(prob, prob.theta0)))
+    setup = make_problem(raw, spec, nodes=3)
+    doc = gains_from_config(resolve(tuned_raw(setup, setup.problem.theta0)))
     rbf = doc["controller"]["rbf"]
     assert rbf["nodes"] == 3
     for net in "MCG":

@@ -12,7 +12,8 @@ from test_tuning import TUNE, problem
 from ara_jax._errors import ConfigError
 from ara_jax.app.main import main
 from ara_jax.config.gains import load_gains
-from ara_jax.tune.tune import TuneProblem, _compiled, aggregate
+from ara_jax.config.tune import make_problem
+from ara_jax.tune.tune import _compiled, aggregate
 
 
 @pytest.mark.check
@@ -60,10 +61,10 @@ def test_loss_from_and_itse_are_the_integrals_they_name():
     rms_error_settled^2 (T - loss_from); ITSE is below T int e^2 and above loss_from times the
     tail's integral."""
     raw, spec = problem(TUNE, loss_from=0.2, weight_torque=0.0, weight_variation=0.0)
-    prob = TuneProblem(raw, spec)
+    prob = make_problem(raw, spec).problem
     loss_j, _, _ = _compiled(prob)
     th = {k: jnp.asarray(v, prob.dtype) for k, v in prob.theta0.items()}
-    train = prob.batches["train"][1]
+    train = prob.batches["train"]
     uniform = float(loss_j(th, train))
     _, sc, settings = make(
         {"sim.t_final": 0.5, "sim.settle_time": 0.2, "controller.sign": "tanh"}, jnp.float64
@@ -73,7 +74,7 @@ def test_loss_from_and_itse_are_the_integrals_they_name():
     assert float(m.itse.sum()) > 0.2 * float((m.rms_error_settled**2).sum() * 0.3)
     assert uniform > 0
     raw_t, spec_t = problem(TUNE, loss_weighting="time", weight_torque=0.0, weight_variation=0.0)
-    prob_t = TuneProblem(raw_t, spec_t)
+    prob_t = make_problem(raw_t, spec_t).problem
     assert prob_t.loss_from == 0.0 and prob.loss_from == 0.2
 
 
@@ -84,10 +85,10 @@ def test_diverged_scenario_penalty_keeps_a_gradient():
         TUNE, params=["controller.Kp"], gradient="forward", divergence_penalty=1.0, loss_from=0.0
     )
     raw["sim"]["q_bound"] = 0.15  # the reference (amplitude 0.2, 0.3 rad) leaves it mid-run
-    prob = TuneProblem(raw, spec)
+    prob = make_problem(raw, spec).problem
     loss_j, vg_j, _ = _compiled(prob)
     th = {k: jnp.asarray(v, prob.dtype) for k, v in prob.theta0.items()}
-    val, g = vg_j(th, prob.batches["train"][1])
+    val, g = vg_j(th, prob.batches["train"])
     assert 1.0 < float(val) < 3.0
     assert np.all(np.isfinite(g["controller.Kp"])) and np.any(np.asarray(g["controller.Kp"]) != 0)
 

@@ -42,9 +42,9 @@ def short_tuning(out: Path, config: Path, progress=print) -> None:
 
     from ..config.load import load_raw
     from ..config.schema import resolve
+    from ..config.tune import parse_tune
     from ..io.files import atomic_write_bytes
-    from ..tune.spec import parse_tune
-    from ..tune.tune import tune
+    from .tune import tune
 
     raw = load_raw(config, SHORT_TUNING)
     spec = parse_tune(raw, resolve(raw))

@@ -53,11 +53,11 @@ def cmd_validate(args) -> int:
             raw = load_raw(path)  # notices (a key the options leave unused) are shown too
             resolve(raw)
             if "sweep" in raw:
-                from ..batch.spec import parse_sweep
+                from ..config.sweep import parse_sweep
 
                 parse_sweep(raw)
             if "tune" in raw:
-                from ..tune.spec import parse_tune
+                from ..config.tune import parse_tune
 
                 parse_tune(raw)
         except ConfigError as e:
@@ -159,9 +159,9 @@ def cmd_export(args) -> int:
     import json
 
     from .._version import __version__
-    from ..batch.spec import SweepSpec, config_hash
     from ..config.gains import gains_from_config, validate_gains, write_gains
     from ..config.load import load_config
+    from ..config.sweep import SweepSpec, config_hash
     from ..io.files import check_out_file, to_jsonable
 
     if args.out is not None:

@@ -11,12 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..batch.run import run_structured_sweep
-from ..batch.spec import parse_sweep
 from ..config.load import load_raw
 from ..config.schema import resolve
+from ..config.sweep import parse_sweep
 from ..io.files import atomic_write_text, mark_out_dir, save_figure
-from .sweep import sweep_plots
+from .sweep import run_structured_sweep, sweep_plots
 
 __all__ = ["payload_study"]
 

@@ -3,18 +3,187 @@
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from pathlib import Path
+from typing import Any
 
+import jax
 import numpy as np
 
 from .._errors import AraNotice, ConfigError
-from ..batch.spec import parse_sweep
-from ..config.load import load_raw
-from ..config.schema import resolve
-from ..io.files import prepare_out_dir, save_figure
+from .._version import __version__
+from ..batch.run import GROUP_LANES, SweepResult
+from ..config.load import config_jsonable, load_raw
+from ..config.schema import apply_override, key_unit, resolve, sim_settings
+from ..config.sweep import SweepSpec, config_hash, parse_sweep, sweep_config
+from ..io.files import mark_out_dir, prepare_out_dir, save_figure, write_csv, write_json, write_npz
+from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
 
-__all__ = ["run_sweep_command", "sweep_plots", "sweep_summary"]
+__all__ = [
+    "run_sweep",
+    "run_structured_sweep",
+    "results_table",
+    "results_units",
+    "write_results",
+    "run_sweep_command",
+    "sweep_plots",
+    "sweep_summary",
+]
+
+STATUS = ("ok", "diverged", "non-finite")
+
+
+def run_sweep(
+    cfg: dict,
+    spec: SweepSpec,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    mesh_devices=None,
+    on_chunk=None,
+    threads: int | None = None,
+) -> SweepResult:
+    """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json.
+
+    ``on_chunk(index, computed)``, if given, is called after each chunk computed by this call
+    (and written, with ``out_dir``): ``index`` of the chunk, ``computed`` so far. An exception
+    it raises stops the sweep there; a later call with the same ``out_dir`` resumes.
+
+    ``threads``: host threads per device (:func:`~ara_jax.batch.run_batch`); default one per
+    CPU this process may use. The results do not depend on it, bit for bit."""
+    res = sweep_config(cfg, spec, out_dir, progress, mesh_devices, on_chunk, threads)
+    out_dir = res.out_dir
+    writer = jax.process_index() == 0
+    finished_before = (
+        res.chunks_computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
+    )
+    if out_dir is not None and writer and not finished_before:
+        # A re-run of a finished sweep leaves results.csv and manifest.json (its timing) alone.
+        devices = mesh_devices if mesh_devices is not None else jax.devices()
+        write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
+    return res
+
+
+def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[list[Any]]]:
+    labels = res.labels or {}
+    header = ["index"] + [a.key for a in spec.structure] + [a.key for a in spec.axes]
+    for name in METRIC_NAMES:
+        header += [f"{name}_1", f"{name}_2"]
+    header += ["t_diverged", "status"]
+    rows = []
+    m = res.metrics
+    for i in range(res.values.shape[0]):
+        row: list[Any] = [i, *(labels[a.key][i] for a in spec.structure), *res.values[i].tolist()]
+        for name in METRIC_NAMES:
+            row += [float(m[name][i, 0]), float(m[name][i, 1])]
+        row += [float(m["t_diverged"][i]), res.status[i]]
+        rows.append(row)
+    return header, rows
+
+
+def results_units(spec: SweepSpec) -> dict[str, str]:
+    """The unit of every results.csv column ("" for a count, a status or a unitless key)."""
+    units = {"index": ""}
+    units.update({a.key: "" for a in spec.structure})
+    units.update({a.key: key_unit(a.key) for a in spec.axes})
+    for name in METRIC_NAMES:
+        units[f"{name}_1"] = units[f"{name}_2"] = METRIC_UNITS[name]
+    units.update(t_diverged="s", status="")
+    return units
+
+
+def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices, version, h):
+    header, rows = results_table(spec, res)
+    write_csv(out_dir / "results.csv", header, rows)
+    counts = {s: res.status.count(s) for s in STATUS}
+    write_json(
+        out_dir / "manifest.json",
+        {
+            "config": config_jsonable(cfg),
+            "sweep": spec.to_json(),
+            "config_sha256": h,
+            "scenarios": int(res.values.shape[0]),
+            "precision": cfg["sim.precision"],
+            "group_width": GROUP_LANES,
+            "status_counts": counts,
+            "units": results_units(spec),
+            "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
+            "devices": [str(d) for d in devices],
+            "processes": jax.process_count(),
+            # Results are the same bit for bit under the same jaxlib and XLA flags.
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "chunks": {"computed": res.chunks_computed, "skipped": res.chunks_skipped},
+            # Timing of the work this run did (a resumed run: its chunks only, not the skipped).
+            "wall_s": res.wall_s,
+            "scenarios_per_s": res.scenarios_per_s,
+            "trajectory_steps_per_s": res.scenarios_per_s * sim_settings(cfg).n_steps,
+        },
+    )
+    if res.trajectories is not None:
+        k = res.trajectories["t"].shape[0]
+        write_npz(out_dir / "trajectories.npz", {"values": res.values[:k], **res.trajectories})
+
+
+def run_structured_sweep(
+    raw: dict,
+    spec: SweepSpec,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    mesh_devices=None,
+    on_chunk=None,
+    threads: int | None = None,
+) -> SweepResult:
+    """A sweep whose axes may be structural (``spec.structure``: the controller's kind, a sign,
+    the solver): each combination of their values is resolved from ``raw`` and run as its own
+    sweep of the numeric axes (its own compiled program, resumable in ``out_dir/parts/NN``),
+    and the rows come together in one results.csv, a column per structural key, the
+    combinations outermost in the order given. Without structural axes, :func:`run_sweep`."""
+    if not spec.structure:
+        return run_sweep(resolve(raw), spec, out_dir, progress, mesh_devices, on_chunk, threads)
+    out_dir = Path(out_dir) if out_dir is not None else None
+    writer = jax.process_index() == 0
+    if out_dir is not None and writer:
+        mark_out_dir(out_dir)
+    numeric = spec.numeric()
+    combos = spec.combinations()
+    parts: list[SweepResult] = []
+    for k, combo in enumerate(combos):
+        r = raw
+        for ax, v in zip(spec.structure, combo):
+            r = apply_override(r, ax.key, v)
+        cfg_k = resolve(r)
+        if progress and writer:
+            said = ", ".join(f"{a.key} = {v}" for a, v in zip(spec.structure, combo))
+            print(f"[{k + 1}/{len(combos)}] {said}", file=sys.stderr, flush=True)
+        sub = out_dir / "parts" / f"{k:02d}" if out_dir is not None else None
+        parts.append(run_sweep(cfg_k, numeric, sub, progress, mesh_devices, on_chunk, threads))
+    n = numeric.numeric_size
+    labels = {a.key: [c[i] for c in combos for _ in range(n)] for i, a in enumerate(spec.structure)}
+    metrics = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
+    n_done = [p.scenarios_computed for p in parts]
+    busy = sum(d / p.scenarios_per_s for d, p in zip(n_done, parts) if d and p.scenarios_per_s)
+    res = SweepResult(
+        values=np.concatenate([p.values for p in parts]),
+        metrics=metrics,
+        status=[s for p in parts for s in p.status],
+        wall_s=sum(p.wall_s for p in parts),
+        scenarios_per_s=sum(n_done) / busy if busy > 0 else 0.0,
+        trajectories=None,
+        out_dir=out_dir,
+        chunks_computed=sum(p.chunks_computed for p in parts),
+        chunks_skipped=sum(p.chunks_skipped for p in parts),
+        labels=labels,
+        parts=parts,
+        scenarios_computed=sum(n_done),
+    )
+    finished_before = (
+        res.chunks_computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
+    )
+    if out_dir is not None and writer and not finished_before:
+        cfg = resolve(raw)
+        devices = mesh_devices if mesh_devices is not None else jax.devices()
+        write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
+    return res
 
 
 def _init_distributed(args) -> None:
@@ -29,8 +198,6 @@ def _init_distributed(args) -> None:
     )
     if coord is None and nproc is None:
         return
-    import jax
-
     # CPU devices need a collectives backend across processes (GPUs bring their own).
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=coord, num_processes=nproc, process_id=pid)
@@ -112,9 +279,6 @@ def _safe(s: str) -> str:
 
 def run_sweep_command(args, progress=print) -> int:
     _init_distributed(args)
-    import jax
-
-    from ..batch.run import run_structured_sweep
     from ..sim.simulate import METRIC_NAMES
 
     metric = getattr(args, "metric", "rms_error_settled")

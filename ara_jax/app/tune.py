@@ -2,17 +2,39 @@
 
 from __future__ import annotations
 
-from ..config.load import load_raw
-from ..config.schema import resolve
-from ..io.files import prepare_out_dir
-from ..tune.spec import parse_tune
+from pathlib import Path
 
-__all__ = ["run_tune_command"]
+from ..config.gains import write_gains
+from ..config.load import load_raw, run
+from ..config.schema import apply_override, key_unit, resolve
+from ..config.tune import TuneResult, TuneSpec, parse_tune, tune_config
+from ..io.files import prepare_out_dir, save_figure, write_csv
+from .figures import plot_errors
+
+__all__ = ["tune", "run_tune_command"]
+
+
+def tune(
+    raw: dict,
+    spec: TuneSpec,
+    out: Path | None = None,
+    resume: bool = False,
+    progress=print,
+    on_step=None,
+) -> TuneResult:
+    """Tune; with ``out`` write tuned.json, history.csv, tuning.png and the before/after plot
+    (and checkpoints to ``resume`` from).
+
+    ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
+    one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
+    the checkpoint on disk for ``resume``."""
+    res = tune_config(raw, spec, out, resume, progress, on_step)
+    if out is not None:
+        _write_outputs(Path(out), res, spec, res.structure, res.before_raw, res.raw)
+    return res
 
 
 def run_tune_command(args, progress=print) -> int:
-    from ..tune.tune import tune
-
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg = resolve(raw)
     spec = parse_tune(raw, cfg)
@@ -60,3 +82,50 @@ def holdout_table(before: dict, after: dict) -> list[str]:
         cols = [fmt(d[f"rms_error_settled_{s}"]) for s in ("median", "p95", "worst")]
         lines.append(f"  {name:7s}  " + "  ".join(f"{c:18s}" for c in cols) + f"  {d['diverged']}")
     return lines
+
+
+def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw, tuned_raw):
+    import matplotlib.pyplot as plt
+
+    write_gains(out / "tuned.json", res.gains)
+    keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]
+    write_csv(out / "history.csv", keys, [[h[k] for k in keys] for h in res.history])
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    steps = [h["step"] for h in res.history]
+    ax.semilogy(steps, [h["train_loss"] for h in res.history], label="train")
+    ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
+    ax.set_xlabel("step" if spec.method == "gradient" else "generation")
+    ax.set_ylabel("loss (rad^2 s, plus the weighted torque terms)")
+    ax.set_title(f"Tuning ({spec.method}): loss")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    save_figure(fig, out / "tuning.png")
+    if structure:
+        write_csv(
+            out / "structure.csv",
+            ["nodes", "best_val_loss", "train_loss", "steps"],
+            [[s["nodes"], s["best_val_loss"], s["train_loss"], s["steps"]] for s in structure],
+        )
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot([s["nodes"] for s in structure], [s["best_val_loss"] for s in structure], "o-")
+        ax.set_xlabel("RBF nodes")
+        ax.set_ylabel("best validation loss")
+        ax.grid(alpha=0.3)
+        save_figure(fig, out / "structure.png")
+    # Before/after tracking on the first validation scenario.
+    v0 = spec.validate.values()[0]
+    trs = {}
+    for label, r in (("paper settings", before_raw), ("tuned", tuned_raw)):
+        for a, x in zip(spec.validate.axes, v0):
+            r = apply_override(r, a.key, float(x))
+        trs[label] = run(resolve(r)).trajectory
+    where = ", ".join(
+        f"{a.key} = {x:.4g}{' ' + key_unit(a.key) if key_unit(a.key) else ''}"
+        for a, x in zip(spec.validate.axes, v0)
+    )
+    fig = plot_errors(
+        trs,
+        f"Validation scenario 0: tracking error before and after tuning\n({where})",
+        settle_time=float(resolve(before_raw)["sim.settle_time"]),
+    )
+    save_figure(fig, out / "before_after.png")

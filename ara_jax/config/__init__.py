@@ -1,9 +1,12 @@
 """Configuration: TOML schema, defaults (paper §7.2), validation, loading (file, overrides,
-gains file), the gains file itself, and scenario building."""
+gains file), the gains file itself, the typed parameter tree a config resolves into, and the
+``[sweep]`` and ``[tune]`` tables compiled into accessors on it. Below this layer no code reads a
+``"section.key"`` string."""
 
+from .build import accessor as accessor
 from .build import build_plant as build_plant
 from .build import build_scenario as build_scenario
-from .build import split_config as split_config
+from .build import params_from_config as params_from_config
 from .gains import load_gains as load_gains
 from .load import load_config as load_config
 from .load import load_raw as load_raw

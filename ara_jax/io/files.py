@@ -169,6 +169,25 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def write_npz(path: str | Path, arrays: dict, meta: dict | None = None) -> Path:
+    """Arrays (and a JSON ``meta`` document, stored as the array ``meta``) in one ``.npz``,
+    written atomically: a sweep's chunk, a tuner's checkpoint."""
+    out = {k: np.asarray(v) for k, v in arrays.items()}
+    if meta is not None:
+        out["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **out)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def read_npz(path: str | Path) -> tuple[dict, dict | None]:
+    """``(arrays, meta)`` of a file :func:`write_npz` wrote (meta None if it had none)."""
+    with np.load(path) as z:
+        out = {k: z[k] for k in z.files}
+    meta = out.pop("meta", None)
+    return out, (json.loads(bytes(meta).decode()) if meta is not None else None)
+
+
 def to_jsonable(x: Any) -> Any:
     """NumPy/JAX values to JSON: arrays to lists, NaN and inf to null."""
     if isinstance(x, dict):

@@ -1,168 +1,146 @@
-"""Tuning the RBF structure and gains: by gradient (optax) or by CMA-ES (evosax).
+"""Tuning: the loss over batched scenario sets, and the methods that minimise it.
 
 Both methods minimise the same loss over the same batched scenario sets::
 
     L = aggregate over scenarios of [ tracking + w_tau int |tau|^2 dt + w_tv TV(tau) ]
 
-where tracking is ``int_{loss_from}^T |e|^2 dt`` (from the settle time by default, so that the
-start-up transient, which the reaching gains set, does not drown what the RBF structure does) or
-``int_0^T t |e|^2 dt`` (``loss_weighting = "time"``, ITSE); the aggregate is the mean, the worst
-case or the CVaR (the mean of the worst ``cvar_alpha`` fraction, :func:`aggregate`). A diverged
-scenario costs ``divergence_penalty (1 + (T - t_div) / T)`` plus its tracking term up to its last
-good state, which keeps a gradient. Training runs on
-``[tune.train]`` with the smooth ``train_sign``; early stopping watches the same loss on
-``[tune.validate]``; the before/after metrics use the controller's own sign and the full
-``sim.t_final``. Gradients: forward mode (one tangent per parameter) for few parameters; reverse
-mode through the discrete adjoint of the fixed-step loop (:func:`simulate_batch` with
-``DiscreteAdjoint()``: about ``2 sqrt(steps)`` states of memory, where JAX's transpose of the
-loop kept every step's residuals, 608 MiB for the shipped study's 16 scenarios of 3 s).
+where tracking is ``int_{loss_from}^T |e|^2 dt`` (the loop's settle time is the training
+settings' ``settle_time``, so that the start-up transient, which the reaching gains set, does
+not drown what the RBF structure does) or ``int_0^T t |e|^2 dt`` (``weighting = "time"``, ITSE);
+the aggregate is the mean, the worst case or the CVaR (the mean of the worst ``cvar_alpha``
+fraction, :func:`aggregate`). A diverged scenario costs ``divergence_penalty (1 + (T - t_div) /
+T)`` plus its tracking term up to its last good state, which keeps a gradient.
+
+A :class:`TuneProblem` is typed all the way down: its tuned parameters (``ara_jax.tune.params``:
+accessors on the scenario tree, each through a transform), its scenario sets (batched
+:class:`~ara_jax.sim.params.ScenarioParams`), its :class:`~ara_jax.sim.SimSettings` and its
+:class:`LossSpec`. The methods share the ``init``/``step`` shape of optax's transformations
+(:class:`GradientMethod`: any optax optimiser, the gradient by forward mode for few parameters or
+reverse mode through the discrete adjoint of the fixed-step loop, :func:`simulate_batch` with
+``DiscreteAdjoint()``; :class:`CMAESMethod`: evosax's CMA-ES, the population as one batch), and
+:func:`optimise` runs either over ``K`` problems of one structure at once, with early stopping on
+the validation set and checkpoints to resume from. The configuration layer
+(``ara_jax.config.tune``) makes the problems and the method from ``[tune]``.
 """
 
 from __future__ import annotations
 
-import copy
-import io
-import json
+import abc
 import time
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .._errors import ConfigError
-from ..batch.run import base_numeric, chunk_numeric, run_sweep
-from ..batch.spec import SweepSpec, axis_targets, config_hash
-from ..config.build import build_scenario
-from ..config.gains import gains_from_config, write_gains
-from ..config.load import config_dtype
-from ..config.schema import resolve, sim_settings
-from ..io.files import atomic_write_bytes, mark_out_dir, save_figure, write_csv
-from ..sim.simulate import AbstractAdjoint, DiscreteAdjoint, simulate_batch
-from .spec import TuneSpec
+from ..io.files import mark_out_dir, read_npz, write_npz
+from ..sim.params import ScenarioParams, build
+from ..sim.simulate import AbstractAdjoint, DiscreteAdjoint, SimSettings, simulate_batch
+from .params import AbstractParam, apply_params
 
-__all__ = ["TuneProblem", "TuneResult", "tune", "evaluate", "aggregate"]
+__all__ = [
+    "LossSpec",
+    "RunSpec",
+    "TrainState",
+    "TuneProblem",
+    "AbstractMethod",
+    "GradientMethod",
+    "CMAESMethod",
+    "Programs",
+    "optimise",
+    "aggregate",
+    "forward_value_and_grad",
+    "gradient_mode",
+]
 
-NETS = ("M", "C", "G")
+AGGREGATES = ("mean", "max", "cvar")
+LOSS_WEIGHTINGS = ("uniform", "time")
+GRADIENT_MODES = ("auto", "forward", "reverse")
 
 
-class TuneResult(NamedTuple):
-    params: dict[str, np.ndarray]
-    raw: dict  # the raw config with the tuned gains applied
-    gains: dict  # the tuned.json document
-    history: list[dict]
-    best_val: float
-    nodes: int | None
+class LossSpec(NamedTuple):
+    """The loss's terms: ``weighting`` "uniform" (from the settle time) or "time" (ITSE), the
+    weights of ``int |tau|^2 dt`` (1/(N m)^2 s) and of the torque's total variation (1/(N m)),
+    the penalty of a diverged scenario, and the ``aggregate`` over scenarios (mean, max, cvar
+    at ``cvar_alpha``)."""
+
+    weighting: str = "uniform"
+    weight_torque: float = 1e-8
+    weight_variation: float = 1e-9
+    divergence_penalty: float = 1.0
+    aggregate: str = "mean"
+    cvar_alpha: float = 0.25
+
+
+class RunSpec(NamedTuple):
+    """How long :func:`optimise` runs: ``steps`` (generations for CMA-ES), early stopping after
+    ``patience`` steps without a better validation loss (0: off), a checkpoint every
+    ``checkpoint_every`` steps."""
+
+    steps: int = 30
+    patience: int = 0
+    checkpoint_every: int = 10
 
 
 # --------------------------------------------------------------------------- the problem
 class TuneProblem:
-    """The loss as a function of the unconstrained parameters ``theta`` (dict of arrays)."""
+    """The loss of one problem as a function of the unconstrained parameters ``theta`` (a dict
+    of arrays, an entry per tuned parameter's name).
 
-    def __init__(self, raw: dict, spec: TuneSpec, nodes: int | None = None):
-        self.spec = spec
-        self.raw_eval = copy.deepcopy(raw)
-        self.raw_eval.pop("sweep", None)
-        self.raw_eval.pop("tune", None)
-        if nodes is not None:
-            self.raw_eval = _with_nodes(self.raw_eval, nodes, max(spec.nodes or [nodes]))
-        self.cfg_eval = resolve(self.raw_eval)
-        train_raw = copy.deepcopy(self.raw_eval)
-        c = train_raw.setdefault("controller", {})
-        c["sign"], c["sign_width"] = spec.train_sign, spec.train_sign_width
-        sim = train_raw.setdefault("sim", {})
-        sim["t_final"] = spec.t_final
-        sim["save_dt"] = spec.t_final
-        self.loss_from = spec.loss_start(self.cfg_eval["sim.settle_time"])
-        sim["settle_time"] = self.loss_from
-        self.cfg_train = resolve(train_raw)
-        self.dtype = config_dtype(self.cfg_train)
-        self.settings = sim_settings(self.cfg_train)
-        self.theta0 = self._init_theta()
-        self.batches = {
-            name: self._batch(getattr(spec, name), f"tune.{name}") for name in ("train", "validate")
-        }
+    ``params``: the tuned parameters; ``base``: the training set's base tree (its values are
+    where ``theta`` starts); ``batches``: ``{"train": tree, "validate": tree}``, each leaf (B, ...)
+    in ``settings.dtype``; ``gradient``: "auto", "forward" or "reverse"; ``fingerprint``: what
+    a checkpoint must match to be resumed (a hash of whatever defines the problem);
+    ``loss_from``: the time (s) the tracking term starts, as recorded.
+    """
 
-    # --- parameters
-    def _init_theta(self) -> dict[str, np.ndarray]:
-        cfg, th = self.cfg_train, {}
-        for k in self.spec.params:
-            if k == "controller.rbf.width":
-                th[k] = np.log(np.mean([np.mean(cfg[f"controller.rbf.width_{n}"]) for n in NETS]))
-            elif k == "controller.rbf.centre_scale":
-                th[k] = np.asarray(0.0)
-            elif k.startswith("controller.rbf.width_"):
-                th[k] = np.log(np.asarray(cfg[k], float))
-            elif k.startswith("controller.rbf.gamma_"):
-                th[k] = np.log(np.mean(np.asarray(cfg[k], float)))
-            elif k.startswith("controller.rbf.centres_"):
-                c = np.asarray(cfg[k], float)
-                if self.spec.centres == "ordered":
-                    gaps = np.diff(c, axis=1)
-                    if np.any(gaps <= 0):
-                        raise ConfigError(f"tune.centres: 'ordered' needs increasing {k}")
-                    th[k] = np.concatenate([c[:, :1], np.log(gaps)], axis=1)
-                else:
-                    th[k] = c
-            else:
-                th[k] = np.log(np.asarray(cfg[k], float))
-        return {k: np.asarray(v, float) for k, v in th.items()}
+    def __init__(
+        self,
+        params: tuple[AbstractParam, ...],
+        base: ScenarioParams,
+        batches: dict[str, ScenarioParams],
+        settings: SimSettings,
+        loss: LossSpec | None = None,
+        gradient: str = "auto",
+        fingerprint: str = "",
+        loss_from: float = 0.0,
+    ):
+        self.params = tuple(params)
+        self.settings = settings
+        self.dtype = settings.dtype
+        self.loss = loss if loss is not None else LossSpec()
+        self.gradient = gradient
+        self.fingerprint = fingerprint
+        self.loss_from = loss_from
+        self.theta0 = {p.name: np.asarray(p.init(base), float) for p in self.params}
+        self.batches = dict(batches)
 
-    def decode(self, theta, numeric=None) -> dict[str, Any]:
-        """Numeric config values (resolved keys) for the parameters ``theta``.
+    def decode(self, theta, tree: ScenarioParams) -> ScenarioParams:
+        """One scenario's tree with the parameters ``theta`` written in."""
+        return apply_params(self.params, theta, tree)
 
-        ``numeric``: one scenario's numeric config (traced), which the loss passes so that the
-        values a parameter scales (the centres, for ``centre_scale``) come from the problem's
-        own scenario set, never from constants baked into a program shared by node counts;
-        without it, from this problem's resolved config."""
-        cfg, out = self.cfg_train, {}
-        for k, v in theta.items():
-            if k == "controller.rbf.width":
-                for n in NETS:
-                    key = f"controller.rbf.width_{n}"
-                    out[key] = jnp.exp(v) * jnp.ones(np.shape(cfg[key]))
-            elif k == "controller.rbf.centre_scale":
-                for n in NETS:
-                    key = f"controller.rbf.centres_{n}"
-                    base = numeric[key] if numeric is not None else jnp.asarray(cfg[key])
-                    out[key] = jnp.exp(v) * base
-            elif k.startswith("controller.rbf.gamma_"):
-                out[k] = jnp.exp(v) * jnp.ones(2)
-            elif k.startswith("controller.rbf.centres_"):
-                if self.spec.centres == "ordered":
-                    out[k] = jnp.concatenate(
-                        [v[:, :1], v[:, :1] + jnp.cumsum(jnp.exp(v[:, 1:]), axis=1)], axis=1
-                    )
-                else:
-                    out[k] = v
-            else:
-                out[k] = jnp.exp(v)
-        return out
-
-    def config_values(self, theta) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, float) for k, v in self.decode(theta).items()}
-
-    # --- scenario sets
-    def _batch(self, sspec: SweepSpec, table: str):
-        targets = [axis_targets(a.key, self.cfg_train, table) for a in sspec.axes]
-        static, base = base_numeric(self.cfg_train, targets)
-        num = chunk_numeric(base, targets, sspec.values())
-        return static, {k: jnp.asarray(v, self.dtype) for k, v in num.items()}
+    @property
+    def structure(self):
+        """What this problem's programs are specialised to: the training set's tree structure
+        (its static fields and absent tables) and leaf shapes. Problems of one structure (node
+        counts: only their masks and values differ) share programs and batch together."""
+        leaves, treedef = jax.tree_util.tree_flatten(self.batches["train"])
+        return treedef, tuple(np.shape(x) for x in leaves)
 
     def loss_fn(self, adjoint: AbstractAdjoint | None = None):
-        """``loss(theta, numeric_batch)``: the mean loss over a batch (pure, jittable).
+        """``loss(theta, batch)``: the aggregate loss over a batch of trees (pure, jittable).
 
         ``adjoint``: how reverse mode differentiates the loop (:func:`simulate_batch`).
         """
-        static = self.batches["train"][0]
-        spec, settings, dtype = self.spec, self.settings, self.dtype
+        spec, settings, dtype, params = self.loss, self.settings, self.dtype, self.params
         T = settings.t_final
-        decode = self.decode
 
         def per_scenario(m):
-            if spec.loss_weighting == "time":
+            if spec.weighting == "time":
                 track = jnp.sum(m.te2_integral)
             else:
                 track = jnp.sum(m.e2_settled_integral)
@@ -173,12 +151,8 @@ class TuneProblem:
             L_div = spec.divergence_penalty * (1.0 + early) + jnp.nan_to_num(track)
             return jnp.where(m.diverged, L_div, L)
 
-        def loss(theta, numeric):
-            over = jax.vmap(lambda n: decode(theta, n))(numeric)  # (B, ...) each
-            batch = dict(numeric)
-            for k, v in over.items():
-                batch[k] = jnp.asarray(v, dtype)
-            scenarios = jax.vmap(lambda n: build_scenario({**static, **n}, dtype))(batch)
+        def loss(theta, batch):
+            scenarios = jax.vmap(lambda t: build(apply_params(params, theta, t), dtype))(batch)
             losses = jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint))
             return aggregate(losses, spec.aggregate, spec.cvar_alpha)
 
@@ -197,7 +171,7 @@ def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
     if kind == "max":
         return jnp.max(losses)
     if kind != "cvar":
-        raise ValueError(f"tune.aggregate: expected mean, max or cvar, got {kind!r}")
+        raise ValueError(f"aggregate: expected mean, max or cvar, got {kind!r}")
     B = losses.shape[0]
     m = max(alpha * B, 1.0)
     k = int(np.floor(m + 1e-9))
@@ -208,102 +182,11 @@ def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
     return total / m
 
 
-def _with_nodes(raw: dict, n: int, n_max: int) -> dict:
-    """The raw config with ``n`` active nodes out of ``n_max``: centres spread evenly over the
-    configured range (padding nodes repeat the last centre and are masked off)."""
-    raw = copy.deepcopy(raw)
-    cfg = resolve(raw)
-    rbf = raw.setdefault("controller", {}).setdefault("rbf", {})
-    for net in NETS:
-        c = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)
-        lo, hi = c.min(axis=1), c.max(axis=1)
-        grid = np.linspace(lo, hi, n, axis=1) if n > 1 else ((lo + hi) / 2)[:, None]
-        pad = np.repeat(grid[:, -1:], n_max - n, axis=1)
-        rbf[f"centres_{net}"] = np.concatenate([grid, pad], axis=1).tolist()
-        w = np.asarray(cfg[f"controller.rbf.width_{net}"], float)
-        rbf[f"width_{net}"] = float(np.mean(w))
-    rbf.pop("centres", None)
-    rbf.pop("width", None)
-    rbf["nodes"] = n
-    return raw
-
-
-# --------------------------------------------------------------------------- evaluation
-def evaluate(raw: dict, sspec: SweepSpec) -> dict:
-    """Metrics of a config over a scenario set, with its own sign and ``sim.t_final``."""
-    cfg = resolve(raw)
-    res = run_sweep(cfg, sspec, None, progress=False)
-    ok = np.asarray([s == "ok" for s in res.status])
-    e = res.metrics["rms_error_settled"]
-
-    def per_joint(x, fn):
-        return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
-
-    return {
-        "scenarios": int(len(ok)),
-        "diverged": int((~ok).sum()),
-        "rms_error_settled_median": per_joint(e, np.median),
-        "rms_error_settled_p95": per_joint(e, lambda x, axis: np.percentile(x, 95, axis=axis)),
-        "rms_error_settled_worst": per_joint(e, np.max),
-        "torque_variation_median": per_joint(res.metrics["torque_variation"], np.median),
-        "max_abs_torque_worst": per_joint(res.metrics["max_abs_torque"], np.max),
-        "saturation_fraction_mean": per_joint(res.metrics["saturation_fraction"], np.mean),
-        "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
-        "rms_error_settled_max": float(np.max(e[ok])) if ok.any() else None,
-        "rms_torque_mean": float(np.mean(res.metrics["rms_torque"][ok])) if ok.any() else None,
-        "torque_variation_mean": float(np.mean(res.metrics["torque_variation"][ok]))
-        if ok.any()
-        else None,
-    }
-
-
-def _tuned_raw(problem: TuneProblem, theta) -> dict:
-    """The evaluation config with the tuned values written in as explicit keys."""
-    raw = copy.deepcopy(problem.raw_eval)
-    vals = problem.config_values(theta)
-    ctrl = raw.setdefault("controller", {})
-    rbf = (
-        ctrl.setdefault("rbf", {})
-        if problem.cfg_eval["controller.kind"] == "adaptive_rbf"
-        else None
-    )
-    cfg = problem.cfg_eval
-    if rbf is not None:
-        for net in NETS:  # write every network explicitly, so the JSON export is complete
-            rbf[f"centres_{net}"] = np.asarray(cfg[f"controller.rbf.centres_{net}"]).tolist()
-            rbf[f"width_{net}"] = np.asarray(cfg[f"controller.rbf.width_{net}"]).tolist()
-            rbf[f"gamma_{net}"] = np.asarray(cfg[f"controller.rbf.gamma_{net}"]).tolist()
-        rbf.pop("centres", None)
-        rbf.pop("width", None)
-    for k, v in vals.items():
-        name = k.split(".")[-1]
-        if k.startswith("controller.rbf."):
-            rbf[name] = v.tolist()
-        else:
-            ctrl[name] = v.tolist()
-    return raw
-
-
-# --------------------------------------------------------------------------- optimisers
-def _optimizer(spec: TuneSpec):
-    import optax
-
-    lr = spec.learning_rate
-    if spec.schedule == "cosine":
-        lr = optax.cosine_decay_schedule(spec.learning_rate, spec.steps)
-    elif spec.schedule == "exponential":
-        lr = optax.exponential_decay(spec.learning_rate, spec.steps, 0.1)
-    opt = getattr(optax, spec.optimizer)(learning_rate=lr)
-    if spec.clip_norm > 0:
-        opt = optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt)
-    return opt
-
-
 class Programs:
-    """The tuner's compiled programs of one run (``tune`` makes one and hands it down): problems
-    of one structure share an entry, so a structure search builds one program for every node
-    count; ``built`` counts the entries made. Nothing is kept between runs in the process (JAX's
-    persistent compilation cache reuses their compilation)."""
+    """The tuner's compiled programs of one run (the caller makes one and hands it down):
+    problems of one structure share an entry, so a structure search builds one program for
+    every node count; ``built`` counts the entries made. Nothing is kept between runs in the
+    process (JAX's persistent compilation cache reuses their compilation)."""
 
     def __init__(self):
         self.entries: dict = {}
@@ -322,18 +205,14 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
     ``(K, P, ...)`` parameters to ``(K, P)`` losses.
     """
     programs = programs if programs is not None else Programs()
-    static = problem.batches["train"][0]
     mode = gradient_mode(problem, stacked or 1)
     key = (
-        repr(sorted((k, repr(v)) for k, v in static.items())),
+        problem.structure,
         tuple((k, np.shape(v)) for k, v in sorted(problem.theta0.items())),
-        problem.dtype,
+        np.dtype(problem.dtype).name,
         problem.settings,
-        problem.spec.params,
-        problem.spec.centres,
-        problem.spec.weight_torque,
-        problem.spec.weight_variation,
-        problem.spec.divergence_penalty,
+        problem.params,
+        problem.loss,
         mode,
     )
     if key not in programs.entries:
@@ -399,41 +278,208 @@ SMALL_BATCH = 64
 
 
 def gradient_mode(problem: TuneProblem, n_stacked: int = 1) -> str:
-    """'forward' or 'reverse': the spec's choice, or by the number of scalar parameters and the
-    number of scenarios evaluated together (the training set times ``n_stacked`` node counts
+    """'forward' or 'reverse': the problem's choice, or by the number of scalar parameters and
+    the number of scenarios evaluated together (the training set times ``n_stacked`` node counts
     batched; the measured crossovers above)."""
-    if problem.spec.gradient != "auto":
-        return problem.spec.gradient
+    if problem.gradient != "auto":
+        return problem.gradient
     n = sum(int(np.size(v)) for v in problem.theta0.values())
-    b = n_stacked * int(next(iter(problem.batches["train"][1].values())).shape[0])
+    b = n_stacked * int(jax.tree_util.tree_leaves(problem.batches["train"])[0].shape[0])
     limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
     return "forward" if n <= limit else "reverse"
-
-
-def _save_ckpt(path: Path, state: dict) -> None:
-    buf = io.BytesIO()
-    arrays = {k: np.asarray(v) for k, v in state.items() if k != "meta"}
-    arrays["meta"] = np.frombuffer(json.dumps(state["meta"]).encode(), dtype=np.uint8)
-    np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _load_ckpt(path: Path) -> dict:
-    with np.load(path) as z:
-        out = {k: z[k] for k in z.files}
-    out["meta"] = json.loads(bytes(out["meta"]).decode())
-    return out
 
 
 def _stack(trees):
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
-def _run_method(
+# --------------------------------------------------------------------------- the methods
+class Stack(NamedTuple):
+    """K problems of one structure as one batch, what a method works on: their compiled
+    programs (``loss``, ``value_and_grad``, ``population``: each over a leading K axis), their
+    starting parameters stacked (``theta0``, and ravelled: ``flat0`` (K, P)), and the ravel
+    helpers between a problem's ``theta`` dict and its flat vector."""
+
+    K: int
+    loss: Any
+    value_and_grad: Any
+    population: Any
+    theta0: Any
+    flat0: Any
+    unravel: Any
+    ravel_k: Any
+    unravel_k: Any
+
+
+class AbstractMethod(eqx.Module):
+    """An optimiser over K stacked problems, in optax's shape: :meth:`init` gives its state
+    (with what it compiles once, ``aux``), :meth:`step` one step (or generation) from a state to
+    the next; :meth:`save` and :meth:`load` put a state in a checkpoint's arrays and back."""
+
+    uses_gradient: ClassVar[bool] = False
+
+    @abc.abstractmethod
+    def init(self, stack: Stack) -> tuple[Any, Any]:
+        """``(aux, state)``: helpers built once, and the state at the start."""
+
+    @abc.abstractmethod
+    def step(self, aux, state, stack: Stack, train):
+        """``(state, train_loss (K,), grad_norm (K,), candidate theta)`` after one step on the
+        stacked training sets ``train``; the candidate is what the validation set judges."""
+
+    @abc.abstractmethod
+    def save(self, state, stack: Stack) -> dict[str, np.ndarray]:
+        """The state as named arrays (``flat``: the current parameters, (K, P))."""
+
+    @abc.abstractmethod
+    def load(self, aux, template, arrays: dict, stack: Stack):
+        """The state :meth:`save` wrote, in the structure of ``template`` (an initial state)."""
+
+
+class GradientMethod(AbstractMethod):
+    """Any optax optimiser on the loss's gradient (forward or reverse mode: :func:`gradient_mode`);
+    ``optimizer`` an ``optax.GradientTransformation``."""
+
+    optimizer: Any = eqx.field(static=True)
+    uses_gradient: ClassVar[bool] = True
+
+    def init(self, stack):
+        opt = self.optimizer
+        opt_state = jax.vmap(opt.init)(stack.theta0)
+        update = (
+            jax.vmap(opt.update) if stack.K > 1 else _lift(opt.update, (0, 0, 0), 1, opt.update)
+        )
+        return update, (stack.theta0, opt_state)
+
+    def step(self, update, state, stack, train):
+        theta, opt_state = state
+        loss, g = stack.value_and_grad(theta, train)
+        sq = [jnp.sum(x**2, axis=tuple(range(1, x.ndim))) for x in jax.tree_util.tree_leaves(g)]
+        gnorm = np.asarray(jnp.sqrt(sum(sq)), float)
+        updates, opt_state = update(g, opt_state, theta)
+        theta = jax.tree_util.tree_map(lambda a, b: a + b, theta, updates)
+        return (theta, opt_state), loss, gnorm, theta
+
+    def save(self, state, stack):
+        theta, opt_state = state
+        arrays = {
+            f"s{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(opt_state))
+        }
+        arrays["flat"] = np.asarray(stack.ravel_k(theta))
+        return arrays
+
+    def load(self, aux, template, arrays, stack):
+        leaves, treedef = jax.tree_util.tree_flatten(template[1])
+        opt_state = jax.tree_util.tree_unflatten(
+            treedef, [jnp.asarray(arrays[f"s{i}"]) for i in range(len(leaves))]
+        )
+        return stack.unravel_k(jnp.asarray(arrays["flat"])), opt_state
+
+
+class CMAESMethod(AbstractMethod):
+    """evosax's CMA-ES: ``population`` candidates a generation, evaluated as one batch, from a
+    step ``sigma`` in the unconstrained parameters; ``seed`` one random stream for all K problems
+    (each as if tuned alone). Needs evosax (``pip install 'ara-jax[es]'``)."""
+
+    population: int = eqx.field(static=True, default=16)
+    sigma: float = eqx.field(static=True, default=0.3)
+    seed: int = eqx.field(static=True, default=0)
+
+    def init(self, stack):
+        from evosax.algorithms import CMA_ES
+
+        es = CMA_ES(population_size=self.population, solution=stack.flat0[0])
+        es_params = es.default_params.replace(std_init=self.sigma)
+        key = jax.random.key(self.seed)
+        key, k0 = jax.random.split(key)
+        es_state = jax.vmap(es.init, in_axes=(None, 0, None))(k0, stack.flat0, es_params)
+        ask = _lift(es.ask, (None, 0, None), stack.K)
+        tell = _lift(es.tell, (None, 0, 0, 0, None), stack.K)
+        return (es_params, ask, tell, jax.vmap(stack.unravel_k)), (es_state, key)
+
+    def step(self, aux, state, stack, train):
+        es_params, ask, tell, unravel_pop = aux
+        es_state, key = state
+        key, ka, kt = jax.random.split(key, 3)
+        pop, es_state = ask(ka, es_state, es_params)
+        fit = stack.population(unravel_pop(pop), train)  # (K, population)
+        es_state, _ = tell(kt, pop, fit, es_state, es_params)
+        loss = jnp.min(fit, axis=1)
+        return (es_state, key), loss, np.full(stack.K, np.nan), stack.unravel_k(es_state.mean)
+
+    def save(self, state, stack):
+        es_state, key = state
+        arrays = {f"s{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(es_state))}
+        arrays["flat"] = np.asarray(es_state.mean)
+        arrays["key"] = np.asarray(jax.random.key_data(key))
+        return arrays
+
+    def load(self, aux, template, arrays, stack):
+        leaves, treedef = jax.tree_util.tree_flatten(template[0])
+        es_state = jax.tree_util.tree_unflatten(
+            treedef, [jnp.asarray(arrays[f"s{i}"]) for i in range(len(leaves))]
+        )
+        return es_state, jax.random.wrap_key_data(jnp.asarray(arrays["key"]))
+
+
+# --------------------------------------------------------------------------- the run
+class TrainState(NamedTuple):
+    """Where a run of :func:`optimise` stands, for each of its K problems: the steps done, each
+    problem's history (a dict a step), its best validation loss and parameters (ravelled), the
+    steps since it last improved, and whether it is still running (not early-stopped)."""
+
+    step: int
+    histories: list
+    best_val: np.ndarray
+    best_flat: np.ndarray
+    bad: np.ndarray
+    active: np.ndarray
+
+    @classmethod
+    def start(cls, flat0) -> TrainState:
+        K = flat0.shape[0]
+        return cls(0, [[] for _ in range(K)], np.full(K, np.inf), np.array(flat0),
+                   np.zeros(K, int), np.ones(K, bool))  # fmt: skip
+
+    def meta(self, fingerprint: str) -> dict:
+        return {
+            "hash": fingerprint,
+            "step": self.step,
+            "histories": self.histories,
+            "best_val": self.best_val.tolist(),
+            "bad": self.bad.tolist(),
+            "active": self.active.tolist(),
+        }
+
+
+def _restore(path: Path, fingerprint: str):
+    arrays, meta = read_npz(path)
+    if meta["hash"] != fingerprint:
+        raise ConfigError(
+            f"tune: {path} is from a different config; use another --out or delete it"
+        )
+    if "histories" not in meta:
+        raise ConfigError(
+            f"tune: {path} was written by an older ara-jax; delete it or use another --out"
+        )
+    state = TrainState(
+        int(meta["step"]),
+        meta["histories"],
+        np.asarray(meta["best_val"], float),
+        np.array(arrays["best_flat"]),
+        np.asarray(meta["bad"], int),
+        np.asarray(meta["active"], bool),
+    )
+    return state, arrays
+
+
+def optimise(
     problems: list[TuneProblem],
-    out: Path | None,
-    resume: bool,
-    progress,
+    method: AbstractMethod,
+    run: RunSpec,
+    out: Path | None = None,
+    resume: bool = False,
+    progress=print,
     tag: str = "",
     labels: list[str] | None = None,
     on_step=None,
@@ -448,31 +494,31 @@ def _run_method(
     for the gradient; CMA-ES samples from the same seed, equal in float64, while in float32 the
     populations drift apart once the covariance adapts (tests, docs/tuning.md).
 
+    With ``out``, a checkpoint ``out/checkpoint{tag}.npz`` every ``run.checkpoint_every`` steps,
+    at an early stop and at the end; ``resume`` continues from it. ``on_step(step)``, if given,
+    is called after each step (and its checkpoint), as brax's ``progress_fn``: an exception it
+    raises stops the run there.
+
     Returns ``([(best theta, history, best validation loss)] per problem, timing dict)``.
     """
-    spec, first, K = problems[0].spec, problems[0], len(problems)
+    first, K = problems[0], len(problems)
     labels = labels or [""] * K
-    static = {
-        repr(sorted((k, repr(v)) for k, v in p.batches["train"][0].items())) for p in problems
-    }
-    if len(static) != 1:  # node counts differ only in numeric masks; anything else is a bug
+    if len({p.structure for p in problems}) != 1:  # node counts differ only in values
         raise RuntimeError("tune: problems batched together must share their structure")
     loss_j, vg_j, pop_j = _compiled(first, stacked=K, programs=programs)
-    train = _stack([p.batches["train"][1] for p in problems])
-    val = _stack([p.batches["validate"][1] for p in problems])
+    train = _stack([p.batches["train"] for p in problems])
+    val = _stack([p.batches["validate"] for p in problems])
     theta0s = [{k: jnp.asarray(v, first.dtype) for k, v in p.theta0.items()} for p in problems]
     theta0 = _stack(theta0s)
     unravel = ravel_pytree(theta0s[0])[1]
     ravel_k = jax.vmap(lambda t: ravel_pytree(t)[0])
     unravel_k = jax.vmap(unravel)
     flat0 = ravel_k(theta0)  # (K, P)
+    stack = Stack(K, loss_j, vg_j, pop_j, theta0, flat0, unravel, ravel_k, unravel_k)
     ckpt_path = out / f"checkpoint{tag}.npz" if out is not None else None
     if out is not None:
         mark_out_dir(out)
-    h = "".join(
-        config_hash(p.cfg_train, spec.train) + config_hash(p.cfg_eval, spec.validate)
-        for p in problems
-    )
+    h = "".join(p.fingerprint for p in problems)
     timing: dict[str, Any] = {"problems_batched": K}
 
     def clock(fn):
@@ -486,85 +532,28 @@ def _run_method(
 
     progress(f"compiling the loss ({first.settings.n_steps} steps a scenario) ...")
     timing["compile_forward_s"], timing["forward_s"] = clock(loss_j)
-
-    histories: list[list[dict]] = [[] for _ in range(K)]
-    start = 0
-    best_val = np.full(K, np.inf)
-    best_flat = np.array(flat0)  # a writable copy
-    bad = np.zeros(K, int)
-    active = np.ones(K, bool)
-    if spec.method == "gradient":
-        opt = _optimizer(spec)
-        opt_state = jax.vmap(opt.init)(theta0)
-        update = jax.vmap(opt.update) if K > 1 else _lift(opt.update, (0, 0, 0), 1, opt.update)
-        progress(f"compiling its gradient ({gradient_mode(first, K)} mode) ...")
+    aux, mstate = method.init(stack)
+    if method.uses_gradient:
+        mode = gradient_mode(first, K)
+        progress(f"compiling its gradient ({mode} mode) ...")
         timing["compile_gradient_s"], timing["gradient_s"] = clock(vg_j)
         timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
-        timing["gradient_mode"] = gradient_mode(first, K)
+        timing["gradient_mode"] = mode
         timing["n_params"] = int(flat0.shape[1])
-        state_leaves, state_def = jax.tree_util.tree_flatten(opt_state)
-        theta = theta0
-    else:
-        try:
-            from evosax.algorithms import CMA_ES
-        except ImportError:
-            raise ConfigError(
-                "tune.method: 'cmaes' needs evosax; install it with: pip install 'ara-jax[es]'"
-            ) from None
-        es = CMA_ES(population_size=spec.population, solution=flat0[0])
-        es_params = es.default_params.replace(std_init=spec.sigma)
-        key = jax.random.key(spec.seed)  # one stream for all problems: each as if tuned alone
-        key, k0 = jax.random.split(key)
-        es_state = jax.vmap(es.init, in_axes=(None, 0, None))(k0, flat0, es_params)
-        state_leaves, state_def = jax.tree_util.tree_flatten(es_state)
-        ask = _lift(es.ask, (None, 0, None), K)
-        tell = _lift(es.tell, (None, 0, 0, 0, None), K)
-        unravel_pop = jax.vmap(unravel_k)
 
+    ts = TrainState.start(flat0)
     if resume and ckpt_path is not None and ckpt_path.exists():
-        ck = _load_ckpt(ckpt_path)
-        if ck["meta"]["hash"] != h:
-            raise ConfigError(
-                f"tune: {ckpt_path} is from a different config; use another --out or delete it"
-            )
-        meta = ck["meta"]
-        if "histories" not in meta:
-            raise ConfigError(
-                f"tune: {ckpt_path} was written by an older ara-jax; delete it or use another --out"
-            )
-        start, histories = int(meta["step"]), meta["histories"]
-        best_val, bad = np.asarray(meta["best_val"], float), np.asarray(meta["bad"], int)
-        active, best_flat = np.asarray(meta["active"], bool), np.array(ck["best_flat"])
-        leaves = [jnp.asarray(ck[f"s{i}"]) for i in range(len(state_leaves))]
-        if spec.method == "gradient":
-            opt_state = jax.tree_util.tree_unflatten(state_def, leaves)
-            theta = unravel_k(jnp.asarray(ck["flat"]))
-        else:
-            es_state = jax.tree_util.tree_unflatten(state_def, leaves)
-            key = jax.random.wrap_key_data(jnp.asarray(ck["key"]))
-        progress(f"resumed from step {start}")
+        ts, arrays = _restore(ckpt_path, h)
+        mstate = method.load(aux, mstate, arrays, stack)
+        progress(f"resumed from step {ts.step}")
 
-    grad = spec.method == "gradient"
+    histories, best_val, best_flat, bad, active = ts[1:]
     last = [hist[-1]["wall_s"] for hist in histories if hist]
     t_start = time.perf_counter() - (max(last) if last else 0.0)
-    for step in range(start, spec.steps):
+    for step in range(ts.step, run.steps):
         if not active.any():
             break
-        if grad:
-            loss, g = vg_j(theta, train)
-            sq = [jnp.sum(x**2, axis=tuple(range(1, x.ndim))) for x in jax.tree_util.tree_leaves(g)]
-            gnorm = np.asarray(jnp.sqrt(sum(sq)), float)
-            updates, opt_state = update(g, opt_state, theta)
-            theta = jax.tree_util.tree_map(lambda a, b: a + b, theta, updates)
-            cand = theta
-        else:
-            key, ka, kt = jax.random.split(key, 3)
-            pop, es_state = ask(ka, es_state, es_params)
-            fit = pop_j(unravel_pop(pop), train)  # (K, population)
-            es_state, _ = tell(kt, pop, fit, es_state, es_params)
-            loss = jnp.min(fit, axis=1)
-            gnorm = np.full(K, np.nan)
-            cand = unravel_k(es_state.mean)
+        mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
         loss = np.asarray(loss, float)
         vloss = np.asarray(loss_j(cand, val), float)
         flat_c = np.asarray(ravel_k(cand))
@@ -584,44 +573,32 @@ def _run_method(
                     "wall_s": wall,
                 }
             )
-            if spec.patience > 0 and bad[k] >= spec.patience:
+            if run.patience > 0 and bad[k] >= run.patience:
                 stopped.append(k)
         if K == 1:
             progress(
-                f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{spec.steps}  "
+                f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
                 f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
-                + (f"  |grad| {gnorm[0]:.3g}" if grad else "")
+                + (f"  |grad| {gnorm[0]:.3g}" if method.uses_gradient else "")
             )
         else:
             progress(
-                f"step {step + 1}/{spec.steps}  val "
+                f"step {step + 1}/{run.steps}  val "
                 + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(active))
             )
         for k in stopped:
             active[k] = False
             progress(
                 f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did not "
-                f"improve for {spec.patience} steps"
+                f"improve for {run.patience} steps"
             )
+        ts = TrainState(step + 1, histories, best_val, best_flat, bad, active)
         if ckpt_path is not None and (
-            (step + 1) % spec.checkpoint_every == 0 or stopped or step + 1 == spec.steps
+            (step + 1) % run.checkpoint_every == 0 or stopped or step + 1 == run.steps
         ):
-            if grad:
-                leaves, flat_now, extra = jax.tree_util.tree_leaves(opt_state), ravel_k(theta), {}
-            else:
-                leaves, flat_now = jax.tree_util.tree_leaves(es_state), es_state.mean
-                extra = {"key": np.asarray(jax.random.key_data(key))}
-            st = {f"s{i}": x for i, x in enumerate(leaves)}
-            st.update(flat=np.asarray(flat_now), best_flat=best_flat, **extra)
-            st["meta"] = {
-                "hash": h,
-                "step": step + 1,
-                "histories": histories,
-                "best_val": best_val.tolist(),
-                "bad": bad.tolist(),
-                "active": active.tolist(),
-            }
-            _save_ckpt(ckpt_path, st)
+            arrays = method.save(mstate, stack)
+            arrays["best_flat"] = best_flat
+            write_npz(ckpt_path, arrays, ts.meta(h))
         if on_step is not None:
             on_step(step + 1)
     results = [
@@ -633,156 +610,3 @@ def _run_method(
         for i in range(K)
     ]
     return results, timing
-
-
-# --------------------------------------------------------------------------- the command
-def tune(
-    raw: dict,
-    spec: TuneSpec,
-    out: Path | None = None,
-    resume: bool = False,
-    progress=print,
-    on_step=None,
-) -> TuneResult:
-    """Tune; with ``out`` write tuned.json, history.csv, tuning.png and the before/after plot.
-
-    ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
-    one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
-    the checkpoint on disk for ``resume``."""
-    from .._version import __version__
-
-    t0 = time.perf_counter()
-    structure = []
-    programs = Programs()  # shared by this run's problems, dropped with it
-    if spec.nodes:
-        probs = [TuneProblem(raw, spec, nodes=n) for n in spec.nodes]
-        if spec.structure_batched:
-            progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
-            labels = [f"n={n}" for n in spec.nodes]
-            runs, timing = _run_method(
-                probs, out, resume, progress, labels=labels, on_step=on_step, programs=programs
-            )
-        else:
-            runs = []
-            for n, prob in zip(spec.nodes, probs):
-                progress(f"structure: {n} nodes")
-                (run_n,), timing = _run_method(
-                    [prob], out, resume, progress, tag=f"_n{n}", on_step=on_step, programs=programs
-                )
-                runs.append(run_n)
-        for n, (_, hist, bv) in zip(spec.nodes, runs):
-            structure.append(
-                {
-                    "nodes": n,
-                    "best_val_loss": bv,
-                    "train_loss": hist[-1]["train_loss"],
-                    "steps": len(hist),
-                }
-            )
-        i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
-        prob, (theta, history, best_val) = probs[i], runs[i]
-    else:
-        prob = TuneProblem(raw, spec)
-        ((theta, history, best_val),), timing = _run_method(
-            [prob], out, resume, progress, on_step=on_step, programs=programs
-        )
-    timing["programs_built"] = programs.built
-    wall = time.perf_counter() - t0
-
-    tuned_raw = _tuned_raw(prob, theta)
-    before_raw = copy.deepcopy(raw)
-    before_raw.pop("sweep", None)
-    before_raw.pop("tune", None)
-    sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
-    progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
-    metrics = {
-        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in sets},
-        "after": {s: evaluate(tuned_raw, getattr(spec, s)) for s in sets},
-        "loss": {
-            "best_validation": best_val,
-            "first_train": history[0]["train_loss"],
-            "last_train": history[-1]["train_loss"],
-        },
-    }
-    cfg_t = resolve(tuned_raw)
-    prov = {
-        "ara_jax_version": __version__,
-        "jax_version": jax.__version__,
-        "config_sha256": config_hash(resolve(before_raw), spec.train),
-        "method": spec.method,
-        "precision": cfg_t["sim.precision"],
-        "params": list(spec.params),
-        "steps": len(history),
-        "wall_s": wall,
-        "train": spec.train.to_json(),
-        "validate": spec.validate.to_json(),
-        "holdout": spec.holdout.to_json() if spec.holdout is not None else None,
-        "timing": timing,
-        "structure": structure or None,
-    }
-    gains = gains_from_config(cfg_t, prov, metrics)
-    res = TuneResult(
-        prob.config_values(theta),
-        tuned_raw,
-        gains,
-        history,
-        best_val,
-        int(cfg_t["controller.rbf.nodes"]) if cfg_t.get("controller.rbf.nodes") else None,
-    )
-    if out is not None:
-        _write_outputs(Path(out), res, spec, structure, before_raw, tuned_raw)
-    return res
-
-
-def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw, tuned_raw):
-    import matplotlib.pyplot as plt
-
-    from ..app.figures import plot_errors
-    from ..config.load import run
-
-    write_gains(out / "tuned.json", res.gains)
-    keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]
-    write_csv(out / "history.csv", keys, [[h[k] for k in keys] for h in res.history])
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    steps = [h["step"] for h in res.history]
-    ax.semilogy(steps, [h["train_loss"] for h in res.history], label="train")
-    ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
-    ax.set_xlabel("step" if spec.method == "gradient" else "generation")
-    ax.set_ylabel("loss (rad^2 s, plus the weighted torque terms)")
-    ax.set_title(f"Tuning ({spec.method}): loss")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    save_figure(fig, out / "tuning.png")
-    if structure:
-        write_csv(
-            out / "structure.csv",
-            ["nodes", "best_val_loss", "train_loss", "steps"],
-            [[s["nodes"], s["best_val_loss"], s["train_loss"], s["steps"]] for s in structure],
-        )
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot([s["nodes"] for s in structure], [s["best_val_loss"] for s in structure], "o-")
-        ax.set_xlabel("RBF nodes")
-        ax.set_ylabel("best validation loss")
-        ax.grid(alpha=0.3)
-        save_figure(fig, out / "structure.png")
-    # Before/after tracking on the first validation scenario.
-    from ..config.schema import apply_override
-
-    v0 = spec.validate.values()[0]
-    trs = {}
-    for label, r in (("paper settings", before_raw), ("tuned", tuned_raw)):
-        for a, x in zip(spec.validate.axes, v0):
-            r = apply_override(r, a.key, float(x))
-        trs[label] = run(resolve(r)).trajectory
-    from ..config.schema import key_unit
-
-    where = ", ".join(
-        f"{a.key} = {x:.4g}{' ' + key_unit(a.key) if key_unit(a.key) else ''}"
-        for a, x in zip(spec.validate.axes, v0)
-    )
-    fig = plot_errors(
-        trs,
-        f"Validation scenario 0: tracking error before and after tuning\n({where})",
-        settle_time=float(resolve(before_raw)["sim.settle_time"]),
-    )
-    save_figure(fig, out / "before_after.png")

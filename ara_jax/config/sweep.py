@@ -31,12 +31,17 @@ import dataclasses
 import hashlib
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .._errors import ConfigError
-from ..config.schema import SCHEMA, suggest
+from ..batch.run import ChunkStore, SweepResult, run_batch
+from ..io.files import mark_out_dir
+from ..sim.params import ScenarioParams
+from .build import accessor, params_from_config
+from .schema import SCHEMA, sim_settings, suggest
 
 __all__ = [
     "Axis",
@@ -45,6 +50,9 @@ __all__ = [
     "parse_sweep",
     "axis_targets",
     "config_hash",
+    "sweep_axes",
+    "sweep_base",
+    "sweep_config",
 ]
 
 #: Structural keys a sweep may vary: each combination of their values is compiled once.
@@ -341,3 +349,87 @@ def config_hash(cfg: dict, spec: SweepSpec) -> str:
         sort_keys=True,
     )
     return hashlib.sha256(payload.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------- to the typed tree
+def sweep_axes(cfg: dict, spec: SweepSpec, table: str = "sweep"):
+    """Each numeric axis of ``spec`` as the accessors it sets on the parameter tree of ``cfg``
+    (an alias sets several: a width shared by the three networks)."""
+    out = []
+    for ax in spec.axes:
+        accs = []
+        for key, sel in axis_targets(ax.key, cfg, table):
+            index = sel[1] if isinstance(sel, tuple) else sel  # ("node", i): the last axis
+            accs.append(accessor(key, index))
+        out.append(tuple(accs))
+    return tuple(out)
+
+
+def sweep_base(cfg: dict, spec: SweepSpec) -> ScenarioParams:
+    """The parameter tree every scenario of the sweep starts from: the config's own, with the
+    node count made a value (all nodes on) when an axis sets it and the config does not."""
+    params = params_from_config(cfg)
+    sets_nodes = any(ax.base_key == "controller.rbf.nodes" for ax in spec.axes)
+    if sets_nodes and params.controller.rbf.nodes is None:
+        import equinox as eqx
+
+        r = params.controller.rbf
+        nmax = max(np.shape(getattr(r, f"centres_{n}"))[-1] for n in RBF_NETS)
+        params = eqx.tree_at(
+            lambda t: t.controller.rbf.nodes, params, np.asarray(float(nmax)),
+            is_leaf=lambda x: x is None,
+        )  # fmt: skip
+    return params
+
+
+def _check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
+    ps = [i for i, a in enumerate(spec.axes) if a.base_key == "plant.p"]
+    if not ps:
+        return
+    p = np.broadcast_to(np.asarray(cfg["plant.p"], float), (values.shape[0], 5)).copy()
+    for i in ps:
+        ax = spec.axes[i]
+        if ax.index is None:
+            p[:] = values[:, i : i + 1]
+        else:
+            p[:, ax.index] = values[:, i]
+    ok = (p[:, 0] > 0) & (p[:, 1] > 0) & (p[:, 0] * p[:, 1] > p[:, 2] ** 2)
+    if not np.all(ok):
+        names = ", ".join(f"sweep.axes.{spec.axes[i].key}" for i in ps)
+        raise ConfigError(f"{names}: values make M not positive definite (need p1*p2 > p3^2)")
+
+
+def sweep_config(
+    cfg: dict,
+    spec: SweepSpec,
+    out_dir=None,
+    progress: bool = True,
+    mesh_devices=None,
+    on_chunk=None,
+    threads: int | None = None,
+    table: str = "sweep",
+) -> SweepResult:
+    """The numeric sweep ``spec`` of a resolved config, run by :func:`~ara_jax.batch.run_batch`;
+    with ``out_dir`` resumable from its chunk files (results.csv is the app's:
+    ``ara_jax.app.sweep.run_sweep``)."""
+    import jax
+
+    values = spec.values()
+    _check_p_axes(cfg, spec, values)
+    store = None
+    if out_dir is not None:
+        out_dir = mark_out_dir(out_dir) if jax.process_index() == 0 else Path(out_dir)
+        store = ChunkStore(out_dir, config_hash(cfg, spec))
+    return run_batch(
+        sweep_base(cfg, spec),
+        sweep_axes(cfg, spec, table),
+        values,
+        sim_settings(cfg),
+        chunk_size=spec.chunk_size,
+        store=store,
+        progress=progress,
+        mesh_devices=mesh_devices,
+        on_chunk=on_chunk,
+        threads=threads,
+        save_trajectories=spec.save_trajectories,
+    )

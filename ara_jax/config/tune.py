@@ -1,0 +1,704 @@
+"""``[tune]``: what to tune, how, and on which scenario sets.
+
+::
+
+    [tune]
+    method = "gradient"            # or "cmaes" (evosax, the population as one batch)
+    params = ["controller.rbf.width", "controller.rbf.centre_scale",
+              "controller.rbf.gamma_M", "controller.rbf.gamma_C", "controller.rbf.gamma_G"]
+    optimizer = "adam"             # any optax optimizer taking learning_rate
+    learning_rate = 0.05
+    schedule = "constant"          # constant | cosine | exponential
+    steps = 30
+    clip_norm = 0.0                # 0: no clipping
+    train_sign = "tanh"            # the smooth sign while training
+    train_sign_width = 0.05
+    t_final = 3.0                  # training horizon (evaluation uses sim.t_final)
+    loss_from = 2.0                # s: the tracking term integrates |e|^2 from here (default
+                                   # sim.settle_time, capped at half the training horizon)
+    loss_weighting = "uniform"     # or "time": int t |e|^2 dt from 0 (ITSE)
+    weight_torque = 1e-8           # loss = tracking + w_tau int |tau|^2 + w_tv TV(tau)
+    weight_variation = 1e-9
+    divergence_penalty = 1.0       # a diverged scenario: penalty (1 + (T - t_div) / T) plus its
+                                   # tracking term up to its last good state
+    aggregate = "mean"             # over the scenarios: mean, max or cvar
+    cvar_alpha = 0.25              # cvar: the mean of the worst alpha fraction
+    checkpoint_every = 10
+    patience = 0                   # early stopping on the validation loss (0: off)
+    seed = 0
+    centres = "free"               # or "ordered" (increasing along the nodes, per input)
+    population = 16                # CMA-ES
+    sigma = 0.3                    # CMA-ES initial step in the unconstrained parameters
+    gradient = "auto"              # forward mode for few parameters, else reverse (adjoint)
+
+    [tune.train]                   # two scenario sets in the sweep's syntax, disjoint
+    mode = "random"
+    samples = 16
+    seed = 1
+    [tune.train.axes]
+    "plant.payload_mass" = { start = 0.0, stop = 2.0 }
+
+    [tune.validate]
+    ...
+
+    [tune.holdout]                 # optional: a large held-out set, evaluated before and after
+    ...                            # (median, 95th percentile, worst, divergences)
+
+    [tune.structure]
+    nodes = [3, 5, 7, 9, 11]       # tune each node count (a mask over the maximum)
+    batched = true                 # all counts as one batch (false: one after another)
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import ConfigError
+from .._version import __version__
+from ..sim.params import RBF_NETS, ScenarioParams, apply_axes
+from ..tune.params import (
+    AbstractParam,
+    CentresParam,
+    LogParam,
+    LogScaleParam,
+    SharedLogParam,
+)
+from ..tune.tune import (
+    AGGREGATES,
+    GRADIENT_MODES,
+    LOSS_WEIGHTINGS,
+    AbstractMethod,
+    CMAESMethod,
+    GradientMethod,
+    LossSpec,
+    Programs,
+    RunSpec,
+    TuneProblem,
+    optimise,
+)
+from .build import accessor, params_from_config
+from .gains import gains_from_config
+from .schema import resolve, sim_settings
+from .sweep import SweepSpec, config_hash, parse_sweep, sweep_axes, sweep_base, sweep_config
+
+__all__ = [
+    "TuneSpec",
+    "TuneSetup",
+    "TuneResult",
+    "parse_tune",
+    "make_problem",
+    "tuned_params",
+    "method_of",
+    "evaluate",
+    "tuned_raw",
+    "tune_config",
+    "PARAM_KEYS",
+    "PROBE_PARAMS",
+]
+
+# The tuning issue's 5-parameter probe problem: one width, one centre scale, the three gammas.
+PROBE_PARAMS = (
+    "controller.rbf.width",
+    "controller.rbf.centre_scale",
+    "controller.rbf.gamma_M",
+    "controller.rbf.gamma_C",
+    "controller.rbf.gamma_G",
+)
+
+#: Tunable keys: (kind, doc). Positive quantities are tuned through their logarithm.
+PARAM_KEYS = {
+    "controller.rbf.width": "one log-width shared by every node of every network",
+    "controller.rbf.centre_scale": "one log-scale multiplying every centre",
+    **{f"controller.rbf.width_{n}": f"log-width per node of the {n} network" for n in "MCG"},
+    **{
+        f"controller.rbf.centres_{n}": f"centres per input and node of the {n} network"
+        for n in "MCG"
+    },
+    **{f"controller.rbf.gamma_{n}": f"log adaptation gain of the {n} network" for n in "MCG"},
+    **{f"controller.{g}": f"log {g}, per joint" for g in ("Kp", "Ki", "K", "mu")},
+    "controller.anti_windup_gain": "log back-calculation gain",
+    "controller.rbf.leakage": "log leakage (sigma-modification)",
+}
+TUNE_KEYS = {
+    "method",
+    "params",
+    "optimizer",
+    "learning_rate",
+    "schedule",
+    "steps",
+    "clip_norm",
+    "train_sign",
+    "train_sign_width",
+    "t_final",
+    "loss_from",
+    "loss_weighting",
+    "aggregate",
+    "cvar_alpha",
+    "holdout",
+    "weight_torque",
+    "weight_variation",
+    "divergence_penalty",
+    "checkpoint_every",
+    "patience",
+    "seed",
+    "centres",
+    "population",
+    "sigma",
+    "train",
+    "validate",
+    "structure",
+    "gradient",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSpec:
+    params: tuple[str, ...]
+    train: SweepSpec
+    validate: SweepSpec
+    method: str = "gradient"
+    optimizer: str = "adam"
+    learning_rate: float = 0.05
+    schedule: str = "constant"
+    steps: int = 30
+    clip_norm: float = 0.0
+    train_sign: str = "tanh"
+    train_sign_width: float = 0.05
+    t_final: float = 3.0
+    loss_from: float | None = None
+    loss_weighting: str = "uniform"
+    aggregate: str = "mean"
+    cvar_alpha: float = 0.25
+    holdout: SweepSpec | None = None
+    weight_torque: float = 1e-8
+    weight_variation: float = 1e-9
+    divergence_penalty: float = 1.0
+    checkpoint_every: int = 10
+    patience: int = 0
+    seed: int = 0
+    centres: str = "free"
+    population: int = 16
+    sigma: float = 0.3
+    gradient: str = "auto"
+    nodes: tuple[int, ...] | None = None
+    structure_batched: bool = True
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        return d
+
+    def loss_start(self, settle_time: float) -> float:
+        """The time (s) the tracking term integrates from: ``loss_from`` or the config's settle
+        time capped at half the training horizon; 0 for ITSE."""
+        if self.loss_weighting == "time":
+            return 0.0
+        if self.loss_from is not None:
+            return float(self.loss_from)
+        return min(float(settle_time), 0.5 * self.t_final)
+
+
+def _num(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
+    """Parse and check ``[tune]``; every problem names its key."""
+    t = raw.get("tune")
+    if not isinstance(t, dict):
+        raise ConfigError("tune: expected a [tune] table")
+    p: list[str] = []
+    for k in t:
+        if k not in TUNE_KEYS:
+            import difflib
+
+            close = difflib.get_close_matches(k, sorted(TUNE_KEYS), n=1)
+            p.append(
+                f"tune.{k}: unknown key" + (f"; did you mean tune.{close[0]}?" if close else "")
+            )
+    vals = {}
+
+    def get(key, check, expected):
+        if key not in t:
+            return
+        v = t[key]
+        if not check(v):
+            p.append(f"tune.{key}: expected {expected}, got {v!r}")
+        else:
+            vals[key] = v
+
+    get("method", lambda v: v in ("gradient", "cmaes"), "'gradient' or 'cmaes'")
+    get("optimizer", lambda v: isinstance(v, str), "an optax optimizer name")
+    if "optimizer" in vals:
+        import optax
+
+        if not callable(getattr(optax, vals["optimizer"], None)):
+            p.append(f"tune.optimizer: {vals['optimizer']!r} is not an optax optimizer")
+    get("learning_rate", lambda v: _num(v) and v > 0, "a number > 0")
+    get(
+        "schedule",
+        lambda v: v in ("constant", "cosine", "exponential"),
+        "'constant', 'cosine' or 'exponential'",
+    )
+    for k in ("steps", "checkpoint_every", "population"):
+        get(
+            k,
+            lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+            "an integer >= 1",
+        )
+    for k in ("patience", "seed"):
+        get(
+            k,
+            lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+            "an integer >= 0",
+        )
+    for k in ("clip_norm", "weight_torque", "weight_variation"):
+        get(k, lambda v: _num(v) and v >= 0, "a number >= 0")
+    for k in ("train_sign_width", "t_final", "divergence_penalty", "sigma"):
+        get(k, lambda v: _num(v) and v > 0, "a number > 0")
+    get("train_sign", lambda v: v in ("tanh", "sat", "exact", "sign"), "'tanh', 'sat' or 'exact'")
+    get("centres", lambda v: v in ("free", "ordered"), "'free' or 'ordered'")
+    get("aggregate", lambda v: v in AGGREGATES, "'mean', 'max' or 'cvar'")
+    get("loss_weighting", lambda v: v in LOSS_WEIGHTINGS, "'uniform' or 'time'")
+    get("cvar_alpha", lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]")
+    get("loss_from", lambda v: _num(v) and v >= 0, "a number >= 0 (s)")
+    horizon = vals.get("t_final", TuneSpec.t_final)  # a bad t_final is reported above
+    if "loss_from" in vals and vals["loss_from"] >= horizon:
+        p.append(
+            f"tune.loss_from: expected a time before the training horizon tune.t_final "
+            f"({horizon:g} s), got {vals['loss_from']!r}"
+        )
+    if "loss_from" in vals and vals.get("loss_weighting") == "time":
+        p.append("tune.loss_from: loss_weighting = 'time' integrates from 0; drop one")
+    if "cvar_alpha" in vals and vals.get("aggregate", "mean") != "cvar":
+        p.append("tune.cvar_alpha: only aggregate = 'cvar' reads it")
+    get("gradient", lambda v: v in GRADIENT_MODES, "'auto', 'forward' or 'reverse'")
+    params = t.get("params")
+    if not (isinstance(params, list) and params and all(isinstance(x, str) for x in params)):
+        p.append(f"tune.params: expected a non-empty list of keys, got {params!r}")
+        params = []
+    for k in params:
+        if k not in PARAM_KEYS:
+            import difflib
+
+            close = difflib.get_close_matches(k, list(PARAM_KEYS), n=1)
+            p.append(
+                f"tune.params: {k!r} is not tunable"
+                + (f"; did you mean {close[0]}?" if close else "")
+            )
+    if len(set(params)) != len(params):
+        p.append("tune.params: a key is listed twice")
+    if "controller.rbf.centre_scale" in params and any(
+        k.startswith("controller.rbf.centres_") for k in params
+    ):
+        p.append("tune.params: centre_scale and per-node centres cannot be tuned together")
+    if "controller.rbf.width" in params and any(
+        k.startswith("controller.rbf.width_") for k in params
+    ):
+        p.append("tune.params: a shared width and per-network widths cannot be tuned together")
+    if cfg is not None and cfg["controller.kind"] != "adaptive_rbf":
+        rbf = [k for k in params if k.startswith("controller.rbf.")]
+        if rbf:
+            p.append(f"tune.params: {rbf[0]} needs controller.kind = 'adaptive_rbf'")
+    if cfg is not None:
+        for k in params:
+            if k in ("controller.rbf.leakage", "controller.anti_windup_gain") and (
+                cfg.get(k) is None or cfg[k] <= 0
+            ):
+                p.append(f"tune.params: {k} is tuned from its config value; give one > 0")
+            elif k.startswith("controller.") and not k.startswith("controller.rbf.") and k in cfg:
+                if np.any(np.asarray(cfg[k]) <= 0):
+                    p.append(
+                        f"tune.params: {k} starts at {np.asarray(cfg[k]).tolist()}; its log "
+                        "parametrisation needs values > 0"
+                    )
+    sets = {}
+    for name in ("train", "validate"):
+        sub = t.get(name)
+        if not isinstance(sub, dict):
+            p.append(f"tune.{name}: expected a [tune.{name}] table (a scenario set)")
+            continue
+        try:
+            sets[name] = parse_sweep({"sweep": sub}, cfg, table=f"tune.{name}")
+        except ConfigError as e:
+            p += e.problems
+    holdout = None
+    if "holdout" in t:
+        if not isinstance(t["holdout"], dict):
+            p.append("tune.holdout: expected a [tune.holdout] table (a scenario set)")
+        else:
+            try:
+                holdout = parse_sweep({"sweep": t["holdout"]}, cfg, table="tune.holdout")
+            except ConfigError as e:
+                p += e.problems
+    if len(sets) == 2:
+        a, b = sets["train"], sets["validate"]
+        if {x.key for x in a.axes} == {x.key for x in b.axes}:
+            va = {tuple(r) for r in np.round(a.values(), 12)}
+            vb = {tuple(r) for r in np.round(b.values(), 12)}
+            if va & vb:
+                p.append(
+                    "tune.validate: shares scenarios with tune.train; the sets must be disjoint"
+                )
+    nodes = None
+    batched = True
+    st = t.get("structure")
+    if st is not None:
+        if not isinstance(st, dict) or set(st) - {"nodes", "batched"}:
+            p.append("tune.structure: expected a table with nodes = [..] (and batched = true)")
+        else:
+            batched = st.get("batched", True)
+            if not isinstance(batched, bool):
+                p.append(f"tune.structure.batched: expected true or false, got {batched!r}")
+            nodes = st.get("nodes")
+            if not (
+                isinstance(nodes, list)
+                and nodes
+                and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in nodes)
+            ):
+                p.append(f"tune.structure.nodes: expected a list of integers >= 1, got {nodes!r}")
+                nodes = None
+            elif cfg is not None and cfg["controller.kind"] != "adaptive_rbf":
+                p.append("tune.structure: needs controller.kind = 'adaptive_rbf'")
+    if p:
+        raise ConfigError(p)
+    return TuneSpec(
+        params=tuple(params),
+        train=sets["train"],
+        validate=sets["validate"],
+        nodes=tuple(nodes) if nodes else None,
+        structure_batched=bool(batched),
+        holdout=holdout,
+        **vals,
+    )
+
+
+# --------------------------------------------------------------------------- to the typed problem
+NETS = RBF_NETS
+
+
+def _keys_of(name: str) -> tuple[str, ...]:
+    """The resolved keys a tuned parameter sets (a shared width and the centre scale: every
+    network's)."""
+    if name == "controller.rbf.width":
+        return tuple(f"controller.rbf.width_{n}" for n in NETS)
+    if name == "controller.rbf.centre_scale":
+        return tuple(f"controller.rbf.centres_{n}" for n in NETS)
+    return (name,)
+
+
+def tuned_params(spec: TuneSpec, cfg: dict) -> tuple[AbstractParam, ...]:
+    """Each name of ``tune.params`` as a tuned parameter on the tree of ``cfg``: positive
+    values through their logarithm (a gamma as one scalar per network), centres free or
+    ordered (``tune.centres``)."""
+    out: list[AbstractParam] = []
+    for k in spec.params:
+        accs = tuple(accessor(key) for key in _keys_of(k))
+        if k == "controller.rbf.width":
+            out.append(SharedLogParam(k, accs))
+        elif k == "controller.rbf.centre_scale":
+            out.append(LogScaleParam(k, accs))
+        elif k.startswith("controller.rbf.gamma_"):
+            out.append(LogParam(k, accs[0], mean=True))
+        elif k.startswith("controller.rbf.centres_"):
+            ordered = spec.centres == "ordered"
+            if ordered and np.any(np.diff(np.asarray(cfg[k], float), axis=1) <= 0):
+                raise ConfigError(f"tune.centres: 'ordered' needs increasing {k}")
+            out.append(CentresParam(k, accs[0], ordered=ordered))
+        else:
+            out.append(LogParam(k, accs[0]))
+    return tuple(out)
+
+
+def scenario_set(cfg: dict, sspec: SweepSpec, table: str, dtype) -> ScenarioParams:
+    """A scenario set (``[tune.train]``...) as one batched tree, each leaf (B, ...) in ``dtype``."""
+    base, axes = sweep_base(cfg, sspec), sweep_axes(cfg, sspec, table)
+    batch = jax.vmap(lambda row: apply_axes(base, axes, row))(jnp.asarray(sspec.values()))
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), batch)
+
+
+class TuneSetup(NamedTuple):
+    """A tuning problem as the configuration made it: the typed :class:`TuneProblem` the tuner
+    runs, and the configs it came from (for the tuned gains, hashes and the evaluation)."""
+
+    problem: TuneProblem
+    raw_eval: dict  # the raw config evaluated before and after (its own sign and t_final)
+    cfg_eval: dict
+    cfg_train: dict  # resolved with the training sign, horizon and loss start
+
+
+def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSetup:
+    """The problem ``[tune]`` describes (with ``nodes`` active RBF nodes out of the structure
+    search's maximum, centres spread evenly over the configured range)."""
+    raw_eval = copy.deepcopy(raw)
+    raw_eval.pop("sweep", None)
+    raw_eval.pop("tune", None)
+    if nodes is not None:
+        raw_eval = with_nodes(raw_eval, nodes, max(spec.nodes or [nodes]))
+    cfg_eval = resolve(raw_eval)
+    train_raw = copy.deepcopy(raw_eval)
+    c = train_raw.setdefault("controller", {})
+    c["sign"], c["sign_width"] = spec.train_sign, spec.train_sign_width
+    sim = train_raw.setdefault("sim", {})
+    sim["t_final"] = spec.t_final
+    sim["save_dt"] = spec.t_final
+    loss_from = spec.loss_start(cfg_eval["sim.settle_time"])
+    sim["settle_time"] = loss_from
+    cfg_train = resolve(train_raw)
+    settings = sim_settings(cfg_train)
+    batches = {
+        name: scenario_set(cfg_train, getattr(spec, name), f"tune.{name}", settings.dtype)
+        for name in ("train", "validate")
+    }
+    loss = LossSpec(
+        weighting=spec.loss_weighting,
+        weight_torque=spec.weight_torque,
+        weight_variation=spec.weight_variation,
+        divergence_penalty=spec.divergence_penalty,
+        aggregate=spec.aggregate,
+        cvar_alpha=spec.cvar_alpha,
+    )
+    problem = TuneProblem(
+        tuned_params(spec, cfg_train),
+        params_from_config(cfg_train),
+        batches,
+        settings,
+        loss,
+        gradient=spec.gradient,
+        fingerprint=config_hash(cfg_train, spec.train) + config_hash(cfg_eval, spec.validate),
+        loss_from=loss_from,
+    )
+    return TuneSetup(problem, raw_eval, cfg_eval, cfg_train)
+
+
+def _optimizer(spec: TuneSpec):
+    import optax
+
+    lr = spec.learning_rate
+    if spec.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(spec.learning_rate, spec.steps)
+    elif spec.schedule == "exponential":
+        lr = optax.exponential_decay(spec.learning_rate, spec.steps, 0.1)
+    opt = getattr(optax, spec.optimizer)(learning_rate=lr)
+    if spec.clip_norm > 0:
+        opt = optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt)
+    return opt
+
+
+def method_of(spec: TuneSpec) -> tuple[AbstractMethod, RunSpec]:
+    """The method ``tune.method`` names, with its settings, and how long it runs."""
+    run = RunSpec(steps=spec.steps, patience=spec.patience, checkpoint_every=spec.checkpoint_every)
+    if spec.method == "gradient":
+        return GradientMethod(optimizer=_optimizer(spec)), run
+    try:
+        import evosax  # noqa: F401
+    except ImportError:
+        raise ConfigError(
+            "tune.method: 'cmaes' needs evosax; install it with: pip install 'ara-jax[es]'"
+        ) from None
+    return CMAESMethod(population=spec.population, sigma=spec.sigma, seed=spec.seed), run
+
+
+def config_values(setup: TuneSetup, theta) -> dict[str, np.ndarray]:
+    """The resolved keys' values (float64) that the parameters ``theta`` set."""
+    problem = setup.problem
+    tree = problem.decode(
+        {k: jnp.asarray(v) for k, v in theta.items()}, params_from_config(setup.cfg_train)
+    )
+    return {
+        key: np.asarray(accessor(key).get(tree), float)
+        for p in problem.params
+        for key in _keys_of(p.name)
+    }
+
+
+def with_nodes(raw: dict, n: int, n_max: int) -> dict:
+    """The raw config with ``n`` active nodes out of ``n_max``: centres spread evenly over the
+    configured range (padding nodes repeat the last centre and are masked off)."""
+    raw = copy.deepcopy(raw)
+    cfg = resolve(raw)
+    rbf = raw.setdefault("controller", {}).setdefault("rbf", {})
+    for net in NETS:
+        c = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)
+        lo, hi = c.min(axis=1), c.max(axis=1)
+        grid = np.linspace(lo, hi, n, axis=1) if n > 1 else ((lo + hi) / 2)[:, None]
+        pad = np.repeat(grid[:, -1:], n_max - n, axis=1)
+        rbf[f"centres_{net}"] = np.concatenate([grid, pad], axis=1).tolist()
+        w = np.asarray(cfg[f"controller.rbf.width_{net}"], float)
+        rbf[f"width_{net}"] = float(np.mean(w))
+    rbf.pop("centres", None)
+    rbf.pop("width", None)
+    rbf["nodes"] = n
+    return raw
+
+
+def evaluate(raw: dict, sspec: SweepSpec) -> dict:
+    """Metrics of a config over a scenario set, with its own sign and ``sim.t_final``."""
+    cfg = resolve(raw)
+    res = sweep_config(cfg, sspec, None, progress=False)
+    ok = np.asarray([s == "ok" for s in res.status])
+    e = res.metrics["rms_error_settled"]
+
+    def per_joint(x, fn):
+        return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
+
+    return {
+        "scenarios": int(len(ok)),
+        "diverged": int((~ok).sum()),
+        "rms_error_settled_median": per_joint(e, np.median),
+        "rms_error_settled_p95": per_joint(e, lambda x, axis: np.percentile(x, 95, axis=axis)),
+        "rms_error_settled_worst": per_joint(e, np.max),
+        "torque_variation_median": per_joint(res.metrics["torque_variation"], np.median),
+        "max_abs_torque_worst": per_joint(res.metrics["max_abs_torque"], np.max),
+        "saturation_fraction_mean": per_joint(res.metrics["saturation_fraction"], np.mean),
+        "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
+        "rms_error_settled_max": float(np.max(e[ok])) if ok.any() else None,
+        "rms_torque_mean": float(np.mean(res.metrics["rms_torque"][ok])) if ok.any() else None,
+        "torque_variation_mean": float(np.mean(res.metrics["torque_variation"][ok]))
+        if ok.any()
+        else None,
+    }
+
+
+def tuned_raw(setup: TuneSetup, theta) -> dict:
+    """The evaluation config with the tuned values written in as explicit keys."""
+    raw = copy.deepcopy(setup.raw_eval)
+    vals = config_values(setup, theta)
+    ctrl = raw.setdefault("controller", {})
+    rbf = (
+        ctrl.setdefault("rbf", {}) if setup.cfg_eval["controller.kind"] == "adaptive_rbf" else None
+    )
+    cfg = setup.cfg_eval
+    if rbf is not None:
+        for net in NETS:  # write every network explicitly, so the JSON export is complete
+            rbf[f"centres_{net}"] = np.asarray(cfg[f"controller.rbf.centres_{net}"]).tolist()
+            rbf[f"width_{net}"] = np.asarray(cfg[f"controller.rbf.width_{net}"]).tolist()
+            rbf[f"gamma_{net}"] = np.asarray(cfg[f"controller.rbf.gamma_{net}"]).tolist()
+        rbf.pop("centres", None)
+        rbf.pop("width", None)
+    for k, v in vals.items():
+        name = k.split(".")[-1]
+        if k.startswith("controller.rbf."):
+            rbf[name] = v.tolist()
+        else:
+            ctrl[name] = v.tolist()
+    return raw
+
+
+class TuneResult(NamedTuple):
+    params: dict[str, np.ndarray]  # resolved key -> tuned value
+    raw: dict  # the raw config with the tuned gains applied
+    gains: dict  # the tuned.json document
+    history: list[dict]
+    best_val: float
+    nodes: int | None
+    structure: list[dict] | None = None  # a structure search: each node count's result
+    before_raw: dict | None = None  # the raw config evaluated before tuning
+
+
+def tune_config(
+    raw: dict,
+    spec: TuneSpec,
+    out: Path | None = None,
+    resume: bool = False,
+    progress=print,
+    on_step=None,
+) -> TuneResult:
+    """Tune what ``[tune]`` says (checkpoints in ``out``), evaluate before and after on the
+    scenario sets, and build the tuned.json document; the files are the app's
+    (``ara_jax.app.tune.tune``).
+
+    ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
+    one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
+    the checkpoint on disk for ``resume``."""
+    t0 = time.perf_counter()
+    method, run = method_of(spec)
+    structure = []
+    programs = Programs()  # shared by this run's problems, dropped with it
+    if spec.nodes:
+        setups = [make_problem(raw, spec, nodes=n) for n in spec.nodes]
+        probs = [su.problem for su in setups]
+        if spec.structure_batched:
+            progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
+            labels = [f"n={n}" for n in spec.nodes]
+            runs, timing = optimise(
+                probs, method, run, out, resume, progress, labels=labels, on_step=on_step,
+                programs=programs,
+            )  # fmt: skip
+        else:
+            runs = []
+            for n, prob in zip(spec.nodes, probs):
+                progress(f"structure: {n} nodes")
+                (run_n,), timing = optimise(
+                    [prob], method, run, out, resume, progress, tag=f"_n{n}", on_step=on_step,
+                    programs=programs,
+                )  # fmt: skip
+                runs.append(run_n)
+        for n, (_, hist, bv) in zip(spec.nodes, runs):
+            structure.append(
+                {
+                    "nodes": n,
+                    "best_val_loss": bv,
+                    "train_loss": hist[-1]["train_loss"],
+                    "steps": len(hist),
+                }
+            )
+        i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
+        setup, (theta, history, best_val) = setups[i], runs[i]
+    else:
+        setup = make_problem(raw, spec)
+        ((theta, history, best_val),), timing = optimise(
+            [setup.problem], method, run, out, resume, progress, on_step=on_step,
+            programs=programs,
+        )  # fmt: skip
+    timing["programs_built"] = programs.built
+    wall = time.perf_counter() - t0
+
+    tuned = tuned_raw(setup, theta)
+    before_raw = copy.deepcopy(raw)
+    before_raw.pop("sweep", None)
+    before_raw.pop("tune", None)
+    sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
+    progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
+    metrics = {
+        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in sets},
+        "after": {s: evaluate(tuned, getattr(spec, s)) for s in sets},
+        "loss": {
+            "best_validation": best_val,
+            "first_train": history[0]["train_loss"],
+            "last_train": history[-1]["train_loss"],
+        },
+    }
+    cfg_t = resolve(tuned)
+    prov = {
+        "ara_jax_version": __version__,
+        "jax_version": jax.__version__,
+        "config_sha256": config_hash(resolve(before_raw), spec.train),
+        "method": spec.method,
+        "precision": cfg_t["sim.precision"],
+        "params": list(spec.params),
+        "steps": len(history),
+        "wall_s": wall,
+        "train": spec.train.to_json(),
+        "validate": spec.validate.to_json(),
+        "holdout": spec.holdout.to_json() if spec.holdout is not None else None,
+        "timing": timing,
+        "structure": structure or None,
+    }
+    gains = gains_from_config(cfg_t, prov, metrics)
+    res = TuneResult(
+        config_values(setup, theta),
+        tuned,
+        gains,
+        history,
+        best_val,
+        int(cfg_t["controller.rbf.nodes"]) if cfg_t.get("controller.rbf.nodes") else None,
+    )
+    return res._replace(structure=structure or None, before_raw=before_raw)
