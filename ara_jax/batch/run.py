@@ -177,6 +177,48 @@ def _status(diverged, nonfinite) -> list[str]:
     ]
 
 
+class _Plan(NamedTuple):
+    """How a sweep of ``n`` scenarios is cut: ``chunk`` scenarios a chunk (a multiple of the
+    device count), ``n_chunks``; each device's share of a chunk cut into ``pieces``
+    ``(start in the chunk, size, device)`` of this process's devices, one host thread each
+    (``threads`` a device), every piece run as a batch of ``width`` lanes (whole groups)."""
+
+    chunk: int
+    n_chunks: int
+    pieces: list
+    width: int
+    threads: int
+    local_devices: list
+
+
+def _plan(n: int, chunk_size: int, mesh_devices=None, threads: int | None = None) -> _Plan:
+    devices = mesh_devices if mesh_devices is not None else jax.devices()
+    n_dev = len(devices)
+    chunk = int(math.ceil(min(chunk_size, max(n, 1)) / n_dev) * n_dev)
+    n_chunks = int(math.ceil(n / chunk))
+    # Each device runs the same one-device program on its share of every chunk (not one SPMD
+    # program partitioned over devices, whose code XLA specialises to the partition).
+    share = chunk // n_dev
+    # Scenario i always runs in lane i mod g of a group (on the floating base the lane's position
+    # changed a float32 result by one rounding): a share starting off a group boundary is shifted
+    # into place, which needs one group more unless every share starts on a boundary.
+    g_w = GROUP_LANES
+    aligned = chunk % g_w == 0 and share % g_w == 0
+    mine = [(i, d) for i, d in enumerate(devices) if d.process_index == jax.process_index()]
+    # Each local device's share is cut into pieces of `sub` scenarios (whole groups when the
+    # share is aligned), one host thread each; every piece is placed as a share would be.
+    n_work = _workers(threads, len(mine), share, g_w)
+    sub = -(-share // n_work)
+    if aligned:
+        sub = -(-sub // g_w) * g_w
+    n_work = -(-share // sub)
+    width = sub if aligned else (-(-(sub + g_w - 1) // g_w)) * g_w
+    pieces = [
+        (i * share + j * sub, min(sub, share - j * sub), d) for i, d in mine for j in range(n_work)
+    ]
+    return _Plan(chunk, n_chunks, pieces, width, n_work, mine)
+
+
 class ChunkStore:
     """A sweep's chunks on disk, for resuming: ``out_dir/chunks/chunk_NNNNN.npz`` (each written
     atomically when computed) and ``out_dir/sweep_state.json``, which guards the sweep's
@@ -251,36 +293,16 @@ def run_batch(
     n = values.shape[0]
     axes = tuple(tuple(a) for a in axes)
 
-    devices = mesh_devices if mesh_devices is not None else jax.devices()
-    n_dev = len(devices)
-    chunk = int(math.ceil(min(chunk_size, max(n, 1)) / n_dev) * n_dev)
-    n_chunks = int(math.ceil(n / chunk))
+    plan = _plan(n, chunk_size, mesh_devices, threads)
+    chunk, n_chunks, pieces, width_sub = plan.chunk, plan.n_chunks, plan.pieces, plan.width
+    mine = plan.local_devices
     runner = make_chunk_runner(axes, settings, dtype)
     shared = cast(base, np.dtype(dtype))
     multi = jax.process_count() > 1
-    # Each device runs the same one-device program on its share of every chunk (not one SPMD
-    # program partitioned over devices, whose code XLA specialises to the partition).
-    share = chunk // n_dev
-    # Scenario i always runs in lane i mod g of a group (on the floating base the lane's position
-    # changed a float32 result by one rounding): a share starting off a group boundary is shifted
-    # into place, which needs one group more unless every share starts on a boundary.
-    g_w = GROUP_LANES
-    aligned = chunk % g_w == 0 and share % g_w == 0
-    mine = [(i, d) for i, d in enumerate(devices) if d.process_index == jax.process_index()]
     writer = jax.process_index() == 0
-    # Each local device's share is cut into pieces of `sub` scenarios (whole groups when the
-    # share is aligned), one host thread each; every piece is placed as a share would be.
-    n_work = _workers(threads, len(mine), share, g_w)
-    sub = -(-share // n_work)
-    if aligned:
-        sub = -(-sub // g_w) * g_w
-    n_work = -(-share // sub)
-    width_sub = sub if aligned else (-(-(sub + g_w - 1) // g_w)) * g_w
-    pieces = [
-        (i * share + j * sub, min(sub, share - j * sub), d) for i, d in mine for j in range(n_work)
-    ]
+    g_w = GROUP_LANES
     pool = None
-    if n_work > 1:
+    if plan.threads > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         pool = ThreadPoolExecutor(len(pieces), thread_name_prefix="ara-jax-sweep")

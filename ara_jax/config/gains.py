@@ -29,6 +29,8 @@ import numpy as np
 
 from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
+from ..control.sign import SIGN_KINDS
+from ..sim.params import CONTROLLER_KINDS, RBF_INPUTS
 
 __all__ = [
     "SCHEMA_NAME",
@@ -45,9 +47,9 @@ SCHEMA_VERSION = 1
 TOP = {"schema", "version", "controller", "provenance", "metrics"}
 GAINS = ("Kp", "Ki", "K", "mu", "Kd")
 CTRL = {"kind", *GAINS, "sign", "sign_width"}
-NETS = {"M": 2, "C": 4, "G": 2}
-KINDS = ("robust", "adaptive_rbf", "pd", "computed_torque")
-SIGNS = ("exact", "sign", "sat", "tanh")
+NETS = RBF_INPUTS
+KINDS = CONTROLLER_KINDS
+SIGNS = tuple(SIGN_KINDS)
 #: Optional controller fields (written when they differ from the paper's controller).
 OPTIONAL = {"anti_windup", "anti_windup_gain"}
 

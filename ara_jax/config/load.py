@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import AraNotice, ConfigError
+from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
@@ -94,7 +95,6 @@ KIND_KEYS = {
     "controller.anti_windup": ("robust", "adaptive_rbf"),
     "controller.anti_windup_gain": ("robust", "adaptive_rbf"),
 }
-SMOOTH_SIGNS = ("sat", "tanh")
 
 
 def _belongs(key: str, prefix: str) -> bool:

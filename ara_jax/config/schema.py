@@ -21,7 +21,9 @@ import numpy as np
 
 from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
+from ..control.sign import SIGN_KINDS
 from ..sim.hardware import DQ_ESTIMATES
+from ..sim.params import CONTROLLER_KINDS
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -170,22 +172,20 @@ SCHEMA.update(
         "disturbance.coulomb": Field("vec", 2, **NONNEG),
         "disturbance.viscous": Field("vec", 2, **NONNEG),
         "disturbance.wrench": Field("vec", 6),
-        "disturbance.sign": Field("str", choices=("exact", "sign", "sat", "tanh"), numeric=False),
+        "disturbance.sign": Field("str", choices=tuple(SIGN_KINDS), numeric=False),
         "disturbance.sign_width": Field("float", **POS),
         "base.motion": Field("str", choices=("fixed", "hover"), numeric=False),
         "base.euler_amplitude": Field("vec", 3),
         "base.euler_frequency_hz": Field("vec", 3, **NONNEG),
         "base.position_amplitude": Field("vec", 3),
         "base.position_frequency_hz": Field("vec", 3, **NONNEG),
-        "controller.kind": Field(
-            "str", choices=("robust", "adaptive_rbf", "pd", "computed_torque"), numeric=False
-        ),
+        "controller.kind": Field("str", choices=CONTROLLER_KINDS, numeric=False),
         "controller.Kp": Field("vec", 2, **NONNEG),
         "controller.Ki": Field("vec", 2, **NONNEG),
         "controller.K": Field("vec", 2, **NONNEG),
         "controller.mu": Field("vec", 2, **POS),
         "controller.Kd": Field("vec", 2, **NONNEG),
-        "controller.sign": Field("str", choices=("exact", "sign", "sat", "tanh"), numeric=False),
+        "controller.sign": Field("str", choices=tuple(SIGN_KINDS), numeric=False),
         "controller.sign_width": Field("float", **POS),
         "controller.model_scale": Field("float", **POS),
         "controller.control_rate_hz": Field("float", numeric=False, **NONNEG),
@@ -365,7 +365,7 @@ def reference_markdown() -> str:
         "Every key of a scenario's TOML, its default when omitted (the paper's case 7.2), its",
         "unit and what it accepts. Generated from `ara_jax/config/schema.py` by",
         "`python experiments/config_reference.py`; `[sweep]` and `[tune]` are in the docstrings",
-        "of `ara_jax/sweeps/spec.py` and `ara_jax/tuning/spec.py`.",
+        "of `ara_jax/config/sweep.py` and `ara_jax/config/tune.py`.",
         "",
         "| key | default | unit | accepts | sweepable |",
         "|---|---|---|---|---|",
@@ -527,19 +527,22 @@ def _check_value(key: str, f: Field, v: Any, problems: list[str]) -> Any:
     raise AssertionError(f.kind)
 
 
-def suggest(key: str) -> str:
-    """``"; did you mean X?"`` for the config key closest to ``key``, or ``""``."""
-    close = difflib.get_close_matches(key, list(SCHEMA), n=1, cutoff=0.6)
+def suggest(key: str, choices=None, prefix: str = "") -> str:
+    """``"; did you mean X?"`` for the name closest to ``key`` among ``choices`` (default: the
+    config's keys), written with ``prefix`` (``"tune."`` for the keys of a table), or ``""``.
+    The one suggestion of every message (config keys, tables, [sweep], [tune], tune.params)."""
+    pool = list(SCHEMA) if choices is None else sorted(choices)
+    close = difflib.get_close_matches(key, pool, n=1, cutoff=0.6)
     if not close:
         # Compare the last component within the same table too (kp -> Kp).
         table, _, name = key.rpartition(".")
-        same = [k for k in SCHEMA if k.rpartition(".")[0] == table]
+        same = [k for k in pool if k.rpartition(".")[0] == table]
         names = {k.rpartition(".")[2].lower(): k for k in same}
         if name.lower() in names:
             close = [names[name.lower()]]
         else:
             close = difflib.get_close_matches(key, same, n=1, cutoff=0.4)
-    return f"; did you mean {close[0]}?" if close else ""
+    return f"; did you mean {prefix}{close[0]}?" if close else ""
 
 
 def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:

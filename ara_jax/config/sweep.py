@@ -39,7 +39,7 @@ import numpy as np
 from .._errors import ConfigError
 from ..batch.run import ChunkStore, SweepResult, run_batch
 from ..io.files import mark_out_dir
-from ..sim.params import ScenarioParams
+from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
 from .schema import SCHEMA, sim_settings, suggest
 
@@ -61,7 +61,6 @@ STRUCTURAL_AXES = ("controller.kind", "controller.sign", "disturbance.sign", "si
 SWEEP_KEYS = {"mode", "samples", "seed", "chunk_size", "save_trajectories", "axes"}
 
 # Aliases: axis base key -> resolved keys it sets (and how an index maps onto them).
-RBF_NETS = ("M", "C", "G")
 ALIASES = {
     "controller.rbf.width": [f"controller.rbf.width_{n}" for n in RBF_NETS],
     "controller.rbf.centres": [f"controller.rbf.centres_{n}" for n in RBF_NETS],
@@ -237,9 +236,7 @@ def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> Swe
     problems = []
     for k in sw:
         if k not in SWEEP_KEYS:
-            close = [s for s in SWEEP_KEYS if s.startswith(k[:3])]
-            hint = f"; did you mean {table}.{close[0]}?" if close else ""
-            problems.append(f"{table}.{k}: unknown key{hint}")
+            problems.append(f"{table}.{k}: unknown key{suggest(k, SWEEP_KEYS, table + '.')}")
     mode = sw.get("mode", "grid")
     if mode not in ("grid", "random"):
         problems.append(f"{table}.mode: expected 'grid' or 'random', got {mode!r}")

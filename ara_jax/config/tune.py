@@ -63,6 +63,7 @@ import numpy as np
 
 from .._errors import ConfigError
 from .._version import __version__
+from ..control.sign import SIGN_KINDS
 from ..sim.params import RBF_NETS, ScenarioParams, apply_axes
 from ..tune.params import (
     AbstractParam,
@@ -86,7 +87,7 @@ from ..tune.tune import (
 )
 from .build import accessor, params_from_config
 from .gains import gains_from_config
-from .schema import resolve, sim_settings
+from .schema import resolve, sim_settings, suggest
 from .sweep import SweepSpec, config_hash, parse_sweep, sweep_axes, sweep_base, sweep_config
 
 __all__ = [
@@ -117,12 +118,12 @@ PROBE_PARAMS = (
 PARAM_KEYS = {
     "controller.rbf.width": "one log-width shared by every node of every network",
     "controller.rbf.centre_scale": "one log-scale multiplying every centre",
-    **{f"controller.rbf.width_{n}": f"log-width per node of the {n} network" for n in "MCG"},
+    **{f"controller.rbf.width_{n}": f"log-width per node of the {n} network" for n in RBF_NETS},
     **{
         f"controller.rbf.centres_{n}": f"centres per input and node of the {n} network"
-        for n in "MCG"
+        for n in RBF_NETS
     },
-    **{f"controller.rbf.gamma_{n}": f"log adaptation gain of the {n} network" for n in "MCG"},
+    **{f"controller.rbf.gamma_{n}": f"log adaptation gain of the {n} network" for n in RBF_NETS},
     **{f"controller.{g}": f"log {g}, per joint" for g in ("Kp", "Ki", "K", "mu")},
     "controller.anti_windup_gain": "log back-calculation gain",
     "controller.rbf.leakage": "log leakage (sigma-modification)",
@@ -217,12 +218,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
     p: list[str] = []
     for k in t:
         if k not in TUNE_KEYS:
-            import difflib
-
-            close = difflib.get_close_matches(k, sorted(TUNE_KEYS), n=1)
-            p.append(
-                f"tune.{k}: unknown key" + (f"; did you mean tune.{close[0]}?" if close else "")
-            )
+            p.append(f"tune.{k}: unknown key{suggest(k, TUNE_KEYS, 'tune.')}")
     vals = {}
 
     def get(key, check, expected):
@@ -263,7 +259,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         get(k, lambda v: _num(v) and v >= 0, "a number >= 0")
     for k in ("train_sign_width", "t_final", "divergence_penalty", "sigma"):
         get(k, lambda v: _num(v) and v > 0, "a number > 0")
-    get("train_sign", lambda v: v in ("tanh", "sat", "exact", "sign"), "'tanh', 'sat' or 'exact'")
+    get("train_sign", lambda v: v in SIGN_KINDS, "'tanh', 'sat' or 'exact'")
     get("centres", lambda v: v in ("free", "ordered"), "'free' or 'ordered'")
     get("aggregate", lambda v: v in AGGREGATES, "'mean', 'max' or 'cvar'")
     get("loss_weighting", lambda v: v in LOSS_WEIGHTINGS, "'uniform' or 'time'")
@@ -286,13 +282,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         params = []
     for k in params:
         if k not in PARAM_KEYS:
-            import difflib
-
-            close = difflib.get_close_matches(k, list(PARAM_KEYS), n=1)
-            p.append(
-                f"tune.params: {k!r} is not tunable"
-                + (f"; did you mean {close[0]}?" if close else "")
-            )
+            p.append(f"tune.params: {k!r} is not tunable{suggest(k, PARAM_KEYS)}")
     if len(set(params)) != len(params):
         p.append("tune.params: a key is listed twice")
     if "controller.rbf.centre_scale" in params and any(

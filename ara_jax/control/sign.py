@@ -8,7 +8,15 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["AbstractSign", "ExactSign", "SatSign", "TanhSign", "make_sign", "SIGN_KINDS"]
+__all__ = [
+    "AbstractSign",
+    "ExactSign",
+    "SatSign",
+    "TanhSign",
+    "make_sign",
+    "SIGN_KINDS",
+    "SMOOTH_SIGNS",
+]
 
 
 class AbstractSign(eqx.Module):
@@ -52,7 +60,10 @@ class TanhSign(AbstractSign):
         return jnp.tanh(x / self.width)
 
 
-SIGN_KINDS = {"sign": ExactSign, "exact": ExactSign, "sat": SatSign, "tanh": TanhSign}
+#: The sign kinds by name ("sign" is the paper's spelling of "exact"): the one list of them.
+SIGN_KINDS = {"exact": ExactSign, "sign": ExactSign, "sat": SatSign, "tanh": TanhSign}
+#: The kinds with a width (smooth, differentiable).
+SMOOTH_SIGNS = tuple(k for k, cls in SIGN_KINDS.items() if cls is not ExactSign)
 
 
 def make_sign(kind: str, width=0.05) -> AbstractSign:

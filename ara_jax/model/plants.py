@@ -82,8 +82,10 @@ def bar_inertia(m, l, w, h):
     return (m / 12.0) * jnp.diag(jnp.stack([w**2 + h**2, l**2 + h**2, l**2 + w**2]))
 
 
-class AbstractPlant(eqx.Module):
-    """What every plant model offers: its lumped fixed-base parameters and its energies."""
+class AbstractArmParameters(eqx.Module):
+    """What the fixed-base dynamics read (:func:`~ara_jax.model.dynamics.mcg_scalars`): the
+    lumped parameters, gravity and the link lengths. Plants offer it, and so does the time
+    loop's scalar form of a plant (``ara_jax.sim.closed_loop.PreparedPlant``)."""
 
     @abc.abstractmethod
     def lumped_p(self) -> Float[Array, 5]:
@@ -98,6 +100,11 @@ class AbstractPlant(eqx.Module):
     @abc.abstractmethod
     def lengths(self) -> Float[Array, 2]:
         """Link lengths a1, a2 (m): kinematics of the end effector and the payload."""
+
+
+class AbstractPlant(AbstractArmParameters):
+    """What every plant model offers: its lumped fixed-base parameters (as
+    :class:`AbstractArmParameters`), a scaled copy and a copy without its payload."""
 
     @abc.abstractmethod
     def scaled(self, s) -> AbstractPlant:

@@ -26,7 +26,7 @@ from ..control.sign import AbstractSign
 from ..model import kinematics as kin
 from ..model.base import BaseMotion, hover_base
 from ..model.dynamics import bias, mcg_scalars, solve2
-from ..model.plants import AbstractPlant
+from ..model.plants import AbstractArmParameters, AbstractPlant
 from ..model.trig import sincos
 from .hardware import Actuator, Sensor
 from .reference import SineReference
@@ -219,9 +219,10 @@ def required_torque(scenario: Scenario, t):
     return M @ ref.ddqd + h + friction + w
 
 
-class PreparedPlant(AbstractPlant):
+class PreparedPlant(AbstractArmParameters):
     """A fixed-base plant reduced to scalars for the time loop: ``p`` a 5-tuple (payload
-    included), ``g`` a scalar, ``l`` a 2-tuple. Internal to :func:`prepare`."""
+    included), ``g`` a scalar, ``l`` a 2-tuple. Internal to :func:`prepare`: what the dynamics
+    read, not a plant (it has no scaled or payload-free copy)."""
 
     p: tuple
     g: Array
@@ -237,12 +238,6 @@ class PreparedPlant(AbstractPlant):
     @property
     def lengths(self):
         return self.l
-
-    def scaled(self, s):
-        raise TypeError("a PreparedPlant is internal to the time loop")
-
-    def without_payload(self):
-        raise TypeError("a PreparedPlant is internal to the time loop")
 
 
 def _scalars(x):

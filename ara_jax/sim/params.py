@@ -56,8 +56,12 @@ __all__ = [
     "cast",
 ]
 
-#: The adaptive controller's three networks (Eqs. 45-47): inertia, Coriolis, gravity.
-RBF_NETS = ("M", "C", "G")
+#: The adaptive controller's three networks (Eqs. 45-47), inertia, Coriolis, gravity, with their
+#: inputs (q; q and dq; q): the one list of them.
+RBF_INPUTS = {"M": 2, "C": 4, "G": 2}
+RBF_NETS = tuple(RBF_INPUTS)
+#: The controller kinds :func:`build` makes (``controller.kind``): the one list of them.
+CONTROLLER_KINDS = ("robust", "adaptive_rbf", "pd", "computed_torque")
 
 Leaf = Float[Array, "..."]
 
@@ -291,7 +295,7 @@ def _controller(c: ControllerParams, plant: AbstractPlant, dtype):
         return PDGravityController(Kp=a(c.Kp), Kd=a(c.Kd), model=model, sign=sign)
     if c.kind == "computed_torque":
         return ComputedTorqueController(Kp=a(c.Kp), Kd=a(c.Kd), model=model, sign=sign)
-    raise ValueError(f"controller.kind: unknown {c.kind!r}")  # validated before
+    raise ValueError(f"controller kind: expected one of {CONTROLLER_KINDS}, got {c.kind!r}")
 
 
 def build(params: ScenarioParams, dtype=jnp.float32) -> Scenario:
