@@ -339,3 +339,22 @@ def test_structure_winner_below_the_maximum_exports_its_nodes(tmp_path):
         assert len(rbf[net]["widths"]) == 3 and all(len(r) == 3 for r in rbf[net]["centres"])
     write_gains(tmp_path / "g.json", doc)
     assert load_gains(tmp_path / "g.json")["controller"]["rbf"] == rbf
+
+
+@pytest.mark.check
+def test_gradient_strategies_resolve_by_the_measured_crossovers():
+    """tune.gradient names strategy objects; 'auto' resolves by the number of parameters and
+    of scenarios evaluated together: forward for 3 parameters on 4 scenarios, reverse once
+    the node counts batched make the set large, and the adjoint a reverse mode uses is its
+    own (two programs, not one)."""
+    from ara_jax.sim import CheckpointAdjoint
+    from ara_jax.tune.tune import AutoGradient, ForwardGradient, ReverseGradient
+
+    raw, spec = problem(TUNE, params=["controller.Kp", "controller.rbf.width"])
+    prob = make_problem(raw, spec).problem
+    assert isinstance(prob.gradient, AutoGradient)
+    assert isinstance(prob.gradient.resolve(prob), ForwardGradient)
+    assert isinstance(prob.gradient.resolve(prob, n_stacked=100), ReverseGradient)
+    raw, spec = problem(TUNE, gradient="reverse")
+    assert make_problem(raw, spec).problem.gradient == ReverseGradient()
+    assert ReverseGradient() != ReverseGradient(CheckpointAdjoint())

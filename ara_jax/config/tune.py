@@ -461,7 +461,7 @@ def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSet
         batches,
         settings,
         loss,
-        gradient=spec.gradient,
+        gradient=GRADIENT_MODES[spec.gradient](),
         fingerprint=config_hash(cfg_train, spec.train) + config_hash(cfg_eval, spec.validate),
         loss_from=loss_from,
     )

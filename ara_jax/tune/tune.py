@@ -55,11 +55,15 @@ __all__ = [
     "aggregate",
     "forward_value_and_grad",
     "gradient_mode",
+    "AbstractGradient",
+    "AutoGradient",
+    "ForwardGradient",
+    "ReverseGradient",
+    "GRADIENT_MODES",
 ]
 
 AGGREGATES = ("mean", "max", "cvar")
 LOSS_WEIGHTINGS = ("uniform", "time")
-GRADIENT_MODES = ("auto", "forward", "reverse")
 
 
 class LossSpec(NamedTuple):
@@ -93,7 +97,8 @@ class TuneProblem:
 
     ``params``: the tuned parameters; ``base``: the training set's base tree (its values are
     where ``theta`` starts); ``batches``: ``{"train": tree, "validate": tree}``, each leaf (B, ...)
-    in ``settings.dtype``; ``gradient``: "auto", "forward" or "reverse"; ``fingerprint``: what
+    in ``settings.dtype``; ``gradient``: how the loss is differentiated (an
+    :class:`AbstractGradient`, :class:`AutoGradient` by default); ``fingerprint``: what
     a checkpoint must match to be resumed (a hash of whatever defines the problem);
     ``loss_from``: the time (s) the tracking term starts, as recorded.
     """
@@ -105,7 +110,7 @@ class TuneProblem:
         batches: dict[str, ScenarioParams],
         settings: SimSettings,
         loss: LossSpec | None = None,
-        gradient: str = "auto",
+        gradient: AbstractGradient | None = None,
         fingerprint: str = "",
         loss_from: float = 0.0,
     ):
@@ -113,7 +118,7 @@ class TuneProblem:
         self.settings = settings
         self.dtype = settings.dtype
         self.loss = loss if loss is not None else LossSpec()
-        self.gradient = gradient
+        self.gradient = gradient if gradient is not None else AutoGradient()
         self.fingerprint = fingerprint
         self.loss_from = loss_from
         self.theta0 = {p.name: np.asarray(p.init(base), float) for p in self.params}
@@ -205,7 +210,7 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
     ``(K, P, ...)`` parameters to ``(K, P)`` losses.
     """
     programs = programs if programs is not None else Programs()
-    mode = gradient_mode(problem, stacked or 1)
+    mode = problem.gradient.resolve(problem, stacked or 1)
     key = (
         problem.structure,
         tuple((k, np.shape(v)) for k, v in sorted(problem.theta0.items())),
@@ -217,11 +222,7 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
     )
     if key not in programs.entries:
         loss = problem.loss_fn()
-        if mode == "forward":
-            vg = forward_value_and_grad(loss)
-        else:
-            vg = jax.value_and_grad(problem.loss_fn(DiscreteAdjoint()))
-        raw = (loss, vg, jax.vmap(loss, in_axes=(0, None)))
+        raw = (loss, mode.value_and_grad(problem), jax.vmap(loss, in_axes=(0, None)))
         programs.entries[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": {}}
     entry = programs.entries[key]
     if stacked is None:
@@ -277,16 +278,67 @@ FORWARD_MAX_PARAMS = {"small": 12, "large": 2}
 SMALL_BATCH = 64
 
 
+class AbstractGradient(eqx.Module):
+    """How the tuner differentiates its loss, as diffrax passes ``adjoint=...``:
+    :meth:`value_and_grad` makes ``(theta, batch) -> (loss, gradient)`` for a problem;
+    :meth:`resolve` is the concrete way for a problem run ``n_stacked`` at a time (itself, but
+    for :class:`AutoGradient`); ``name`` is what the tuner's timing records."""
+
+    name: ClassVar[str]
+
+    @abc.abstractmethod
+    def value_and_grad(self, problem: TuneProblem):
+        """The (unjitted) value-and-gradient function of ``problem.loss_fn()``."""
+
+    def resolve(self, problem: TuneProblem, n_stacked: int = 1) -> AbstractGradient:
+        return self
+
+
+class ForwardGradient(AbstractGradient):
+    """Forward mode, one tangent per scalar parameter (:func:`forward_value_and_grad`)."""
+
+    name: ClassVar[str] = "forward"
+
+    def value_and_grad(self, problem):
+        return forward_value_and_grad(problem.loss_fn())
+
+
+class ReverseGradient(AbstractGradient):
+    """Reverse mode through the loop's ``adjoint`` (:class:`DiscreteAdjoint` by default:
+    memory ~ sqrt(steps))."""
+
+    adjoint: AbstractAdjoint = eqx.field(default_factory=DiscreteAdjoint)
+    name: ClassVar[str] = "reverse"
+
+    def value_and_grad(self, problem):
+        return jax.value_and_grad(problem.loss_fn(self.adjoint))
+
+
+class AutoGradient(AbstractGradient):
+    """Forward mode for few scalar parameters, else reverse mode, by the measured crossovers
+    above and the number of scenarios evaluated together (the training set times the node
+    counts batched)."""
+
+    name: ClassVar[str] = "auto"
+
+    def resolve(self, problem, n_stacked=1):
+        n = sum(int(np.size(v)) for v in problem.theta0.values())
+        b = n_stacked * int(jax.tree_util.tree_leaves(problem.batches["train"])[0].shape[0])
+        limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
+        return ForwardGradient() if n <= limit else ReverseGradient()
+
+    def value_and_grad(self, problem):
+        return self.resolve(problem).value_and_grad(problem)
+
+
+#: ``tune.gradient``'s names for the strategies.
+GRADIENT_MODES = {"auto": AutoGradient, "forward": ForwardGradient, "reverse": ReverseGradient}
+
+
 def gradient_mode(problem: TuneProblem, n_stacked: int = 1) -> str:
-    """'forward' or 'reverse': the problem's choice, or by the number of scalar parameters and
-    the number of scenarios evaluated together (the training set times ``n_stacked`` node counts
-    batched; the measured crossovers above)."""
-    if problem.gradient != "auto":
-        return problem.gradient
-    n = sum(int(np.size(v)) for v in problem.theta0.values())
-    b = n_stacked * int(jax.tree_util.tree_leaves(problem.batches["train"])[0].shape[0])
-    limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
-    return "forward" if n <= limit else "reverse"
+    """'forward' or 'reverse': how the problem's gradient is taken when ``n_stacked``
+    problems like it run as one batch."""
+    return problem.gradient.resolve(problem, n_stacked).name
 
 
 def _stack(trees):
@@ -337,7 +389,7 @@ class AbstractMethod(eqx.Module):
 
 
 class GradientMethod(AbstractMethod):
-    """Any optax optimiser on the loss's gradient (forward or reverse mode: :func:`gradient_mode`);
+    """Any optax optimiser on the loss's gradient (the problem's :class:`AbstractGradient`);
     ``optimizer`` an ``optax.GradientTransformation``."""
 
     optimizer: Any = eqx.field(static=True)
