@@ -357,3 +357,23 @@ def test_vector_field_is_pure_function_of_state():
         np.testing.assert_allclose(x1, x2, rtol=1e-12)
     assert isinstance(Reference(*sc.reference(0.0)), Reference)
     assert dataclasses.is_dataclass(sc)
+
+
+@pytest.mark.check
+def test_solver_as_a_strategy_class_equals_its_name():
+    """SimSettings takes the solver as its class (as diffrax passes solvers) or by name: the
+    same run, bit for bit; an unknown class is refused."""
+    import diffrax
+
+    from ara_jax.sim import LeanRK4
+
+    _, sc, st = make({"sim.solver": "rk4", "sim.t_final": 0.1, "sim.save_dt": 0.01,
+                      "sim.settle_time": 0.05})  # fmt: skip
+    by_class = dataclasses.replace(st, solver=LeanRK4)
+    assert by_class.fixed_step and by_class.solver_type is LeanRK4
+    a, b = SIM(sc, st, True), SIM(sc, by_class, True)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    assert not dataclasses.replace(st, solver=diffrax.Tsit5).fixed_step
+    with pytest.raises(ValueError, match="sim.solver"):
+        dataclasses.replace(st, solver=diffrax.Euler)

@@ -14,7 +14,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ..sim.closed_loop import Scenario
+from ..control.reference import SineReference
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import (
     RBF_NETS,
@@ -29,7 +29,7 @@ from ..sim.params import (
     build,
 )
 from ..sim.params import build_plant as _build_plant
-from ..sim.reference import SineReference
+from ..sim.scenario import Scenario
 
 __all__ = ["build_scenario", "build_plant", "params_from_config", "accessor"]
 

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["BaseMotion", "fixed_base", "hover_base"]
+__all__ = ["BaseMotion", "HoverMotion", "fixed_base", "hover_base"]
 
 
 class BaseMotion(NamedTuple):
@@ -49,3 +50,21 @@ def hover_base(t, euler_amplitude, euler_frequency_hz, position_amplitude, posit
         deuler=euler_amplitude * we * ce,
         ddeuler=-euler_amplitude * we**2 * se,
     )
+
+
+class HoverMotion(eqx.Module):
+    """A gusting hover: each body coordinate ``A sin(2 pi f t)``; amplitudes rad and m, f in Hz."""
+
+    euler_amplitude: Float[Array, 3]
+    euler_frequency_hz: Float[Array, 3]
+    position_amplitude: Float[Array, 3]
+    position_frequency_hz: Float[Array, 3]
+
+    def __call__(self, t) -> BaseMotion:
+        return hover_base(
+            t,
+            self.euler_amplitude,
+            self.euler_frequency_hz,
+            self.position_amplitude,
+            self.position_frequency_hz,
+        )

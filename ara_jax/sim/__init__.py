@@ -1,15 +1,15 @@
 """Closed-loop simulation on diffrax."""
 
+from ..control.reference import SineReference as SineReference
+from ..model.base import HoverMotion as HoverMotion
+from ..model.disturbance import Disturbance as Disturbance
 from .adjoint import fixed_step_loop as fixed_step_loop
-from .closed_loop import Disturbance as Disturbance
-from .closed_loop import HoverMotion as HoverMotion
 from .closed_loop import LoopState as LoopState
-from .closed_loop import Scenario as Scenario
 from .closed_loop import required_torque as required_torque
 from .closed_loop import vector_field as vector_field
 from .hardware import Actuator as Actuator
 from .hardware import Sensor as Sensor
-from .reference import SineReference as SineReference
+from .scenario import Scenario as Scenario
 from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
 from .simulate import METRIC_NAMES as METRIC_NAMES
 from .simulate import PRECISIONS as PRECISIONS

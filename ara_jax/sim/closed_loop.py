@@ -10,26 +10,23 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._materialize import materialize
 from ..control.base import (
-    AbstractController,
     ControllerState,
     flatten_scalars,
     unflatten_scalars,
 )
-from ..control.sign import AbstractSign
 from ..model import kinematics as kin
-from ..model.base import BaseMotion, hover_base
+from ..model.base import HoverMotion
+from ..model.disturbance import Disturbance
 from ..model.dynamics import bias, mcg_scalars, solve2
 from ..model.plants import AbstractArmParameters, AbstractPlant
 from ..model.trig import sincos
-from .hardware import Actuator, Sensor
-from .reference import SineReference
+from .scenario import Scenario
 
 __all__ = [
     "Disturbance",
@@ -47,61 +44,6 @@ __all__ = [
     "required_torque",
     "prepare",
 ]
-
-
-class Disturbance(eqx.Module):
-    """``tau_ext = coulomb sgn(dq) + viscous dq + J_e^T wrench`` (section 7, Eqs. 19-20).
-
-    ``coulomb`` (2,) N m; ``viscous`` (2,) N m s/rad; ``wrench`` (6,) [F (N); M (N m)] that the end
-    effector exerts on the held object, earth frame; ``sign`` the friction's sign function (exact
-    by default, as in the paper; smooth for gradient studies).
-    """
-
-    coulomb: Float[Array, 2]
-    viscous: Float[Array, 2]
-    wrench: Float[Array, 6]
-    sign: AbstractSign
-
-
-class HoverMotion(eqx.Module):
-    """A gusting hover: each body coordinate ``A sin(2 pi f t)``; amplitudes rad and m, f in Hz."""
-
-    euler_amplitude: Float[Array, 3]
-    euler_frequency_hz: Float[Array, 3]
-    position_amplitude: Float[Array, 3]
-    position_frequency_hz: Float[Array, 3]
-
-    def __call__(self, t) -> BaseMotion:
-        return hover_base(
-            t,
-            self.euler_amplitude,
-            self.euler_frequency_hz,
-            self.position_amplitude,
-            self.position_frequency_hz,
-        )
-
-
-class Scenario(eqx.Module):
-    """Everything one closed-loop run needs, as a PyTree of (traceable) arrays.
-
-    ``base`` None is a fixed, level base (closed-form dynamics); a :class:`HoverMotion` uses the
-    floating-base dynamics derived by autodiff. ``q0, dq0`` (2,) are the initial state.
-    """
-
-    plant: AbstractPlant
-    controller: AbstractController
-    disturbance: Disturbance
-    reference: SineReference
-    q0: Float[Array, 2]
-    dq0: Float[Array, 2]
-    base: HoverMotion | None = None
-    actuator: Actuator | None = None
-    sensor: Sensor | None = None
-
-    @property
-    def sat_tracked(self) -> bool:
-        """Whether the loop integrates the time each joint spends at its torque limit."""
-        return self.actuator is not None and self.actuator.tau_max is not None
 
 
 class Quadrature(NamedTuple):

@@ -36,10 +36,12 @@ from ..control import (
 )
 from ..control.antiwindup import make_anti_windup
 from ..control.basis import GaussianBasis
+from ..control.reference import SineReference
+from ..model.base import HoverMotion
+from ..model.disturbance import Disturbance
 from ..model.plants import AbstractPlant, LumpedArm, PhysicalArm, bar_inertia
-from .closed_loop import Disturbance, HoverMotion, Scenario
 from .hardware import Actuator, Sensor
-from .reference import SineReference
+from .scenario import Scenario
 
 __all__ = [
     "PlantParams",

@@ -114,7 +114,10 @@ class SimSettings:
     """Static settings of a run (changing them recompiles).
 
     ``t_final`` s, ``dt`` s (the step of fixed-step solvers, the first step of adaptive ones),
-    ``solver`` (euler, heun, rk4; tsit5, dopri5, dopri8 adaptive), ``save_dt`` s (a multiple of dt
+    ``solver``: the solver strategy, a lean fixed-step class (:class:`~.solvers.LeanHeun`...,
+    constructed with ``dt``) or a diffrax adaptive solver class (``diffrax.Tsit5``...), or its
+    name in :data:`~.solvers.FIXED_STEP` / :data:`~.solvers.ADAPTIVE` (euler, heun, rk4;
+    tsit5, dopri5, dopri8), ``save_dt`` s (a multiple of dt
     dividing t_final), ``settle_time`` s, ``control_rate_hz`` (0 continuous; else 1/(rate dt) a
     whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s, the
     adaptive solver's ``rtol``/``atol``, and ``precision`` (one of :data:`PRECISIONS`; the
@@ -123,7 +126,7 @@ class SimSettings:
 
     t_final: float = 10.0
     dt: float = 2e-4
-    solver: str = "heun"
+    solver: str | type = "heun"
     save_dt: float = 0.01
     settle_time: float = 2.0
     control_rate_hz: float = 0.0
@@ -146,7 +149,7 @@ class SimSettings:
             raise ValueError(f"sim.t_final: expected a finite value > 0, got {self.t_final}")
         if self.dt > self.t_final:
             raise ValueError(f"sim.dt: expected dt <= t_final ({self.t_final}), got {self.dt}")
-        if self.solver not in FIXED_STEP and self.solver not in ADAPTIVE:
+        if self.solver_type is None:
             raise ValueError(
                 f"sim.solver: expected one of {sorted(FIXED_STEP) + sorted(ADAPTIVE)}, "
                 f"got {self.solver!r}"
@@ -195,8 +198,16 @@ class SimSettings:
         return int(round(1.0 / (self.control_rate_hz * self.dt)))
 
     @property
+    def solver_type(self) -> type | None:
+        """The solver's class (None for an unknown name or class)."""
+        if isinstance(self.solver, str):
+            return FIXED_STEP.get(self.solver) or ADAPTIVE.get(self.solver)
+        known = (*FIXED_STEP.values(), *ADAPTIVE.values())
+        return self.solver if isinstance(self.solver, type) and self.solver in known else None
+
+    @property
     def fixed_step(self) -> bool:
-        return self.solver in FIXED_STEP
+        return self.solver_type in FIXED_STEP.values()
 
     @property
     def dtype(self):
@@ -427,7 +438,7 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
     |e| over the step come from ``dy`` itself (the quadratures' increments divided by dt), never
     from the difference of two large running integrals, which in float32 loses digits.
     """
-    solver = FIXED_STEP[settings.solver](dt=settings.dt)
+    solver = settings.solver_type(dt=settings.dt)
     n_ctrl = layout.n_ctrl
     term = diffrax.ODETerm(scalar_field)
     dt = jnp.asarray(settings.dt, dtype)
@@ -699,7 +710,7 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
     ts = jnp.linspace(0.0, settings.t_final, settings.n_save + 1, dtype=dtype)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
-        ADAPTIVE[settings.solver](),
+        settings.solver_type(),
         jnp.asarray(0.0, dtype),
         jnp.asarray(settings.t_final, dtype),
         jnp.asarray(settings.dt, dtype),
@@ -758,7 +769,7 @@ def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):
     Returns the saved states at the save times. Used to check ara-jax's loop against diffrax and
     as the benchmark's "plain diffrax" path.
     """
-    solver = FIXED_STEP[settings.solver](dt=settings.dt)
+    solver = settings.solver_type(dt=settings.dt)
     if settings.compensated:
         solver = Compensated(solver)
     dtype = jnp.result_type(scenario.q0)

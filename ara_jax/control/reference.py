@@ -6,8 +6,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..control.base import Reference
 from ..model.trig import sincos
+from .base import Reference
 
 __all__ = ["SineReference"]
 
