@@ -22,12 +22,9 @@ def tune(
     progress=print,
     on_step=None,
 ) -> TuneResult:
-    """Tune; with ``out`` write tuned.json, history.csv, tuning.png and the before/after plot
-    (and checkpoints to ``resume`` from).
-
-    ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
-    one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
-    the checkpoint on disk for ``resume``."""
+    """Tune (:func:`~ara_jax.config.tune.tune_config`, which says what ``resume`` and
+    ``on_step`` do); with ``out`` write tuned.json, history.csv, tuning.png, the before/after
+    plot and, for a structure search, structure.csv and structure.png."""
     res = tune_config(raw, spec, out, resume, progress, on_step)
     if out is not None:
         _write_outputs(Path(out), res, spec, res.structure, res.before_raw, res.raw)

@@ -9,6 +9,7 @@ Values may be traced arrays: ``build_scenario({**static, **traced})`` still buil
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax.numpy as jnp
@@ -17,7 +18,6 @@ import numpy as np
 from ..control.reference import SineReference
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import (
-    RBF_NETS,
     Accessor,
     BaseParams,
     ControllerParams,
@@ -33,9 +33,6 @@ from ..sim.scenario import Scenario
 
 __all__ = ["build_scenario", "build_plant", "params_from_config", "accessor"]
 
-#: The keys of a plant table (``plant.*`` and ``controller.model.*``), as PlantParams' fields.
-_PLANT_KEYS = ("payload_mass", "g", "p", "l", "payload_izz", "m", "w", "h", "lc", "mount")
-
 
 def _leaf(v):
     """A value as a tree leaf: arrays (NumPy or traced) as they are, numbers as float64."""
@@ -44,80 +41,44 @@ def _leaf(v):
     return np.asarray(v, np.float64)
 
 
-def _plant(cfg: dict, prefix: str) -> PlantParams:
-    vals = {k: _leaf(cfg.get(f"{prefix}.{k}")) for k in _PLANT_KEYS}
-    return PlantParams(model=cfg[f"{prefix}.model"], **vals)
+def _table(cls, cfg: dict, prefix: str, **subtrees):
+    """The module ``cls`` of the table ``prefix``: each field is the key ``prefix.field`` (a
+    static field as it is, a numeric one as a leaf; an absent key its default, else None),
+    but the ``subtrees`` given. The field names are the keys: that is what makes
+    :func:`accessor`'s path the key's sections."""
+    vals = {}
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}.{f.name}"
+        if f.name in subtrees:
+            vals[f.name] = subtrees[f.name]
+        elif key not in cfg and f.default is not dataclasses.MISSING:
+            vals[f.name] = f.default
+        elif f.metadata.get("static", False):
+            vals[f.name] = cfg[key]
+        else:
+            vals[f.name] = _leaf(cfg.get(key))
+    return cls(**vals)
 
 
 def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
     """The parameter tree of a resolved config (float64 leaves, or the traced values given)."""
-    v = lambda k: _leaf(cfg.get(k))  # noqa: E731
     rbf = None
     if "controller.rbf.centres_M" in cfg:  # resolved (and kept, unused) under other kinds too
-        fields = {f"{f}_{n}": v(f"controller.rbf.{f}_{n}") for n in RBF_NETS
-                  for f in ("centres", "width", "gamma")}  # fmt: skip
-        rbf = RBFParams(
-            **fields, nodes=v("controller.rbf.nodes"), leakage=v("controller.rbf.leakage")
-        )
-    controller = ControllerParams(
-        kind=cfg["controller.kind"],
-        sign=cfg["controller.sign"],
-        Kp=v("controller.Kp"),
-        Ki=v("controller.Ki"),
-        K=v("controller.K"),
-        mu=v("controller.mu"),
-        Kd=v("controller.Kd"),
-        sign_width=v("controller.sign_width"),
-        model_scale=v("controller.model_scale"),
-        anti_windup=cfg.get("controller.anti_windup", "none"),
-        anti_windup_gain=v("controller.anti_windup_gain"),
-        model=_plant(cfg, "controller.model") if cfg.get("controller.has_model") else None,
-        rbf=rbf,
+        rbf = _table(RBFParams, cfg, "controller.rbf")
+    model = (
+        _table(PlantParams, cfg, "controller.model") if cfg.get("controller.has_model") else None
     )
-    actuator = None
-    if cfg.get("actuator.present"):
-        actuator = Actuator(
-            tau_max=v("actuator.tau_max"),
-            rate_max=v("actuator.rate_max"),
-            time_constant=v("actuator.time_constant"),
-        )
-    sensor = None
-    if cfg.get("sensor.present"):
-        sensor = Sensor(
-            q_noise_std=v("sensor.q_noise_std"),
-            q_resolution=v("sensor.q_resolution"),
-            dq_noise_std=v("sensor.dq_noise_std"),
-            dq_filter_hz=v("sensor.dq_filter_hz"),
-            seed=v("sensor.seed"),
-            dq_estimate=cfg["sensor.dq_estimate"],
-        )
-    return ScenarioParams(
-        plant=_plant(cfg, "plant"),
-        controller=controller,
-        disturbance=DisturbanceParams(
-            coulomb=v("disturbance.coulomb"),
-            viscous=v("disturbance.viscous"),
-            wrench=v("disturbance.wrench"),
-            sign_width=v("disturbance.sign_width"),
-            sign=cfg["disturbance.sign"],
-        ),
-        base=BaseParams(
-            euler_amplitude=v("base.euler_amplitude"),
-            euler_frequency_hz=v("base.euler_frequency_hz"),
-            position_amplitude=v("base.position_amplitude"),
-            position_frequency_hz=v("base.position_frequency_hz"),
-            motion=cfg["base.motion"],
-        ),
-        reference=SineReference(
-            offset=v("reference.offset"),
-            amplitude=v("reference.amplitude"),
-            frequency_hz=v("reference.frequency_hz"),
-            phase=v("reference.phase"),
-        ),
-        initial=InitialParams(q=v("initial.q"), dq=v("initial.dq")),
-        actuator=actuator,
-        sensor=sensor,
-    )
+    tables = {
+        "plant": _table(PlantParams, cfg, "plant"),
+        "controller": _table(ControllerParams, cfg, "controller", model=model, rbf=rbf),
+        "disturbance": _table(DisturbanceParams, cfg, "disturbance"),
+        "base": _table(BaseParams, cfg, "base"),
+        "reference": _table(SineReference, cfg, "reference"),
+        "initial": _table(InitialParams, cfg, "initial"),
+        "actuator": _table(Actuator, cfg, "actuator") if cfg.get("actuator.present") else None,
+        "sensor": _table(Sensor, cfg, "sensor") if cfg.get("sensor.present") else None,
+    }
+    return ScenarioParams(**tables)
 
 
 def accessor(key: str, index: int | None = None) -> Accessor:
@@ -128,7 +89,7 @@ def accessor(key: str, index: int | None = None) -> Accessor:
 
 def build_plant(cfg: dict, prefix: str, dtype):
     """The plant described by ``prefix.*`` (``plant`` or ``controller.model``)."""
-    return _build_plant(_plant(cfg, prefix), dtype)
+    return _build_plant(_table(PlantParams, cfg, prefix), dtype)
 
 
 def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:

@@ -321,21 +321,9 @@ def build(params: ScenarioParams, dtype=jnp.float32) -> Scenario:
             position_amplitude=a(b.position_amplitude),
             position_frequency_hz=a(b.position_frequency_hz),
         )
-    r = params.reference
-    ref = SineReference(
-        offset=a(r.offset),
-        amplitude=a(r.amplitude),
-        frequency_hz=a(r.frequency_hz),
-        phase=a(r.phase),
-    )
-    act = params.actuator
-    if act is not None:
-        opt = lambda x: None if x is None else a(x)  # noqa: E731
-        act = Actuator(
-            tau_max=opt(act.tau_max),
-            rate_max=opt(act.rate_max),
-            time_constant=opt(act.time_constant),
-        )
+    # The tables that are sim modules themselves: their leaves in the run's dtype.
+    ref = jax.tree_util.tree_map(a, params.reference)
+    act = None if params.actuator is None else jax.tree_util.tree_map(a, params.actuator)
     sensor = params.sensor
     if sensor is not None:
         sensor = None if _neutral(sensor) else jax.tree_util.tree_map(a, sensor)
