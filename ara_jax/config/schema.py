@@ -1,9 +1,10 @@
 """The TOML configuration: schema, defaults (the paper's section 7.2), validation and resolution.
 
 A configuration resolves to a *flat* dict ``{"section.key": value}`` in which every key the
-scenario needs is explicit: numeric values are NumPy float64 arrays (so a sweep can replace any of
-them with a traced batch), the rest are strings, ints and bools (structure: changing them
-recompiles). Every problem found is reported with its key; an unknown key suggests the closest one.
+scenario needs is explicit: numeric values are NumPy float64 arrays, the rest are strings, ints
+and bools (structure: changing them recompiles). The flat dict is the configuration layer's own
+form: ``config.build.params_from_config`` maps it onto the typed parameter tree that the layers
+below see. Every problem found is reported with its key; an unknown key suggests the closest one.
 """
 
 from __future__ import annotations

@@ -478,7 +478,8 @@ class CMAESMethod(AbstractMethod):
 class TrainState(NamedTuple):
     """Where a run of :func:`optimise` stands, for each of its K problems: the steps done, each
     problem's history (a dict a step), its best validation loss and parameters (ravelled), the
-    steps since it last improved, and whether it is still running (not early-stopped)."""
+    steps since it last improved, and whether it is still running (not early-stopped). The
+    arrays and histories are the run's own: :meth:`record` updates them in place."""
 
     step: int
     histories: list
@@ -492,6 +493,30 @@ class TrainState(NamedTuple):
         K = flat0.shape[0]
         return cls(0, [[] for _ in range(K)], np.full(K, np.inf), np.array(flat0),
                    np.zeros(K, int), np.ones(K, bool))  # fmt: skip
+
+    def record(self, step, train_loss, val_loss, flat, grad_norm, wall, patience):
+        """Step ``step`` (counted from 1) of every active problem: its history entry, its best
+        validation loss and parameters (``flat`` (K, P), the candidates), the steps since it
+        improved. Returns the state and the problems whose patience ran out (still active: the
+        caller reports, then stops them)."""
+        stopped = []
+        for k in np.flatnonzero(self.active):
+            if val_loss[k] < self.best_val[k]:
+                self.best_val[k], self.best_flat[k], self.bad[k] = val_loss[k], flat[k], 0
+            else:
+                self.bad[k] += 1
+            self.histories[k].append(
+                {
+                    "step": step,
+                    "train_loss": float(train_loss[k]),
+                    "val_loss": float(val_loss[k]),
+                    "grad_norm": float(grad_norm[k]),
+                    "wall_s": wall,
+                }
+            )
+            if patience > 0 and self.bad[k] >= patience:
+                stopped.append(k)
+        return self._replace(step=step), stopped
 
     def meta(self, fingerprint: str) -> dict:
         return {
@@ -599,34 +624,17 @@ def optimise(
         mstate = method.load(aux, mstate, arrays, stack)
         progress(f"resumed from step {ts.step}")
 
-    histories, best_val, best_flat, bad, active = ts[1:]
-    last = [hist[-1]["wall_s"] for hist in histories if hist]
+    last = [hist[-1]["wall_s"] for hist in ts.histories if hist]
     t_start = time.perf_counter() - (max(last) if last else 0.0)
     for step in range(ts.step, run.steps):
-        if not active.any():
+        if not ts.active.any():
             break
         mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
         loss = np.asarray(loss, float)
         vloss = np.asarray(loss_j(cand, val), float)
-        flat_c = np.asarray(ravel_k(cand))
         wall = time.perf_counter() - t_start
-        stopped = []
-        for k in np.flatnonzero(active):
-            if vloss[k] < best_val[k]:
-                best_val[k], best_flat[k], bad[k] = vloss[k], flat_c[k], 0
-            else:
-                bad[k] += 1
-            histories[k].append(
-                {
-                    "step": step + 1,
-                    "train_loss": float(loss[k]),
-                    "val_loss": float(vloss[k]),
-                    "grad_norm": float(gnorm[k]),
-                    "wall_s": wall,
-                }
-            )
-            if run.patience > 0 and bad[k] >= run.patience:
-                stopped.append(k)
+        ts, stopped = ts.record(step + 1, loss, vloss, np.asarray(ravel_k(cand)), gnorm, wall,
+                                run.patience)  # fmt: skip
         if K == 1:
             progress(
                 f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
@@ -636,28 +644,27 @@ def optimise(
         else:
             progress(
                 f"step {step + 1}/{run.steps}  val "
-                + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(active))
+                + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(ts.active))
             )
         for k in stopped:
-            active[k] = False
+            ts.active[k] = False
             progress(
                 f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did not "
                 f"improve for {run.patience} steps"
             )
-        ts = TrainState(step + 1, histories, best_val, best_flat, bad, active)
         if ckpt_path is not None and (
             (step + 1) % run.checkpoint_every == 0 or stopped or step + 1 == run.steps
         ):
             arrays = method.save(mstate, stack)
-            arrays["best_flat"] = best_flat
+            arrays["best_flat"] = ts.best_flat
             write_npz(ckpt_path, arrays, ts.meta(h))
         if on_step is not None:
             on_step(step + 1)
     results = [
         (
-            {k: np.asarray(v) for k, v in unravel(jnp.asarray(best_flat[i])).items()},
-            histories[i],
-            float(best_val[i]),
+            {k: np.asarray(v) for k, v in unravel(jnp.asarray(ts.best_flat[i])).items()},
+            ts.histories[i],
+            float(ts.best_val[i]),
         )
         for i in range(K)
     ]
