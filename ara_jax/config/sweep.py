@@ -34,6 +34,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import equinox as eqx
+import jax
 import numpy as np
 
 from .._errors import ConfigError
@@ -368,8 +370,6 @@ def sweep_base(cfg: dict, spec: SweepSpec) -> ScenarioParams:
     params = params_from_config(cfg)
     sets_nodes = any(ax.base_key == "controller.rbf.nodes" for ax in spec.axes)
     if sets_nodes and params.controller.rbf.nodes is None:
-        import equinox as eqx
-
         r = params.controller.rbf
         nmax = max(np.shape(getattr(r, f"centres_{n}"))[-1] for n in RBF_NETS)
         params = eqx.tree_at(
@@ -409,8 +409,6 @@ def sweep_config(
     """The numeric sweep ``spec`` of a resolved config, run by :func:`~ara_jax.batch.run_batch`;
     with ``out_dir`` resumable from its chunk files (results.csv is the app's:
     ``ara_jax.app.sweep.run_sweep``)."""
-    import jax
-
     values = spec.values()
     _check_p_axes(cfg, spec, values)
     store = None

@@ -371,16 +371,13 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
 
 
 # --------------------------------------------------------------------------- to the typed problem
-NETS = RBF_NETS
-
-
 def _keys_of(name: str) -> tuple[str, ...]:
     """The resolved keys a tuned parameter sets (a shared width and the centre scale: every
     network's)."""
     if name == "controller.rbf.width":
-        return tuple(f"controller.rbf.width_{n}" for n in NETS)
+        return tuple(f"controller.rbf.width_{n}" for n in RBF_NETS)
     if name == "controller.rbf.centre_scale":
-        return tuple(f"controller.rbf.centres_{n}" for n in NETS)
+        return tuple(f"controller.rbf.centres_{n}" for n in RBF_NETS)
     return (name,)
 
 
@@ -515,7 +512,7 @@ def with_nodes(raw: dict, n: int, n_max: int) -> dict:
     raw = copy.deepcopy(raw)
     cfg = resolve(raw)
     rbf = raw.setdefault("controller", {}).setdefault("rbf", {})
-    for net in NETS:
+    for net in RBF_NETS:
         c = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)
         lo, hi = c.min(axis=1), c.max(axis=1)
         grid = np.linspace(lo, hi, n, axis=1) if n > 1 else ((lo + hi) / 2)[:, None]
@@ -567,7 +564,7 @@ def tuned_raw(setup: TuneSetup, theta) -> dict:
     )
     cfg = setup.cfg_eval
     if rbf is not None:
-        for net in NETS:  # write every network explicitly, so the JSON export is complete
+        for net in RBF_NETS:  # write every network explicitly, so the JSON export is complete
             rbf[f"centres_{net}"] = np.asarray(cfg[f"controller.rbf.centres_{net}"]).tolist()
             rbf[f"width_{net}"] = np.asarray(cfg[f"controller.rbf.width_{net}"]).tolist()
             rbf[f"gamma_{net}"] = np.asarray(cfg[f"controller.rbf.gamma_{net}"]).tolist()

@@ -113,7 +113,8 @@ class ControllerParams(eqx.Module):
     ``Kp, Ki, K, mu, Kd`` (2,) each, the ``sign`` kind (static) with its ``sign_width``, the
     model's ``model_scale``, the ``anti_windup`` kind (static) with its gain (or None); ``model``
     the controller's own plant (None: the plant without its payload, section 7.2) and ``rbf`` the
-    networks (None unless adaptive_rbf)."""
+    networks (read by adaptive_rbf only; kept under the other kinds as the config resolves them,
+    None when it has none)."""
 
     kind: str = eqx.field(static=True)
     sign: str = eqx.field(static=True)
@@ -161,8 +162,9 @@ class InitialParams(eqx.Module):
 
 class ScenarioParams(eqx.Module):
     """One scenario's parameters, a table a field (``[reference]`` is the
-    :class:`~.reference.SineReference` itself, ``[actuator]`` the :class:`~.hardware.Actuator`
-    and ``[sensor]`` the :class:`~.hardware.Sensor`; each of the last two None when absent).
+    :class:`~ara_jax.control.reference.SineReference` itself, ``[actuator]`` the
+    :class:`~.hardware.Actuator` and ``[sensor]`` the :class:`~.hardware.Sensor`; each of the
+    last two None when absent).
     The ``[sim]`` table is :class:`~.simulate.SimSettings`, static, beside the tree."""
 
     plant: PlantParams
