@@ -338,7 +338,7 @@ def main(argv=None) -> int:
 
 def entry() -> int:
     """The ``ara-jax`` command (and ``python -m ara_jax``): :func:`main` in a process started
-    with the command's XLA options (``cli/_xla.py``), set before JAX starts its backend."""
+    with the command's XLA options (``app/_xla.py``), set before JAX starts its backend."""
     from ._xla import configure_process
 
     configure_process(os.environ)

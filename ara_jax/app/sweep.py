@@ -13,7 +13,7 @@ import numpy as np
 
 from .._errors import AraNotice, ConfigError
 from .._version import __version__
-from ..batch.run import GROUP_LANES, SweepResult
+from ..batch.run import GROUP_LANES, STATUS, SweepResult
 from ..config.load import config_jsonable, load_raw
 from ..config.schema import apply_override, key_unit, resolve, sim_settings
 from ..config.sweep import SweepSpec, config_hash, parse_sweep, sweep_config
@@ -30,8 +30,6 @@ __all__ = [
     "sweep_plots",
     "sweep_summary",
 ]
-
-STATUS = ("ok", "diverged", "non-finite")
 
 
 def run_sweep(
@@ -52,16 +50,20 @@ def run_sweep(
     ``threads``: host threads per device (:func:`~ara_jax.batch.run_batch`); default one per
     CPU this process may use. The results do not depend on it, bit for bit."""
     res = sweep_config(cfg, spec, out_dir, progress, mesh_devices, on_chunk, threads)
-    out_dir = res.out_dir
-    writer = jax.process_index() == 0
-    finished_before = (
-        res.chunks_computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
-    )
-    if out_dir is not None and writer and not finished_before:
-        # A re-run of a finished sweep leaves results.csv and manifest.json (its timing) alone.
-        devices = mesh_devices if mesh_devices is not None else jax.devices()
-        write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
+    _write_unless_finished(res, cfg, spec, mesh_devices)
     return res
+
+
+def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices) -> None:
+    """results.csv and manifest.json of a sweep with an ``out_dir`` (the writing process only);
+    a re-run of a finished sweep leaves them (and their timing) alone."""
+    out_dir = res.out_dir
+    if out_dir is None or jax.process_index() != 0:
+        return
+    if res.chunks_computed == 0 and (out_dir / "manifest.json").exists():
+        return
+    devices = mesh_devices if mesh_devices is not None else jax.devices()
+    write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
 
 
 def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[list[Any]]]:
@@ -176,13 +178,8 @@ def run_structured_sweep(
         parts=parts,
         scenarios_computed=sum(n_done),
     )
-    finished_before = (
-        res.chunks_computed == 0 and out_dir is not None and (out_dir / "manifest.json").exists()
-    )
-    if out_dir is not None and writer and not finished_before:
-        cfg = resolve(raw)
-        devices = mesh_devices if mesh_devices is not None else jax.devices()
-        write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
+    if out_dir is not None:
+        _write_unless_finished(res, resolve(raw), spec, mesh_devices)
     return res
 
 

@@ -52,7 +52,7 @@ class SweepResult(NamedTuple):
 #: Scenarios per group of the sweep kernel, in every precision. XLA's CPU runtime runs a loop
 #: body's kernels one after another (no scheduling overhead) while every buffer is at most 512
 #: bytes, so groups were 512 bytes wide (64 lanes in float64); with the command's small-loop
-#: option (cli/_xla.py) each group's loop is one function whatever its width, and 64 float64
+#: option (app/_xla.py) each group's loop is one function whatever its width, and 64 float64
 #: lanes with 512-bit vectors made LLVM take over 20 GB to compile it (128 or 32: 0.4 GB).
 GROUP_LANES = 128
 

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .._errors import AraNotice, ConfigError
@@ -25,6 +24,7 @@ from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
     SimOutput,
+    precision_dtype,
     reference_peak_torque,
     simulate,
 )
@@ -215,7 +215,7 @@ def load_config(path=None, overrides: Sequence[str] = (), gains=None) -> dict:
 def config_dtype(cfg: dict):
     """The dtype a config's arrays are built in: float64 at ``sim.precision = "float64"``, else
     float32 (x64 is enabled once, when ``ara_jax`` is imported; nothing here changes it)."""
-    return jnp.float64 if cfg["sim.precision"] == "float64" else jnp.float32
+    return precision_dtype(cfg["sim.precision"])
 
 
 def metrics_dict(metrics) -> dict[str, Any]:

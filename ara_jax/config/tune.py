@@ -680,12 +680,13 @@ def tune_config(
         "structure": structure or None,
     }
     gains = gains_from_config(cfg_t, prov, metrics)
-    res = TuneResult(
+    return TuneResult(
         config_values(setup, theta),
         tuned,
         gains,
         history,
         best_val,
         int(cfg_t["controller.rbf.nodes"]) if cfg_t.get("controller.rbf.nodes") else None,
+        structure=structure or None,
+        before_raw=before_raw,
     )
-    return res._replace(structure=structure or None, before_raw=before_raw)

@@ -73,6 +73,13 @@ __all__ = [
 #: summation (the default: agrees with float64 to ~1e-4 relative); ``"float64"`` double precision.
 PRECISIONS = ("float32", "compensated", "float64")
 
+
+def precision_dtype(precision: str):
+    """The dtype every array of a run at ``precision`` is built in: float64 for "float64", else
+    float32 (the compensated solvers accumulate in float32 pairs)."""
+    return jnp.float64 if precision == "float64" else jnp.float32
+
+
 METRIC_NAMES = (
     "rms_error",
     "rms_error_settled",
@@ -211,8 +218,8 @@ class SimSettings:
 
     @property
     def dtype(self):
-        """The dtype every array of the run is built in: float64 for ``"float64"``, else float32."""
-        return jnp.float64 if self.precision == "float64" else jnp.float32
+        """The dtype every array of the run is built in (:func:`precision_dtype`)."""
+        return precision_dtype(self.precision)
 
     @property
     def compensated(self) -> bool:
