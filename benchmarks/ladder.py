@@ -1,12 +1,15 @@
 """What made the sweep faster (docs/benchmarks.md): the same sweep run by successive commits.
 
     python benchmarks/ladder.py [--batch 4096] [--threads 1]
+    python benchmarks/ladder.py --commits 0ce0464 HEAD [--repeat 2]   # an A/B of two commits
 
 Each rung checks out one commit into a temporary git worktree and runs, in a fresh process
 with the rung's ``XLA_FLAGS``, ``run_sweep`` of case 7.2 over ``--batch`` payloads at the default
 precision with ``--threads`` host threads; trajectory-steps/s from the slope between the 0.2 s
 and 0.6 s horizons (best of 2 at each). The rungs run one after the other in one invocation, so
-their ratios are comparable; the machine's speed still drifts by 10-30% over minutes.
+their ratios are comparable; the machine's speed still drifts by 10-30% over minutes. With
+``--commits``, those commits instead, each with the command's XLA options, interleaved
+``--repeat`` times (A B A B), so that a drift hits both alike.
 """
 
 from __future__ import annotations
@@ -65,7 +68,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--commits", nargs="+", help="an A/B of these commits instead of the ladder")
+    ap.add_argument("--repeat", type=int, default=2, help="with --commits: rounds (A B A B)")
     args = ap.parse_args(argv)
+    rungs = RUNGS
+    if args.commits:
+        flags = f"{SMALL} {WIDE}"
+        rungs = [(c, flags, "as `ara-jax sweep` runs it") for c in args.commits] * args.repeat
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from machine import cpu_model
 
@@ -74,7 +83,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|")
     first = None
     with tempfile.TemporaryDirectory() as tmp:
-        for commit, flags, what in RUNGS:
+        for commit, flags, what in rungs:
             tree = Path(tmp) / commit
             if not tree.exists():
                 subprocess.run(
