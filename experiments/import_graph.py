@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "ara_jax"
 
 #: The layers, bottom first: a package may import its own layer and those below it.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("_errors", "_version", "_materialize", "io")),
+    ("base", ("_errors", "_version", "_materialize", "_declare", "io")),
     ("model", ("model",)),
     ("control", ("control",)),
     ("sim", ("sim",)),
@@ -119,6 +119,61 @@ def upward(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
         for t in ts
         if m != "ara_jax" and layer_of(t) > layer_of(m)
     )
+
+
+def _package(mod: str) -> str:
+    """A module's package below ara_jax (``ara_jax.sim.params`` -> ``sim``; a top-level module
+    is its own)."""
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def public_names(path: Path) -> set[str] | None:
+    """The names a module's ``__all__`` lists (a literal list or tuple, ``+=`` included), or
+    None where it has none."""
+    names: set[str] | None = None
+    for node in ast.parse(path.read_text()).body:
+        target, value = None, None
+        if isinstance(node, ast.Assign) and len(node.targets) == 1:
+            target, value = node.targets[0], node.value
+        elif isinstance(node, ast.AugAssign):
+            target, value = node.target, node.value
+        if isinstance(target, ast.Name) and target.id == "__all__":
+            if isinstance(value, (ast.List, ast.Tuple)):
+                names = (names or set()) | {
+                    e.value for e in value.elts if isinstance(e, ast.Constant)
+                }
+    return names
+
+
+def private_imports() -> list[tuple[str, str, str]]:
+    """``(importer, module, name)`` for each ``from module import name`` across packages of a
+    name that is not in that module's ``__all__`` (a submodule, and a module that is private and
+    so named, ``_errors``, are fine). The package faces (``__init__``) re-export: they count as
+    their names' home."""
+    modules = {module_name(p): p for p in ROOT.rglob("*.py")}
+    out = []
+    for mod, path in modules.items():
+        pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                base = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target not in modules or _package(target) == _package(mod):
+                continue
+            if target.rsplit(".", 1)[-1].startswith("_") or mod == "ara_jax":
+                continue
+            public = public_names(modules[target])
+            for a in node.names:
+                if f"{target}.{a.name}" in modules:
+                    continue
+                if public is None or a.name not in public:
+                    out.append((mod, target, a.name))
+    return sorted(out)
 
 
 def main(argv=None) -> int:

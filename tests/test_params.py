@@ -43,11 +43,25 @@ def test_every_numeric_key_is_a_leaf_at_its_path(name):
     cfg = resolve(nested(RAWS[name]))
     tree = params_from_config(cfg)
     keys = [k for k in numeric_keys() if cfg.get(k) is not None]
-    assert len(keys) > 30
+    assert len(keys) > 20
     for k in keys:
         np.testing.assert_array_equal(np.asarray(accessor(k).get(tree)), np.asarray(cfg[k]))
     # and nothing else: the tree's leaves are exactly these values
     assert len(jax.tree_util.tree_leaves(tree)) == len(keys)
+
+
+@pytest.mark.check
+def test_a_kinds_tree_holds_its_own_fields_only():
+    """Each controller kind's table is its own module: a robust controller's tree has no RBF
+    leaf and no Kd, a PD controller's no Ki, K or mu, the adaptive one no calculated model."""
+    ctrl = {k: params_from_config(resolve({"controller": {"kind": k}})).controller
+            for k in ("robust", "adaptive_rbf", "pd", "computed_torque")}  # fmt: skip
+    assert not hasattr(ctrl["robust"], "rbf") and not hasattr(ctrl["robust"], "Kd")
+    assert len(jax.tree_util.tree_leaves(ctrl["robust"])) == 7  # Kp Ki K mu, 3 scalars
+    assert all(not hasattr(ctrl["pd"], g) for g in ("Ki", "K", "mu", "rbf"))
+    assert not hasattr(ctrl["adaptive_rbf"], "model_scale")
+    assert len(jax.tree_util.tree_leaves(ctrl["adaptive_rbf"].rbf)) == 9  # 3 x (c, w, gamma)
+    np.testing.assert_allclose(ctrl["pd"].Kd, 2 * np.sqrt(ctrl["pd"].Kp))  # its derived default
 
 
 @pytest.mark.check

@@ -15,12 +15,13 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from .._declare import subtables
 from ..control.reference import SineReference
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import (
+    CONTROLLER_KINDS,
     Accessor,
     BaseParams,
-    ControllerParams,
     DisturbanceParams,
     InitialParams,
     PlantParams,
@@ -62,15 +63,16 @@ def _table(cls, cfg: dict, prefix: str, **subtrees):
 
 def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
     """The parameter tree of a resolved config (float64 leaves, or the traced values given)."""
-    rbf = None
-    if "controller.rbf.centres_M" in cfg:  # resolved (and kept, unused) under other kinds too
-        rbf = _table(RBFParams, cfg, "controller.rbf")
-    model = (
-        _table(PlantParams, cfg, "controller.model") if cfg.get("controller.has_model") else None
-    )
+    kind = CONTROLLER_KINDS[cfg["controller.kind"]]
+    sub = {}  # the kind's own tables: the networks, the calculated model (None: not given)
+    if "rbf" in subtables(kind):
+        sub["rbf"] = _table(RBFParams, cfg, "controller.rbf")
+    if "model" in subtables(kind):
+        has = cfg.get("controller.has_model")
+        sub["model"] = _table(PlantParams, cfg, "controller.model") if has else None
     tables = {
         "plant": _table(PlantParams, cfg, "plant"),
-        "controller": _table(ControllerParams, cfg, "controller", model=model, rbf=rbf),
+        "controller": _table(kind, cfg, "controller", **sub),
         "disturbance": _table(DisturbanceParams, cfg, "disturbance"),
         "base": _table(BaseParams, cfg, "base"),
         "reference": _table(SineReference, cfg, "reference"),

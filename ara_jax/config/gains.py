@@ -6,9 +6,10 @@ Schema ``ara-jax/tuned-gains``, version 1::
       "schema": "ara-jax/tuned-gains", "version": 1,
       "controller": {
         "kind": "adaptive_rbf",
-        "Kp": [2], "Ki": [2], "K": [2], "mu": [2], "Kd": [2],     # every gain > 0
-        "sign": "exact", "sign_width": 0.05,                       # the sign used for evaluation
-        "rbf": {"nodes": 7,                                         # adaptive_rbf only
+        "Kp": [2], "Ki": [2], "K": [2], "mu": [2],   # the kind's gains (its declaration), > 0
+        "sign": "exact", "sign_width": 0.05,          # the sign used for evaluation
+        "anti_windup": ..., "anti_windup_gain": ...,  # optional, where the kind has them
+        "rbf": {"nodes": 7,                           # a kind with networks (adaptive_rbf)
                 "M": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]},
                 "C": {"centres": [[nodes] x 4], "widths": [nodes], "gamma": [2]},
                 "G": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]}}
@@ -16,6 +17,11 @@ Schema ``ara-jax/tuned-gains``, version 1::
       "provenance": {...},   # ara_jax version, config sha256, scenario sets, steps, wall time
       "metrics": {...}       # before and after, train and validation sets
     }
+
+Which gains a kind writes is its declaration (the fields declared with ``gain=True``: robust and
+adaptive_rbf Kp, Ki, K, mu; pd and computed_torque Kp, Kd). Files written before the kinds
+declared their own fields hold all five of Kp, Ki, K, mu, Kd for every kind: a gain of another
+kind is accepted on reading and not applied.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from .._declare import specs, subtables
 from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
 from ..control.sign import SIGN_KINDS
@@ -40,31 +47,49 @@ __all__ = [
     "validate_gains",
     "apply_gains",
     "write_gains",
+    "kind_gains",
+    "ALL_GAINS",
 ]
 
 SCHEMA_NAME = "ara-jax/tuned-gains"
 SCHEMA_VERSION = 1
 TOP = {"schema", "version", "controller", "provenance", "metrics"}
-GAINS = ("Kp", "Ki", "K", "mu", "Kd")
-CTRL = {"kind", *GAINS, "sign", "sign_width"}
 NETS = RBF_INPUTS
-KINDS = CONTROLLER_KINDS
 SIGNS = tuple(SIGN_KINDS)
-#: Optional controller fields (written when they differ from the paper's controller).
-OPTIONAL = {"anti_windup", "anti_windup_gain"}
+
+
+def kind_gains(kind: str) -> tuple[str, ...]:
+    """The gains a controller kind writes to tuned.json: its fields declared ``gain=True``."""
+    return tuple(k for k, f in specs(CONTROLLER_KINDS[kind]).items() if f.gain)
+
+
+#: Every kind's gains: what a file of any kind (or of an earlier version) may hold.
+ALL_GAINS = tuple(dict.fromkeys(g for k in CONTROLLER_KINDS for g in kind_gains(k)))
+
+
+def _optional(kind: str) -> set[str]:
+    """The optional controller fields of a kind: the anti-windup where it has one (written when
+    it differs from the paper's controller), and every other kind's gains (read, not applied)."""
+    own = specs(CONTROLLER_KINDS[kind])
+    return {k for k in ("anti_windup", "anti_windup_gain") if k in own} | set(ALL_GAINS)
+
+
+def _has_rbf(kind) -> bool:
+    return kind in CONTROLLER_KINDS and "rbf" in subtables(CONTROLLER_KINDS[kind])
 
 
 def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
     """The gains of a resolved config as a tuned.json document."""
-    c: dict[str, Any] = {"kind": cfg["controller.kind"]}
-    for g in GAINS:
+    kind = cfg["controller.kind"]
+    c: dict[str, Any] = {"kind": kind}
+    for g in kind_gains(kind):
         c[g] = [float(x) for x in np.asarray(cfg[f"controller.{g}"], float)]
     c["sign"] = "exact" if cfg["controller.sign"] == "sign" else cfg["controller.sign"]
     c["sign_width"] = float(cfg["controller.sign_width"])
     if cfg.get("controller.anti_windup", "none") != "none":
         c["anti_windup"] = cfg["controller.anti_windup"]
         c["anti_windup_gain"] = float(cfg["controller.anti_windup_gain"])
-    if cfg["controller.kind"] == "adaptive_rbf":
+    if _has_rbf(kind):
         nmax = min(np.asarray(cfg[f"controller.rbf.centres_{n}"]).shape[1] for n in NETS)
         nodes = cfg.get("controller.rbf.nodes")
         n = int(round(float(nodes))) if nodes is not None else nmax
@@ -150,8 +175,11 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
     c = doc.get("controller")
     if isinstance(c, dict):
         kind = c.get("kind")
-        req = set(CTRL) | ({"rbf"} if kind == "adaptive_rbf" else set())
-        _fields(f"{source}.controller", c, req, p, OPTIONAL)
+        known = kind in CONTROLLER_KINDS
+        gains = kind_gains(kind) if known else ALL_GAINS
+        req = {"kind", *gains, "sign", "sign_width"} | ({"rbf"} if _has_rbf(kind) else set())
+        optional = _optional(kind) if known else {"anti_windup", "anti_windup_gain"}
+        _fields(f"{source}.controller", c, req, p, optional - req)
         if "anti_windup" in c and c["anti_windup"] not in ANTI_WINDUP_KINDS:
             p.append(
                 f"{source}.controller.anti_windup: expected one of {list(ANTI_WINDUP_KINDS)}, "
@@ -159,9 +187,11 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
             )
         if "anti_windup_gain" in c:
             _number(f"{source}.controller.anti_windup_gain", c["anti_windup_gain"], p)
-        if kind not in KINDS:
-            p.append(f"{source}.controller.kind: expected one of {list(KINDS)}, got {kind!r}")
-        for g in GAINS:
+        if not known:
+            p.append(
+                f"{source}.controller.kind: expected one of {list(CONTROLLER_KINDS)}, got {kind!r}"
+            )
+        for g in ALL_GAINS:
             if g in c:
                 _vec(f"{source}.controller.{g}", c[g], 2, p)
         if "sign" in c and c["sign"] not in SIGNS:
@@ -174,7 +204,7 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
             and sw > 0
         ):
             p.append(f"{source}.controller.sign_width: expected a finite number > 0, got {sw!r}")
-        if kind == "adaptive_rbf" and "rbf" in c:
+        if _has_rbf(kind) and "rbf" in c:
             rbf = c["rbf"]
             if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p, {"leakage"}):
                 if "leakage" in rbf:
@@ -226,15 +256,16 @@ def apply_gains(raw: dict, doc: dict) -> dict:
     raw = copy.deepcopy(raw)
     c = doc["controller"]
     ctrl = raw.setdefault("controller", {})
-    ctrl["kind"] = c["kind"]
-    for g in GAINS:
+    kind = c["kind"]
+    ctrl["kind"] = kind
+    for g in kind_gains(kind):
         ctrl[g] = list(c[g])
     ctrl["sign"] = c["sign"]
     ctrl["sign_width"] = c["sign_width"]
-    for k in OPTIONAL:
+    for k in ("anti_windup", "anti_windup_gain"):
         if k in c:
             ctrl[k] = c[k]
-    if c["kind"] == "adaptive_rbf":
+    if _has_rbf(kind):
         rbf = {}
         for net in NETS:
             rbf[f"centres_{net}"] = [list(r) for r in c["rbf"][net]["centres"]]

@@ -18,7 +18,9 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from .._declare import MISSING, specs, subtables
 from .._errors import AraNotice, ConfigError
+from ..control.kinds import CONTROLLER_KINDS, DEFAULT_KIND
 from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
@@ -35,8 +37,10 @@ from .schema import (
     SCHEMA,
     SENSOR_DEFAULTS,
     apply_override,
+    key_spec,
     load_toml,
     parse_override,
+    raw_kind,
     resolve,
     sim_settings,
     suggest,
@@ -65,14 +69,18 @@ class RunResult(NamedTuple):
 
 
 def _kind(raw: dict) -> str:
-    return raw.get("controller", {}).get("kind", DEFAULT_CONFIG["controller"]["kind"])
+    return raw.get("controller", {}).get("kind", DEFAULT_KIND)
 
 
 def _run_values(raw: dict, key: str) -> set:
     """The values of a structural key that a config runs: its own (or the default) and, where a
     sweep makes it a structural axis, every value of the axis."""
     section, name = key.split(".")
-    default = DEFAULT_CONFIG[section].get(name, SENSOR_DEFAULTS.get(name))
+    if section == "controller":
+        f = key_spec(key, raw_kind(raw))
+        default = None if f is None or f.default is MISSING else f.default
+    else:
+        default = DEFAULT_CONFIG[section].get(name, SENSOR_DEFAULTS.get(name))
     values = {raw.get(section, {}).get(name, default)}
     sweep = raw.get("sweep")
     axes = sweep.get("axes") if isinstance(sweep, dict) else None
@@ -83,18 +91,22 @@ def _run_values(raw: dict, key: str) -> set:
     return values
 
 
+def _kind_keys() -> dict[str, tuple[str, ...]]:
+    """``[controller]`` keys (or tables) that not every controller kind reads: ``prefix -> the
+    kinds that read it``, from the kinds' declarations."""
+    names: dict[str, list[str]] = {}
+    for kind, cls in CONTROLLER_KINDS.items():
+        for name in (*specs(cls), *subtables(cls)):
+            names.setdefault(name, []).append(kind)
+    return {
+        f"controller.{n}": tuple(kinds)
+        for n, kinds in names.items()
+        if len(kinds) < len(CONTROLLER_KINDS)
+    }
+
+
 #: Keys (or tables) that only some controller kinds read: ``prefix -> the kinds that read it``.
-KIND_KEYS = {
-    "controller.rbf": ("adaptive_rbf",),
-    "controller.model": ("robust", "pd", "computed_torque"),
-    "controller.model_scale": ("robust", "pd", "computed_torque"),
-    "controller.Kd": ("pd", "computed_torque"),
-    "controller.Ki": ("robust", "adaptive_rbf"),
-    "controller.K": ("robust", "adaptive_rbf"),
-    "controller.mu": ("robust", "adaptive_rbf"),
-    "controller.anti_windup": ("robust", "adaptive_rbf"),
-    "controller.anti_windup_gain": ("robust", "adaptive_rbf"),
-}
+KIND_KEYS = _kind_keys()
 
 
 def _belongs(key: str, prefix: str) -> bool:

@@ -10,7 +10,6 @@ below see. Every problem found is reported with its key; an unknown key suggests
 from __future__ import annotations
 
 import copy
-import dataclasses
 import difflib
 import json
 import math
@@ -20,11 +19,12 @@ from typing import Any
 
 import numpy as np
 
+from .._declare import MISSING, NONNEG, POS, Derived, Spec, specs, subtables
 from .._errors import ConfigError
-from ..control.antiwindup import ANTI_WINDUP_KINDS
+from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
+from ..control.kinds import CONTROLLER_KINDS, DEFAULT_KIND
 from ..control.sign import SIGN_KINDS
 from ..sim.hardware import DQ_ESTIMATES
-from ..sim.params import CONTROLLER_KINDS
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -35,9 +35,16 @@ __all__ = [
     "resolve",
     "validate_raw",
     "numeric_keys",
+    "kind_specs",
+    "key_spec",
+    "key_unit",
+    "suggest",
+    "sim_settings",
+    "reference_markdown",
+    "raw_kind",
+    "kind_defaults",
+    "CONTROLLER_COMMON",
 ]
-
-PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
 ACTUATOR_KEYS = ("tau_max", "rate_max", "time_constant")
 #: A [sensor] table's defaults: a perfect sensor, until a noise is given.
 SENSOR_DEFAULTS = {
@@ -68,26 +75,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "position_amplitude": [0.05, 0.05, 0.1],
         "position_frequency_hz": [0.3, 0.3, 0.5],
     },
-    "controller": {
-        "kind": "adaptive_rbf",
-        "Kp": [90.0, 90.0],
-        "Ki": [90.0, 90.0],
-        "K": [20.0, 20.0],
-        "mu": [3.0, 3.0],
-        "sign": "exact",
-        "sign_width": 0.05,
-        "model_scale": 0.9,
-        "control_rate_hz": 0.0,
-        "anti_windup": "none",
-        "anti_windup_gain": 1.0,
-        "rbf": {
-            "centres": PAPER_CENTRES,
-            "width": 14.0,
-            "gamma_M": 6.0,
-            "gamma_C": 13.0,
-            "gamma_G": 7.0,
-        },
-    },
+    "controller": {},  # each kind's own: kind_defaults(), filled in below
     "reference": {
         "amplitude": [0.2, 0.3],
         "frequency_hz": [0.5, 0.5],
@@ -113,41 +101,49 @@ DEFAULT_CONFIG: dict[str, Any] = {
 }
 
 
-@dataclasses.dataclass(frozen=True)
-class Field:
-    """One key: ``kind`` is str | bool | int | float | vec | scalar_or_vec | centres."""
+#: A key's declaration (``ara_jax._declare.Spec``; the name the configuration used before the
+#: kinds declared their own).
+Field = Spec
 
-    kind: str
-    n: int | None = None  # vec length
-    choices: tuple[str, ...] | None = None
-    lo: float | None = None  # bound
-    lo_open: bool = False  # lo exclusive
-    numeric: bool = True  # traced in sweeps
-    doc: str = ""
-
-    def expected(self) -> str:
-        if self.kind == "str":
-            return "one of " + ", ".join(repr(c) for c in self.choices or ())
-        if self.kind == "bool":
-            return "true or false"
-        rng = ""
-        if self.lo is not None:
-            rng = f" {'>' if self.lo_open else '>='} {self.lo:g}"
-        if self.kind == "int":
-            return f"an integer{rng}"
-        if self.kind == "float":
-            return f"a finite number{rng}"
-        if self.kind == "vec":
-            return f"{self.n} finite numbers{rng} (or one number for all)"
-        if self.kind == "scalar_or_vec":
-            return f"a finite number{rng} or one per node"
-        if self.kind == "centres":
-            return "a list of finite numbers (one per node) or a list of lists [inputs][nodes]"
-        return self.kind
+#: ``[controller]`` keys every kind has beside its own: the kind, and the control rate (the
+#: simulation's, :class:`~ara_jax.sim.SimSettings`).
+CONTROLLER_COMMON = {
+    "kind": Spec("str", choices=tuple(CONTROLLER_KINDS), numeric=False, default=DEFAULT_KIND,
+                 doc="the controller (each kind's keys below name it)"),
+    "control_rate_hz": Spec("float", numeric=False, unit="Hz", default=0.0,
+                            doc="0: continuous control; else sampled, zero-order hold", **NONNEG),
+}  # fmt: skip
 
 
-POS = dict(lo=0.0, lo_open=True)
-NONNEG = dict(lo=0.0)
+def kind_specs(kind: str) -> dict[str, Spec]:
+    """The ``controller.*`` keys of a controller kind (its subtables' aside), by full key."""
+    own = specs(CONTROLLER_KINDS[kind])
+    return {f"controller.{k}": f for k, f in {**CONTROLLER_COMMON, **own}.items()}
+
+
+def _rbf_specs() -> dict[str, Spec]:
+    both = {**{k: f for k, f in RBF_ALIASES.items() if not f.tune_only}, **specs(RBFParams)}
+    return {f"controller.rbf.{k}": f for k, f in both.items()}
+
+
+def kind_defaults(kind: str) -> dict[str, Any]:
+    """A kind's ``[controller]`` table as the embedded defaults give it (TOML values; the
+    derived defaults and the keys without a value left out)."""
+    out = {}
+    for key, f in kind_specs(kind).items():
+        if f.default is not MISSING and not isinstance(f.default, Derived):
+            out[key.split(".", 1)[1]] = copy.deepcopy(f.default)
+    if "rbf" in subtables(CONTROLLER_KINDS[kind]):
+        out["rbf"] = {
+            k.rsplit(".", 1)[1]: copy.deepcopy(f.default)
+            for k, f in _rbf_specs().items()
+            if f.default is not MISSING and not isinstance(f.default, Derived)
+        }
+    return out
+
+
+DEFAULT_CONFIG["controller"] = kind_defaults(DEFAULT_KIND)
+
 
 _PLANT_FIELDS = {
     "model": Field("str", choices=("physical", "lumped"), numeric=False),
@@ -164,10 +160,14 @@ _PLANT_FIELDS = {
     "mount": Field("vec", 3),
 }
 
-SCHEMA: dict[str, Field] = {}
-for _k, _f in _PLANT_FIELDS.items():
-    SCHEMA[f"plant.{_k}"] = _f
-    SCHEMA[f"controller.model.{_k}"] = _f
+SCHEMA: dict[str, Field] = {f"plant.{k}": f for k, f in _PLANT_FIELDS.items()}
+#: Every kind's ``[controller]`` keys (a key of several kinds: its first declaration; what a
+#: key accepts under a given kind is :func:`key_spec`'s), the networks' and the model's.
+for _kind in CONTROLLER_KINDS:
+    for _k, _f in kind_specs(_kind).items():
+        SCHEMA.setdefault(_k, _f)
+SCHEMA.update(_rbf_specs())
+SCHEMA.update({f"controller.model.{k}": f for k, f in _PLANT_FIELDS.items()})
 SCHEMA.update(
     {
         "disturbance.coulomb": Field("vec", 2, **NONNEG),
@@ -180,40 +180,6 @@ SCHEMA.update(
         "base.euler_frequency_hz": Field("vec", 3, **NONNEG),
         "base.position_amplitude": Field("vec", 3),
         "base.position_frequency_hz": Field("vec", 3, **NONNEG),
-        "controller.kind": Field("str", choices=CONTROLLER_KINDS, numeric=False),
-        "controller.Kp": Field("vec", 2, **NONNEG),
-        "controller.Ki": Field("vec", 2, **NONNEG),
-        "controller.K": Field("vec", 2, **NONNEG),
-        "controller.mu": Field("vec", 2, **POS),
-        "controller.Kd": Field("vec", 2, **NONNEG),
-        "controller.sign": Field("str", choices=tuple(SIGN_KINDS), numeric=False),
-        "controller.sign_width": Field("float", **POS),
-        "controller.model_scale": Field("float", **POS),
-        "controller.control_rate_hz": Field("float", numeric=False, **NONNEG),
-        "controller.anti_windup": Field(
-            "str",
-            choices=ANTI_WINDUP_KINDS,
-            numeric=False,
-            doc="what the integral of r does while the actuator limits the torque",
-        ),
-        "controller.anti_windup_gain": Field(
-            "float", doc="back_calculation: dz = r + (gain/Ki)(tau_lim - tau_cmd)", **POS
-        ),
-        "controller.rbf.leakage": Field(
-            "float", doc="sigma-modification: dW = (the paper's) - leakage W", **NONNEG
-        ),
-        "controller.rbf.centres": Field("centres"),
-        "controller.rbf.centres_M": Field("centres"),
-        "controller.rbf.centres_C": Field("centres"),
-        "controller.rbf.centres_G": Field("centres"),
-        "controller.rbf.width": Field("scalar_or_vec", **POS),
-        "controller.rbf.width_M": Field("scalar_or_vec", **POS),
-        "controller.rbf.width_C": Field("scalar_or_vec", **POS),
-        "controller.rbf.width_G": Field("scalar_or_vec", **POS),
-        "controller.rbf.gamma_M": Field("scalar_or_vec", **NONNEG),
-        "controller.rbf.gamma_C": Field("scalar_or_vec", **NONNEG),
-        "controller.rbf.gamma_G": Field("scalar_or_vec", **NONNEG),
-        "controller.rbf.nodes": Field("int", lo=1),
         "reference.amplitude": Field("vec", 2),
         "reference.frequency_hz": Field("vec", 2, **NONNEG),
         "reference.phase": Field("vec", 2),
@@ -275,7 +241,8 @@ _PLANT_UNITS = {
     "g": "m/s^2",
     "mount": "m",
 }
-#: The physical unit of each numeric key that has one (sweep axes, plots, manifest.json).
+#: The physical unit of each numeric key outside [controller] that has one (sweep axes, plots,
+#: manifest.json); a controller key's unit is its kind's declaration (:func:`key_unit`).
 UNITS: dict[str, str] = {
     **{f"plant.{k}": u for k, u in _PLANT_UNITS.items()},
     **{f"controller.model.{k}": u for k, u in _PLANT_UNITS.items()},
@@ -285,15 +252,12 @@ UNITS: dict[str, str] = {
     "base.euler_frequency_hz": "Hz",
     "base.position_amplitude": "m",
     "base.position_frequency_hz": "Hz",
-    "controller.control_rate_hz": "Hz",
     "reference.amplitude": "rad",
     "reference.frequency_hz": "Hz",
     "reference.phase": "rad",
     "reference.offset": "rad",
     "initial.q": "rad",
     "initial.dq": "rad/s",
-    "controller.anti_windup_gain": "1/s",
-    "controller.rbf.leakage": "1/s",
     "actuator.tau_max": "N m",
     "actuator.rate_max": "N m/s",
     "actuator.time_constant": "s",
@@ -310,10 +274,25 @@ UNITS: dict[str, str] = {
 }
 
 
-def key_unit(key: str) -> str:
+def key_spec(key: str, kind: str | None = None) -> Spec | None:
+    """The declaration of a key (``controller.Kp`` as controller kind ``kind`` declares it, if
+    it does; else the first kind's), or None for an unknown key."""
+    if kind in CONTROLLER_KINDS and key.startswith("controller."):
+        own = kind_specs(kind).get(key)
+        if own is not None:
+            return own
+    return SCHEMA.get(key)
+
+
+def key_unit(key: str, kind: str | None = None) -> str:
     """The unit of a config key (``plant.payload_mass`` -> ``kg``; an indexed key such as
-    ``disturbance.coulomb[1]`` has its vector's unit); "" where it has none or none is known."""
-    return UNITS.get(key.split("[", 1)[0], "")
+    ``disturbance.coulomb[1]`` has its vector's unit; a controller key its kind's, ``kind``
+    given); "" where it has none or none is known."""
+    key = key.split("[", 1)[0]
+    if key in UNITS:
+        return UNITS[key]
+    f = key_spec(key, kind)
+    return f.unit if f is not None else ""
 
 
 # Keys whose default is not a plain value of DEFAULT_CONFIG: what an omitted one means.
@@ -327,16 +306,7 @@ _DEFAULT_WORDS = {
     "plant.g": "the preset's (9.81)",
     "plant.p": "the preset's",
     "plant.mount": "[0, 0, 0]",
-    "controller.Kd": "2 sqrt(Kp)",
-    "controller.rbf.centres_M": "controller.rbf.centres on every input",
-    "controller.rbf.centres_C": "controller.rbf.centres on every input",
-    "controller.rbf.centres_G": "controller.rbf.centres on every input",
-    "controller.rbf.width_M": "controller.rbf.width",
-    "controller.rbf.width_C": "controller.rbf.width",
-    "controller.rbf.width_G": "controller.rbf.width",
-    "controller.rbf.nodes": "every centre given",
     "sim.x64": "false (sim.precision decides)",
-    "controller.rbf.leakage": "none (the paper's)",
     "actuator.tau_max": "none (no limit)",
     "actuator.rate_max": "none (no limit)",
     "actuator.time_constant": "none (no lag)",
@@ -344,11 +314,17 @@ _DEFAULT_WORDS = {
 }
 
 
-def _default_text(key: str) -> str:
+def _default_text(key: str, f: Spec | None = None) -> str:
     if key in _DEFAULT_WORDS:
         return _DEFAULT_WORDS[key]
     if key.startswith("controller.model."):
         return "model_scale x the true plant without its payload"
+    if f is not None and key.startswith("controller."):
+        if isinstance(f.default, Derived):
+            return f.default.words
+        if f.default is MISSING:
+            return f.default_text
+        return json.dumps(f.default) if not isinstance(f.default, str) else repr(f.default)
     node: Any = DEFAULT_CONFIG
     for part in key.split("."):
         if not isinstance(node, dict) or part not in node:
@@ -371,14 +347,45 @@ def reference_markdown() -> str:
         "| key | default | unit | accepts | sweepable |",
         "|---|---|---|---|---|",
     ]
-    for key, f in SCHEMA.items():
+    for key, f, kinds in _reference_rows():
         accepts = f.expected().replace("|", "\\|")
         if f.doc:
             accepts += f"; {f.doc}"
-        row = [f"`{key}`", _default_text(key).replace("|", "\\|"), key_unit(key), accepts]
+        if kinds is not None:
+            accepts += "; controller.kind = " + ", ".join(repr(k) for k in kinds)
+        default = _default_text(key, f).replace("|", "\\|")
+        row = [f"`{key}`", default, f.unit or key_unit(key), accepts]
         row.append("yes" if f.numeric else "no (structural)")
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _reference_rows():
+    """``(key, spec, kinds)`` for docs/config.md: every key once, but a [controller] key once
+    per distinct declaration, with the kinds that read it (None: not a kind's own key)."""
+    for key, f in SCHEMA.items():
+        if (
+            key.startswith("controller.")
+            and key.count(".") == 1
+            and key not in (f"controller.{k}" for k in CONTROLLER_COMMON)
+        ):
+            groups: list[tuple[Spec, list[str]]] = []  # specs hold lists: grouped by equality
+            for kind in CONTROLLER_KINDS:
+                own = kind_specs(kind).get(key)
+                if own is None:
+                    continue
+                same = next((g for g in groups if g[0] == own), None)
+                if same is None:
+                    groups.append((own, [kind]))
+                else:
+                    same[1].append(kind)
+            yield from ((key, own, kinds) for own, kinds in groups)
+        elif key.startswith(("controller.rbf.", "controller.model.")):
+            sub = key.split(".")[1]
+            kinds = [k for k, cls in CONTROLLER_KINDS.items() if sub in subtables(cls)]
+            yield key, f, kinds
+        else:
+            yield key, f, None
 
 
 #: Tables whose contents other modules validate (sweeps, tuning).
@@ -559,10 +566,11 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
             problems.append(f"{top}: unknown table{suggest(top)}")
             continue
     flat = _flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
+    kind = raw_kind(raw)
     for key, v in flat.items():
         if key.split(".")[0] not in DEFAULT_CONFIG:
             continue
-        f = SCHEMA.get(key)
+        f = key_spec(key, kind)
         if f is None:
             if isinstance(v, dict):
                 problems.append(f"{key}: unknown table{suggest(key)}")
@@ -578,6 +586,46 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
 def numeric_keys() -> list[str]:
     """Keys whose values are traced (a sweep may vary them without recompiling)."""
     return [k for k, f in SCHEMA.items() if f.numeric]
+
+
+def raw_kind(raw: dict) -> str:
+    """The controller kind a raw config runs (its own, if it names a known one, else the
+    default's)."""
+    c = raw.get("controller") if isinstance(raw, dict) else None
+    kind = c.get("kind", DEFAULT_KIND) if isinstance(c, dict) else DEFAULT_KIND
+    return kind if kind in CONTROLLER_KINDS else DEFAULT_KIND
+
+
+def _resolve_controller(values: dict, out: dict, problems: list[str]) -> None:
+    """``[controller]`` of the kind the config names: each declared key as given or its
+    default (a derived one from the others), the model and the networks where the kind has
+    them. Keys of other kinds are checked (``validate_raw``) but not resolved."""
+    kind = values.get("controller.kind", DEFAULT_KIND)
+    cls = CONTROLLER_KINDS[kind]
+    own = kind_specs(kind)
+    derived = {}
+    for key, f in own.items():
+        if key in values:
+            v = values[key]
+        elif isinstance(f.default, Derived):
+            derived[key] = f.default
+            continue
+        else:
+            v = None if f.default is MISSING else copy.deepcopy(f.default)
+        out[key] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
+    table = {k.split(".", 1)[1]: v for k, v in out.items() if k.startswith("controller.")}
+    for key, d in derived.items():
+        out[key] = d.fn(table)
+    has = subtables(cls)
+    given_model = any(k.startswith("controller.model.") for k in values)
+    if given_model:  # checked whoever reads it; kept where the kind has a model
+        model_default = values.get("controller.model.model", out["plant.model"])
+        model = _resolve_plant(values, "controller.model", problems, model_default)
+        if "model" in has:
+            out.update(model)
+    out["controller.has_model"] = given_model and "model" in has
+    if "rbf" in has:
+        out.update(_resolve_rbf(values, problems))
 
 
 # --------------------------------------------------------------------------- resolution
@@ -643,10 +691,10 @@ def _resolve_plant(values: dict, prefix: str, problems: list[str], model_default
 
 def _resolve_rbf(values: dict, problems: list[str]) -> dict:
     out = {}
-    inputs = {"M": 2, "C": 4, "G": 2}
+    rbf = _rbf_specs()
     base_c = values.get("controller.rbf.centres", np.asarray(PAPER_CENTRES))
-    base_w = values.get("controller.rbf.width", DEFAULT_CONFIG["controller"]["rbf"]["width"])
-    for net, n_in in inputs.items():
+    base_w = values.get("controller.rbf.width", rbf["controller.rbf.width"].default)
+    for net, n_in in RBF_INPUTS.items():
         key = f"controller.rbf.centres_{net}"
         c = values.get(key, base_c)
         src = key if key in values else "controller.rbf.centres"
@@ -669,7 +717,7 @@ def _resolve_rbf(values: dict, problems: list[str]) -> dict:
             continue
         out[wkey] = w
         gkey = f"controller.rbf.gamma_{net}"
-        g = np.asarray(values.get(gkey, DEFAULT_CONFIG["controller"]["rbf"][f"gamma_{net}"]))
+        g = np.asarray(values.get(gkey, rbf[gkey].default))
         if g.ndim == 0:
             g = np.full((2,), float(g))
         elif g.shape != (2,):
@@ -682,6 +730,7 @@ def _resolve_rbf(values: dict, problems: list[str]) -> dict:
         if n > nmax:
             problems.append(f"controller.rbf.nodes: expected at most {nmax} (the centres given)")
         out["controller.rbf.nodes"] = float(n)
+    out["controller.rbf.leakage"] = values.get("controller.rbf.leakage")
     return out
 
 
@@ -694,14 +743,9 @@ def resolve(raw: dict) -> dict[str, Any]:
     d = DEFAULT_CONFIG
     out: dict[str, Any] = {}
     out.update(_resolve_plant(values, "plant", problems, d["plant"]["model"]))
-    if any(k.startswith("controller.model.") for k in values):
-        model_default = values.get("controller.model.model", out["plant.model"])
-        out.update(_resolve_plant(values, "controller.model", problems, model_default))
-        out["controller.has_model"] = True
-    else:
-        out["controller.has_model"] = False
+    _resolve_controller(values, out, problems)
     _resolve_hardware(raw, values, out)
-    for table in ("disturbance", "base", "controller", "reference", "initial", "sim"):
+    for table in ("disturbance", "base", "reference", "initial", "sim"):
         for k, default in d[table].items():
             if isinstance(default, dict):
                 continue
@@ -711,10 +755,6 @@ def resolve(raw: dict) -> dict[str, Any]:
                 v = np.asarray(v, dtype=np.float64)
             out[key] = v
     _resolve_precision(values, out, problems)
-    Kp = np.asarray(out["controller.Kp"])
-    out["controller.Kd"] = values.get("controller.Kd", 2.0 * np.sqrt(Kp))
-    out.update(_resolve_rbf(values, problems))
-    out["controller.rbf.leakage"] = values.get("controller.rbf.leakage")
     # Cross-field checks on the simulation settings.
     if not problems:
         _check_hardware(out, problems)

@@ -43,7 +43,7 @@ from ..batch.run import ChunkStore, SweepResult, run_batch
 from ..io.files import mark_out_dir
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
-from .schema import SCHEMA, sim_settings, suggest
+from .schema import SCHEMA, key_spec, sim_settings, suggest
 
 __all__ = [
     "Axis",
@@ -186,7 +186,7 @@ def axis_targets(axis_key: str, cfg: dict, table: str = "sweep") -> list[tuple[s
                 raise ConfigError(f"{name}: index out of range (0..{n - 1})")
             targets.append((k, None if idx is None else ("node", idx)))
         return targets
-    f = SCHEMA.get(base)
+    f = key_spec(base, cfg.get("controller.kind"))
     if f is None:
         raise ConfigError(f"{name}: unknown key{suggest(base)}")
     if not f.numeric:
@@ -213,7 +213,8 @@ def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict, table: str = "swee
     if not np.all(np.isfinite(vals)):
         raise ConfigError(f"{name}: expected finite values")
     base = ax.base_key
-    f = SCHEMA.get(base) or SCHEMA.get(base + "_M")
+    kind = cfg.get("controller.kind")
+    f = key_spec(base, kind) or key_spec(base + "_M", kind)
     if f is not None and f.lo is not None:
         ok = vals > f.lo if f.lo_open else vals >= f.lo
         if not np.all(ok):

@@ -61,10 +61,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._declare import specs, subtables
 from .._errors import ConfigError
 from .._version import __version__
+from ..control.adaptive_rbf import RBF_ALIASES
 from ..control.sign import SIGN_KINDS
-from ..sim.params import RBF_NETS, ScenarioParams, apply_axes
+from ..sim.params import CONTROLLER_KINDS, RBF_NETS, RBFParams, ScenarioParams, apply_axes
 from ..tune.params import (
     AbstractParam,
     CentresParam,
@@ -114,20 +116,30 @@ PROBE_PARAMS = (
     "controller.rbf.gamma_G",
 )
 
-#: Tunable keys: (kind, doc). Positive quantities are tuned through their logarithm.
-PARAM_KEYS = {
-    "controller.rbf.width": "one log-width shared by every node of every network",
-    "controller.rbf.centre_scale": "one log-scale multiplying every centre",
-    **{f"controller.rbf.width_{n}": f"log-width per node of the {n} network" for n in RBF_NETS},
-    **{
-        f"controller.rbf.centres_{n}": f"centres per input and node of the {n} network"
-        for n in RBF_NETS
-    },
-    **{f"controller.rbf.gamma_{n}": f"log adaptation gain of the {n} network" for n in RBF_NETS},
-    **{f"controller.{g}": f"log {g}, per joint" for g in ("Kp", "Ki", "K", "mu")},
-    "controller.anti_windup_gain": "log back-calculation gain",
-    "controller.rbf.leakage": "log leakage (sigma-modification)",
-}
+
+def _tunable() -> dict[str, tuple[str, str, tuple[str, ...]]]:
+    """``key -> (parametrisation, doc, the kinds that have it)`` for every key a kind (or its
+    networks) declares tunable: ``tune.params`` takes these."""
+    out: dict[str, tuple[str, str, list[str]]] = {}
+
+    def add(key, f, kind):
+        if f.tunable is None:
+            return
+        doc = f.tune_doc.format(name=key.rsplit(".", 1)[1])
+        out.setdefault(key, (f.tunable, doc, []))[2].append(kind)
+
+    for kind, cls in CONTROLLER_KINDS.items():
+        for name, f in specs(cls).items():
+            add(f"controller.{name}", f, kind)
+        if "rbf" in subtables(cls):
+            for name, f in {**RBF_ALIASES, **specs(RBFParams)}.items():
+                add(f"controller.rbf.{name}", f, kind)
+    return {k: (t, d, tuple(kinds)) for k, (t, d, kinds) in out.items()}
+
+
+_TUNABLE = _tunable()
+#: Tunable keys and what tuning them means. Positive quantities are tuned through their logarithm.
+PARAM_KEYS = {k: doc for k, (_, doc, _) in _TUNABLE.items()}
 TUNE_KEYS = {
     "method",
     "params",
@@ -293,10 +305,12 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         k.startswith("controller.rbf.width_") for k in params
     ):
         p.append("tune.params: a shared width and per-network widths cannot be tuned together")
-    if cfg is not None and cfg["controller.kind"] != "adaptive_rbf":
-        rbf = [k for k in params if k.startswith("controller.rbf.")]
-        if rbf:
-            p.append(f"tune.params: {rbf[0]} needs controller.kind = 'adaptive_rbf'")
+    if cfg is not None:
+        for k in params:
+            kinds = _TUNABLE[k][2] if k in _TUNABLE else (cfg["controller.kind"],)
+            if cfg["controller.kind"] not in kinds:
+                who = " or ".join(repr(x) for x in kinds)
+                p.append(f"tune.params: {k} needs controller.kind = {who}")
     if cfg is not None:
         for k in params:
             if k in ("controller.rbf.leakage", "controller.anti_windup_gain") and (
@@ -355,8 +369,10 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
             ):
                 p.append(f"tune.structure.nodes: expected a list of integers >= 1, got {nodes!r}")
                 nodes = None
-            elif cfg is not None and cfg["controller.kind"] != "adaptive_rbf":
-                p.append("tune.structure: needs controller.kind = 'adaptive_rbf'")
+            elif cfg is not None and "controller.rbf.centres_M" not in cfg:
+                nets = [k for k, c in CONTROLLER_KINDS.items() if "rbf" in subtables(c)]
+                who = " or ".join(repr(k) for k in nets)
+                p.append(f"tune.structure: needs controller.kind = {who} (a kind with networks)")
     if p:
         raise ConfigError(p)
     return TuneSpec(
@@ -388,19 +404,22 @@ def tuned_params(spec: TuneSpec, cfg: dict) -> tuple[AbstractParam, ...]:
     out: list[AbstractParam] = []
     for k in spec.params:
         accs = tuple(accessor(key) for key in _keys_of(k))
-        if k == "controller.rbf.width":
+        how = _TUNABLE[k][0]
+        if how == "shared_log":
             out.append(SharedLogParam(k, accs))
-        elif k == "controller.rbf.centre_scale":
+        elif how == "log_scale":
             out.append(LogScaleParam(k, accs))
-        elif k.startswith("controller.rbf.gamma_"):
+        elif how == "log_mean":
             out.append(LogParam(k, accs[0], mean=True))
-        elif k.startswith("controller.rbf.centres_"):
+        elif how == "centres":
             ordered = spec.centres == "ordered"
             if ordered and np.any(np.diff(np.asarray(cfg[k], float), axis=1) <= 0):
                 raise ConfigError(f"tune.centres: 'ordered' needs increasing {k}")
             out.append(CentresParam(k, accs[0], ordered=ordered))
-        else:
+        elif how == "log":
             out.append(LogParam(k, accs[0]))
+        else:
+            raise AssertionError(f"{k}: unknown parametrisation {how!r}")
     return tuple(out)
 
 
@@ -559,9 +578,7 @@ def tuned_raw(setup: TuneSetup, theta) -> dict:
     raw = copy.deepcopy(setup.raw_eval)
     vals = config_values(setup, theta)
     ctrl = raw.setdefault("controller", {})
-    rbf = (
-        ctrl.setdefault("rbf", {}) if setup.cfg_eval["controller.kind"] == "adaptive_rbf" else None
-    )
+    rbf = ctrl.setdefault("rbf", {}) if "controller.rbf.centres_M" in setup.cfg_eval else None
     cfg = setup.cfg_eval
     if rbf is not None:
         for net in RBF_NETS:  # write every network explicitly, so the JSON export is complete

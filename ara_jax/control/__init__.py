@@ -1,15 +1,22 @@
 """Control: the sign and anti-windup strategies, the Gaussian RBF basis, and the controllers
-(robust sliding mode, adaptive RBF, baselines) behind one interface."""
+(robust sliding mode, adaptive RBF, baselines) behind one interface. Each controller kind is one
+module with its parameters; importing it here registers it (``kinds.CONTROLLER_KINDS``)."""
 
 from .adaptive_rbf import AdaptiveRBFController as AdaptiveRBFController
+from .adaptive_rbf import AdaptiveRBFParams as AdaptiveRBFParams
 from .base import AbstractController as AbstractController
 from .base import ControllerState as ControllerState
 from .base import RBFWeights as RBFWeights
 from .base import Reference as Reference
 from .baselines import ComputedTorqueController as ComputedTorqueController
+from .baselines import ComputedTorqueParams as ComputedTorqueParams
 from .baselines import PDGravityController as PDGravityController
+from .baselines import PDParams as PDParams
 from .basis import GaussianBasis as GaussianBasis
+from .kinds import CONTROLLER_KINDS as CONTROLLER_KINDS
+from .kinds import AbstractControllerParams as AbstractControllerParams
 from .robust import RobustController as RobustController
+from .robust import RobustParams as RobustParams
 from .sign import AbstractSign as AbstractSign
 from .sign import ExactSign as ExactSign
 from .sign import SatSign as SatSign

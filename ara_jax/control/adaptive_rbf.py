@@ -15,9 +15,11 @@ The flat state is ``[z1, z2, W_M (C order), W_C, W_G]``.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, POS, Derived, Spec, param, subtable
 from .._materialize import materialize
 from .antiwindup import AbstractAntiWindup, NoAntiWindup
 from .base import (
@@ -28,9 +30,35 @@ from .base import (
     sliding_scalars,
 )
 from .basis import GaussianBasis
+from .kinds import (
+    AbstractControllerParams,
+    anti_windup_field,
+    anti_windup_gain_field,
+    controller_anti_windup,
+    controller_sign,
+    register,
+    sign_field,
+    sign_width_field,
+)
+from .robust import sliding_gains
 from .sign import AbstractSign
 
-__all__ = ["AdaptiveRBFController"]
+__all__ = [
+    "AdaptiveRBFController",
+    "AdaptiveRBFParams",
+    "RBFParams",
+    "RBF_INPUTS",
+    "RBF_NETS",
+    "RBF_ALIASES",
+    "PAPER_CENTRES",
+]
+
+#: The three networks (Eqs. 45-47), inertia, Coriolis, gravity, with their inputs (q; q and dq;
+#: q): the one list of them.
+RBF_INPUTS = {"M": 2, "C": 4, "G": 2}
+RBF_NETS = tuple(RBF_INPUTS)
+#: The paper's centres (section 7.2), on every input of every network.
+PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
 
 
 class AdaptiveRBFController(AbstractController):
@@ -134,3 +162,135 @@ class AdaptiveRBFController(AbstractController):
     @property
     def sliding_gain(self):
         return self.mu
+
+
+def _centres(net: str):
+    return param(
+        "centres",
+        unit="rad" if net != "C" else "rad, rad/s",
+        default=Derived("controller.rbf.centres on every input", None),
+        doc=f"the {net} network's centres [inputs][nodes]",
+        tunable="centres",
+        tune_doc=f"centres per input and node of the {net} network",
+    )
+
+
+def _width(net: str):
+    return param(
+        "scalar_or_vec",
+        default=Derived("controller.rbf.width", None),
+        doc=f"the {net} network's widths, one per node (or one for all)",
+        tunable="log",
+        tune_doc=f"log-width per node of the {net} network",
+        **POS,
+    )
+
+
+_GAMMA = {"M": 6.0, "C": 13.0, "G": 7.0}
+
+
+def _gamma(net: str):
+    return param(
+        "scalar_or_vec",
+        default=_GAMMA[net],
+        doc=f"adaptation gain of the {net} network, per joint (or one for both)",
+        tunable="log_mean",
+        tune_doc=f"log adaptation gain of the {net} network",
+        **NONNEG,
+    )
+
+
+class RBFParams(eqx.Module):
+    """``[controller.rbf]``: per network X in M, C, G the ``centres_X`` (inputs, nodes) rad or
+    rad/s, ``width_X`` (nodes,) (or a scalar for all), ``gamma_X`` (2,) adaptation gains; ``nodes``
+    the active node count (a leaf: node counts share a program) or None for all of them;
+    ``leakage`` the sigma-modification gain or None (none, structurally). ``ALIASES``: the keys
+    that set every network at once (the configuration expands them)."""
+
+    centres_M: Float[Array, "2 n"] = _centres("M")
+    width_M: Float[Array, " n"] = _width("M")
+    gamma_M: Float[Array, 2] = _gamma("M")
+    centres_C: Float[Array, "4 n"] = _centres("C")
+    width_C: Float[Array, " n"] = _width("C")
+    gamma_C: Float[Array, 2] = _gamma("C")
+    centres_G: Float[Array, "2 n"] = _centres("G")
+    width_G: Float[Array, " n"] = _width("G")
+    gamma_G: Float[Array, 2] = _gamma("G")
+    nodes: Float[Array, ""] | None = param(
+        "int", optional=True, lo=1, default_text="every centre given",
+        doc="the active node count (a mask over the centres given)",
+    )  # fmt: skip
+    leakage: Float[Array, ""] | None = param(
+        "float", optional=True, unit="1/s", default_text="none (the paper's)",
+        doc="sigma-modification: dW = (the paper's) - leakage W",
+        tunable="log", tune_doc="log leakage (sigma-modification)", **NONNEG,
+    )  # fmt: skip
+
+
+#: ``[controller.rbf]`` keys that set every network (``centres`` and ``width``), with their
+#: declarations; ``centre_scale`` is a tuned parameter only (one log-scale of every centre).
+RBF_ALIASES = {
+    "centres": Spec(kind="centres", default=PAPER_CENTRES, doc="every network's centres"),
+    "width": Spec(
+        kind="scalar_or_vec",
+        default=14.0,
+        doc="every network's widths",
+        tunable="shared_log",
+        tune_doc="one log-width shared by every node of every network",
+        **POS,
+    ),
+    "centre_scale": Spec(
+        kind="float",
+        tunable="log_scale",
+        tune_doc="one log-scale multiplying every centre",
+        tune_only=True,
+    ),
+}
+
+
+def _basis(rbf: RBFParams, net: str, dtype) -> GaussianBasis:
+    c = jnp.asarray(getattr(rbf, f"centres_{net}"), dtype)
+    n = c.shape[-1]
+    w = jnp.broadcast_to(jnp.asarray(getattr(rbf, f"width_{net}"), dtype), (n,))
+    if rbf.nodes is None:
+        mask = jnp.ones((n,), dtype)
+    else:
+        mask = (jnp.arange(n) < rbf.nodes).astype(dtype)
+    return GaussianBasis(centres=c, widths=w, mask=mask)
+
+
+@register
+class AdaptiveRBFParams(AbstractControllerParams):
+    """``controller.kind = "adaptive_rbf"`` (the paper's, the default): the sliding-mode gains,
+    the sign, the anti-windup of the integral of r and the three networks (``rbf``)."""
+
+    kind = "adaptive_rbf"
+    Kp: Float[Array, 2] = sliding_gains()["Kp"]
+    Ki: Float[Array, 2] = sliding_gains()["Ki"]
+    K: Float[Array, 2] = sliding_gains()["K"]
+    mu: Float[Array, 2] = sliding_gains()["mu"]
+    sign: str = sign_field()
+    sign_width: Float[Array, ""] = sign_width_field()
+    anti_windup: str = anti_windup_field()
+    anti_windup_gain: Float[Array, ""] | None = anti_windup_gain_field()
+    rbf: RBFParams | None = subtable(RBFParams, "the three networks (Eqs. 45-47)")
+
+    def build(self, plant, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        two = lambda x: jnp.broadcast_to(a(x), (2,))  # noqa: E731
+        r = self.rbf
+        return AdaptiveRBFController(
+            Kp=a(self.Kp),
+            Ki=a(self.Ki),
+            K=a(self.K),
+            mu=a(self.mu),
+            gamma_M=two(r.gamma_M),
+            gamma_C=two(r.gamma_C),
+            gamma_G=two(r.gamma_G),
+            basis_M=_basis(r, "M", dtype),
+            basis_C=_basis(r, "C", dtype),
+            basis_G=_basis(r, "G", dtype),
+            sign=controller_sign(self, dtype),
+            leakage=None if r.leakage is None else a(r.leakage),
+            anti_windup=controller_anti_windup(self, dtype),
+        )

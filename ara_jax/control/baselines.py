@@ -3,14 +3,30 @@
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
+from .._declare import Derived
 from ..model.dynamics import mcg
 from ..model.plants import AbstractPlant
 from .base import AbstractController, ControllerState, model_terms_scalar
+from .kinds import (
+    AbstractControllerParams,
+    controller_model,
+    controller_sign,
+    gain_field,
+    model_field,
+    model_scale_field,
+    register,
+    sign_field,
+    sign_width_field,
+)
 from .sign import AbstractSign
 
-__all__ = ["PDGravityController", "ComputedTorqueController"]
+__all__ = ["PDGravityController", "ComputedTorqueController", "PDParams", "ComputedTorqueParams"]
+
+#: The baselines' damping default: critical damping of a unit inertia, 2 sqrt(Kp).
+CRITICAL = Derived("2 sqrt(Kp)", lambda v: 2.0 * np.sqrt(np.asarray(v["Kp"])))
 
 
 def _errors(q, dq, ref):
@@ -63,3 +79,42 @@ class ComputedTorqueController(AbstractController):
 
     def estimates(self, q, dq, state):
         return mcg(self.model, q, dq)
+
+
+@register
+class PDParams(AbstractControllerParams):
+    """``controller.kind = "pd"``: PD plus the calculated model's gravity."""
+
+    kind = "pd"
+    Kp: Float[Array, 2] = gain_field("N m/rad", "stiffness, Kp e", [90.0, 90.0])
+    Kd: Float[Array, 2] = gain_field("N m s/rad", "damping, Kd de", CRITICAL)
+    sign: str = sign_field()
+    sign_width: Float[Array, ""] = sign_width_field()
+    model_scale: Float[Array, ""] = model_scale_field()
+    model: object = model_field()
+
+    def build(self, plant, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        model = controller_model(self, plant, dtype)
+        sign = controller_sign(self, dtype)
+        return PDGravityController(Kp=a(self.Kp), Kd=a(self.Kd), model=model, sign=sign)
+
+
+@register
+class ComputedTorqueParams(AbstractControllerParams):
+    """``controller.kind = "computed_torque"``: feedback linearisation on the calculated model,
+    the error obeying ``dde + Kd de + Kp e = 0`` when the model is exact."""
+
+    kind = "computed_torque"
+    Kp: Float[Array, 2] = gain_field("1/s^2", "dde + Kd de + Kp e = 0", [90.0, 90.0])
+    Kd: Float[Array, 2] = gain_field("1/s", "error damping", CRITICAL)
+    sign: str = sign_field()
+    sign_width: Float[Array, ""] = sign_width_field()
+    model_scale: Float[Array, ""] = model_scale_field()
+    model: object = model_field()
+
+    def build(self, plant, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        model = controller_model(self, plant, dtype)
+        sign = controller_sign(self, dtype)
+        return ComputedTorqueController(Kp=a(self.Kp), Kd=a(self.Kd), model=model, sign=sign)

@@ -9,9 +9,23 @@ from ..model.dynamics import mcg
 from ..model.plants import AbstractPlant
 from .antiwindup import AbstractAntiWindup, NoAntiWindup
 from .base import AbstractController, ControllerState, model_terms_scalar, sliding_scalars
+from .kinds import (
+    AbstractControllerParams,
+    anti_windup_field,
+    anti_windup_gain_field,
+    controller_anti_windup,
+    controller_model,
+    controller_sign,
+    gain_field,
+    model_field,
+    model_scale_field,
+    register,
+    sign_field,
+    sign_width_field,
+)
 from .sign import AbstractSign
 
-__all__ = ["RobustController"]
+__all__ = ["RobustController", "RobustParams", "sliding_gains"]
 
 
 class RobustController(AbstractController):
@@ -55,3 +69,46 @@ class RobustController(AbstractController):
     @property
     def sliding_gain(self):
         return self.mu
+
+
+def sliding_gains():
+    """The four gains of the sliding-mode laws (Eqs. 32-34, 47), as the robust and the adaptive
+    kinds declare them: ``Kp`` on r, ``Ki`` on its integral, the switching ``K`` and ``mu``."""
+    return dict(
+        Kp=gain_field("N m s/rad", "gain on the sliding variable r (Eq. 34)", [90.0, 90.0]),
+        Ki=gain_field("N m/rad", "gain on the integral of r", [90.0, 90.0]),
+        K=gain_field("N m", "switching gain, K sgn(r)", [20.0, 20.0]),
+        mu=gain_field("1/s", "r = de + mu e (Eq. 30)", [3.0, 3.0], positive=True),
+    )
+
+
+@register
+class RobustParams(AbstractControllerParams):
+    """``controller.kind = "robust"``: the gains of Eq. 34, the sign, the calculated model
+    (``model_scale`` times the plant without its payload, or the ``[controller.model]`` table)
+    and the anti-windup of the integral of r."""
+
+    kind = "robust"
+    Kp: Float[Array, 2] = sliding_gains()["Kp"]
+    Ki: Float[Array, 2] = sliding_gains()["Ki"]
+    K: Float[Array, 2] = sliding_gains()["K"]
+    mu: Float[Array, 2] = sliding_gains()["mu"]
+    sign: str = sign_field()
+    sign_width: Float[Array, ""] = sign_width_field()
+    model_scale: Float[Array, ""] = model_scale_field()
+    anti_windup: str = anti_windup_field()
+    anti_windup_gain: Float[Array, ""] | None = anti_windup_gain_field()
+    model: object = model_field()
+
+    def build(self, plant, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        model = controller_model(self, plant, dtype)
+        return RobustController(
+            Kp=a(self.Kp),
+            Ki=a(self.Ki),
+            K=a(self.K),
+            mu=a(self.mu),
+            model=model,
+            sign=controller_sign(self, dtype),
+            anti_windup=controller_anti_windup(self, dtype),
+        )

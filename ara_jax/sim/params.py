@@ -27,26 +27,20 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ..control import (
-    AdaptiveRBFController,
-    ComputedTorqueController,
-    PDGravityController,
-    RobustController,
-    make_sign,
-)
-from ..control.antiwindup import make_anti_windup
-from ..control.basis import GaussianBasis
+from ..control.adaptive_rbf import RBF_INPUTS, RBF_NETS, RBFParams
+from ..control.kinds import CONTROLLER_KINDS, AbstractControllerParams
 from ..control.reference import SineReference
+from ..control.sign import make_sign
 from ..model.base import HoverMotion
 from ..model.disturbance import Disturbance
-from ..model.plants import AbstractPlant, LumpedArm, PhysicalArm, bar_inertia
+from ..model.params import PlantParams, build_plant
 from .hardware import Actuator, Sensor
 from .scenario import Scenario
 
 __all__ = [
     "PlantParams",
     "RBFParams",
-    "ControllerParams",
+    "AbstractControllerParams",
     "DisturbanceParams",
     "BaseParams",
     "InitialParams",
@@ -56,79 +50,13 @@ __all__ = [
     "build",
     "build_plant",
     "cast",
+    # the control layer's registries, named here for the layers above
+    "CONTROLLER_KINDS",
+    "RBF_INPUTS",
+    "RBF_NETS",
 ]
 
-#: The adaptive controller's three networks (Eqs. 45-47), inertia, Coriolis, gravity, with their
-#: inputs (q; q and dq; q): the one list of them.
-RBF_INPUTS = {"M": 2, "C": 4, "G": 2}
-RBF_NETS = tuple(RBF_INPUTS)
-#: The controller kinds :func:`build` makes (``controller.kind``): the one list of them.
-CONTROLLER_KINDS = ("robust", "adaptive_rbf", "pd", "computed_torque")
-
 Leaf = Float[Array, "..."]
-
-
-class PlantParams(eqx.Module):
-    """``[plant]`` (and ``[controller.model]``): the arm's parameters, as docs/config.md.
-
-    ``model`` (static) is "lumped" (Table 2's ``p`` (5,), ``l`` (2,) m, ``payload_izz`` kg m^2)
-    or "physical" (bars: ``m`` kg, ``l``, ``w``, ``h`` m, ``lc`` m, ``mount`` (3,) m, each (2,)
-    but ``mount``); both have ``payload_mass`` kg and ``g`` m/s^2. A model's other fields are None.
-    """
-
-    model: str = eqx.field(static=True)
-    payload_mass: Leaf
-    g: Leaf
-    p: Leaf | None = None
-    l: Leaf | None = None
-    payload_izz: Leaf | None = None
-    m: Leaf | None = None
-    w: Leaf | None = None
-    h: Leaf | None = None
-    lc: Leaf | None = None
-    mount: Leaf | None = None
-
-
-class RBFParams(eqx.Module):
-    """``[controller.rbf]``: per network X in M, C, G the ``centres_X`` (inputs, nodes) rad or
-    rad/s, ``width_X`` (nodes,) (or a scalar for all), ``gamma_X`` (2,) adaptation gains; ``nodes``
-    the active node count (a leaf: node counts share a program) or None for all of them;
-    ``leakage`` the sigma-modification gain or None (none, structurally)."""
-
-    centres_M: Leaf
-    width_M: Leaf
-    gamma_M: Leaf
-    centres_C: Leaf
-    width_C: Leaf
-    gamma_C: Leaf
-    centres_G: Leaf
-    width_G: Leaf
-    gamma_G: Leaf
-    nodes: Leaf | None = None
-    leakage: Leaf | None = None
-
-
-class ControllerParams(eqx.Module):
-    """``[controller]``: ``kind`` (static: robust, adaptive_rbf, pd, computed_torque), the gains
-    ``Kp, Ki, K, mu, Kd`` (2,) each, the ``sign`` kind (static) with its ``sign_width``, the
-    model's ``model_scale``, the ``anti_windup`` kind (static) with its gain (or None); ``model``
-    the controller's own plant (None: the plant without its payload, section 7.2) and ``rbf`` the
-    networks (read by adaptive_rbf only; kept under the other kinds as the config resolves them,
-    None when it has none)."""
-
-    kind: str = eqx.field(static=True)
-    sign: str = eqx.field(static=True)
-    Kp: Leaf
-    Ki: Leaf
-    K: Leaf
-    mu: Leaf
-    Kd: Leaf
-    sign_width: Leaf
-    model_scale: Leaf
-    anti_windup: str = eqx.field(static=True, default="none")
-    anti_windup_gain: Leaf | None = None
-    model: PlantParams | None = None
-    rbf: RBFParams | None = None
 
 
 class DisturbanceParams(eqx.Module):
@@ -168,7 +96,7 @@ class ScenarioParams(eqx.Module):
     The ``[sim]`` table is :class:`~.simulate.SimSettings`, static, beside the tree."""
 
     plant: PlantParams
-    controller: ControllerParams
+    controller: AbstractControllerParams
     disturbance: DisturbanceParams
     base: BaseParams
     reference: SineReference
@@ -219,41 +147,6 @@ def cast(tree, dtype):
     return jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), tree)
 
 
-def build_plant(p: PlantParams, dtype) -> AbstractPlant:
-    """The plant module of ``p``: a :class:`LumpedArm` or a :class:`PhysicalArm` (its bars'
-    inertias from Eq. 53)."""
-    a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-    if p.model == "physical":
-        m, l, w, h = a(p.m), a(p.l), a(p.w), a(p.h)
-        inertia = jnp.stack([bar_inertia(m[i], l[i], w[i], h[i]) for i in range(2)])  # Eq. 53
-        return PhysicalArm(
-            m=m,
-            l=l,
-            w=w,
-            h=h,
-            lc=a(p.lc),
-            inertia=inertia,
-            payload_mass=a(p.payload_mass),
-            payload_inertia=jnp.zeros((3, 3), dtype),
-            g=a(p.g),
-            mount=a(p.mount),
-        )
-    return LumpedArm(
-        p=a(p.p), l=a(p.l), payload_mass=a(p.payload_mass), payload_izz=a(p.payload_izz), g=a(p.g)
-    )
-
-
-def _basis(rbf: RBFParams, net: str, dtype) -> GaussianBasis:
-    c = jnp.asarray(getattr(rbf, f"centres_{net}"), dtype)
-    n = c.shape[-1]
-    w = jnp.broadcast_to(jnp.asarray(getattr(rbf, f"width_{net}"), dtype), (n,))
-    if rbf.nodes is None:
-        mask = jnp.ones((n,), dtype)
-    else:
-        mask = (jnp.arange(n) < rbf.nodes).astype(dtype)
-    return GaussianBasis(centres=c, widths=w, mask=mask)
-
-
 def _neutral(sensor: Sensor) -> bool:
     """A sensor that changes nothing: no noise, no quantisation, the velocity measured; known
     only when its values are concrete (a run's own, not a sweep's traced batch). Such a sensor
@@ -264,42 +157,6 @@ def _neutral(sensor: Sensor) -> bool:
     if any(isinstance(v, jax.core.Tracer) for v in vals):
         return False
     return all(np.all(np.asarray(v) == 0) for v in vals)
-
-
-def _controller(c: ControllerParams, plant: AbstractPlant, dtype):
-    a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-    two = lambda x: jnp.broadcast_to(a(x), (2,))  # noqa: E731
-    opt = lambda x: None if x is None else a(x)  # noqa: E731 - absent: structurally
-    scale = a(c.model_scale)
-    if c.model is not None:
-        model = build_plant(c.model, dtype).scaled(scale)
-    else:
-        # The payload is unknown to the controller (section 7.2): its model omits it.
-        model = plant.without_payload().scaled(scale)
-    sign = make_sign(c.sign, a(c.sign_width))
-    anti_windup = make_anti_windup(c.anti_windup, opt(c.anti_windup_gain))
-    gains = dict(Kp=a(c.Kp), Ki=a(c.Ki), K=a(c.K), mu=a(c.mu))
-    if c.kind == "robust":
-        return RobustController(**gains, model=model, sign=sign, anti_windup=anti_windup)
-    if c.kind == "adaptive_rbf":
-        r = c.rbf
-        return AdaptiveRBFController(
-            **gains,
-            gamma_M=two(r.gamma_M),
-            gamma_C=two(r.gamma_C),
-            gamma_G=two(r.gamma_G),
-            basis_M=_basis(r, "M", dtype),
-            basis_C=_basis(r, "C", dtype),
-            basis_G=_basis(r, "G", dtype),
-            sign=sign,
-            leakage=opt(r.leakage),
-            anti_windup=anti_windup,
-        )
-    if c.kind == "pd":
-        return PDGravityController(Kp=a(c.Kp), Kd=a(c.Kd), model=model, sign=sign)
-    if c.kind == "computed_torque":
-        return ComputedTorqueController(Kp=a(c.Kp), Kd=a(c.Kd), model=model, sign=sign)
-    raise ValueError(f"controller kind: expected one of {CONTROLLER_KINDS}, got {c.kind!r}")
 
 
 def build(params: ScenarioParams, dtype=jnp.float32) -> Scenario:
@@ -331,7 +188,7 @@ def build(params: ScenarioParams, dtype=jnp.float32) -> Scenario:
         sensor = None if _neutral(sensor) else jax.tree_util.tree_map(a, sensor)
     return Scenario(
         plant=plant,
-        controller=_controller(params.controller, plant, dtype),
+        controller=params.controller.build(plant, dtype),
         disturbance=dist,
         reference=ref,
         q0=a(params.initial.q),
