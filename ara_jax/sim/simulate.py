@@ -31,8 +31,6 @@ from ..model.dynamics import mcg
 from .adjoint import block_length, fixed_step_loop
 from .closed_loop import (
     ARM_STATES,
-    QUAD_AE,
-    QUAD_E2,
     QUAD_TAU,
     FlatLayout,
     LoopState,
@@ -45,6 +43,15 @@ from .closed_loop import (
     required_torque,
     scalar_field,
     vector_field,
+)
+from .metrics import (
+    METRIC_NAMES,
+    METRIC_UNITS,
+    METRICS,
+    RAW_INTEGRALS,
+    FinishView,
+    Samples,
+    step_view,
 )
 from .solvers import ADAPTIVE, FIXED_STEP, Compensated, compensated_add, two_sum_add
 
@@ -63,6 +70,7 @@ __all__ = [
     "simulate_diffeqsolve",
     "reference_peak_torque",
     "METRIC_NAMES",
+    "METRIC_UNITS",
     "DIAGNOSTIC_NAMES",
     "PRECISIONS",
 ]
@@ -80,30 +88,6 @@ def precision_dtype(precision: str):
     return jnp.float64 if precision == "float64" else jnp.float32
 
 
-METRIC_NAMES = (
-    "rms_error",
-    "rms_error_settled",
-    "max_abs_error_settled",
-    "iae",
-    "max_abs_torque",
-    "rms_torque",
-    "torque_variation",
-    "saturation_fraction",
-    "itse",
-)
-#: The unit of each metric (per joint), as metrics.json, results.csv and the CLI report it.
-METRIC_UNITS = {
-    "rms_error": "rad",
-    "rms_error_settled": "rad",
-    "max_abs_error_settled": "rad",
-    "iae": "rad s",
-    "max_abs_torque": "N m",
-    "rms_torque": "N m",
-    "torque_variation": "N m/s",
-    "saturation_fraction": "1",
-    "itse": "rad^2 s^2",
-    "t_diverged": "s",
-}
 DIAGNOSTIC_NAMES = (
     "lyapunov",
     "M_hat_norm",
@@ -239,34 +223,18 @@ def _whole(x: float, key: str, what: str) -> None:
         raise ValueError(f"{key}: expected {what}, got a ratio of {x:.6g}")
 
 
-class Metrics(NamedTuple):
-    """Per-joint metrics, each (2,); see the README for their definitions. The torque metrics
-    are of the torque the plant receives (after the actuator); ``saturation_fraction`` is the
-    fraction of the run the limited command sits at ``tau_max`` (0 without a torque limit);
-    ``itse`` the integral of ``t e^2`` over the run.
-
-    ``diverged`` (bool): the state left the bounds or became non-finite, at ``t_diverged`` (s, NaN
-    if never); ``nonfinite`` (bool): it diverged by becoming non-finite. A diverged run's metrics
-    are NaN: they are never reported as if fine.
-    """
-
-    rms_error: Array
-    rms_error_settled: Array
-    max_abs_error_settled: Array
-    iae: Array
-    max_abs_torque: Array
-    rms_torque: Array
-    torque_variation: Array
-    saturation_fraction: Array
-    itse: Array
-    diverged: Array
-    t_diverged: Array
-    nonfinite: Array
-    #: The integrals of e^2 from the settle time and of t e^2 from 0 (2,) up to the end or, for a
-    #: diverged run, up to its last good state: finite and differentiable where the metrics
-    #: above are NaN (the tuner's penalty of a diverged scenario uses them).
-    e2_settled_integral: Array
-    te2_integral: Array
+#: Per-joint metrics, each (2,), the fields named by :data:`~.metrics.METRIC_NAMES` (see the
+#: README for their definitions; the torque metrics are of the torque the plant receives, after
+#: the actuator), then ``diverged`` (bool: the state left the bounds or became non-finite, at
+#: ``t_diverged``, s, NaN if never) and ``nonfinite`` (bool: it diverged by becoming non-finite);
+#: a diverged run's metrics are NaN, never reported as if fine. Last the integrals of
+#: :data:`~.metrics.RAW_INTEGRALS` (the settled e^2 and t e^2, (2,)) up to the end or, for a
+#: diverged run, up to its last good state: finite and differentiable where the metrics are NaN
+#: (the tuner's penalty of a diverged scenario uses them).
+Metrics = NamedTuple(
+    "Metrics",
+    [(n, Array) for n in (*METRIC_NAMES, "diverged", "t_diverged", "nonfinite", *RAW_INTEGRALS)],
+)
 
 
 class Trajectory(NamedTuple):
@@ -287,29 +255,28 @@ class SimOutput(NamedTuple):
     trajectory: Trajectory | None
 
 
-class _Acc(NamedTuple):
-    """The metrics' accumulators (2-tuples per joint in the loop, (2,) arrays once finished).
+class Status(NamedTuple):
+    """Whether and when the run diverged: ``diverged`` (bool), ``t_diverged`` (s, NaN while
+    not), ``nonfinite`` (bool: by a non-finite state)."""
 
-    ``tv`` and ``e2_settled`` are running sums (compensated with ``tv_lo``, ``e2_settled_lo``
-    at ``precision = "compensated"``, zero otherwise). ``tau_hold`` is a sampled controller's
-    limited command; ``meas_prev`` and ``dq_filt`` the sensor's velocity estimator (the last
-    measured angle and the filtered difference)."""
-
-    tau_prev: Array
-    tv: Array
-    max_tau: Array
-    max_e_settled: Array
-    e2_settled: Array
     diverged: Array
     t_diverged: Array
     nonfinite: Array
-    tau_hold: Array
-    tv_lo: Array
-    e2_settled_lo: Array
-    meas_prev: Array
-    dq_filt: Array
-    te2: Array
-    te2_lo: Array
+
+
+class LoopAcc(NamedTuple):
+    """The fixed-step loop's state beside the solver's (the flat ``y`` and its compensation
+    ``lo``), grouped as diffrax groups its ``State``: scalars and 2-tuples per joint.
+
+    ``metrics``: one accumulator per entry of :data:`~.metrics.METRICS`, in order; ``status``
+    (:class:`Status`); ``hold``: a sampled controller's limited command (2-tuple, N m);
+    ``sensor``: the sensor's velocity estimator, the last measured angle and the filtered
+    difference (two 2-tuples)."""
+
+    metrics: tuple
+    status: Status
+    hold: tuple
+    sensor: tuple
 
 
 def _fro(A):
@@ -349,31 +316,15 @@ def _row(scenario, t, y, tau):
     return (y.q, y.dq, ref.qd, ref.dqd, tau, diagnostics(scenario, t, y))
 
 
-def _finalize(settings: SimSettings, quad: Quadrature, acc: _Acc) -> Metrics:
-    """Metrics from the final quadratures (hi and lo parts already summed) and accumulators."""
-    T = settings.t_final
-    Ts = T - settings.settle_time
+def _finalize(settings: SimSettings, quad: Quadrature, metrics: tuple, status: Status) -> Metrics:
+    """Metrics from the final quadratures (hi and lo parts already summed), the metrics'
+    finished accumulators (each 2-tuple stacked) and the divergence status."""
+    view = FinishView(quad, settings.t_final, settings.t_final - settings.settle_time)
     nan = jnp.full_like(quad.e2, jnp.nan)
-    div = acc.diverged
-    pick = lambda x: jnp.where(div, nan, x)  # noqa: E731 - a diverged run reports no numbers
-    e2s = jnp.maximum(acc.e2_settled + acc.e2_settled_lo, 0.0)
-    te2 = acc.te2 + acc.te2_lo
-    return Metrics(
-        rms_error=pick(jnp.sqrt(quad.e2 / T)),
-        rms_error_settled=pick(jnp.sqrt(e2s / Ts)),
-        max_abs_error_settled=pick(acc.max_e_settled),
-        iae=pick(quad.ae),
-        max_abs_torque=pick(acc.max_tau),
-        rms_torque=pick(jnp.sqrt(quad.tau2 / T)),
-        torque_variation=pick((acc.tv + acc.tv_lo) / T),
-        saturation_fraction=pick(jnp.zeros_like(quad.e2) if quad.sat is None else quad.sat / T),
-        itse=pick(te2),
-        diverged=div,
-        t_diverged=acc.t_diverged,
-        nonfinite=acc.nonfinite,
-        e2_settled_integral=e2s,
-        te2_integral=te2,
-    )
+    pick = lambda x: jnp.where(status.diverged, nan, x)  # noqa: E731 - a diverged run: no numbers
+    values = {m.name: pick(m.finish(acc, view)) for m, acc in zip(METRICS, metrics)}
+    raw = {m.raw[0]: m.raw[1](acc, view) for m, acc in zip(METRICS, metrics) if m.raw}
+    return Metrics(**values, **status._asdict(), **raw)
 
 
 def simulate(scenario: Scenario, settings: SimSettings, save_trajectory: bool = True) -> SimOutput:
@@ -405,22 +356,15 @@ def _loop_start(scenario: Scenario, settings: SimSettings):
     zero = jnp.zeros((), dtype)
     z2 = (zero, zero)
     lo0 = tuple(jnp.zeros((), dtype) for _ in y0) if settings.compensated else ()
-    acc0 = _Acc(
-        tau_prev=z2,
-        tv=z2,
-        max_tau=z2,
-        max_e_settled=z2,
-        e2_settled=z2,
-        diverged=jnp.asarray(False),
-        t_diverged=jnp.asarray(jnp.nan, dtype),
-        nonfinite=jnp.asarray(False),
-        tau_hold=z2,
-        tv_lo=z2,
-        e2_settled_lo=z2,
-        meas_prev=z2,
-        dq_filt=z2,
-        te2=z2,
-        te2_lo=z2,
+    acc0 = LoopAcc(
+        metrics=tuple(m.init(zero) for m in METRICS),
+        status=Status(
+            diverged=jnp.asarray(False),
+            t_diverged=jnp.asarray(jnp.nan, dtype),
+            nonfinite=jnp.asarray(False),
+        ),
+        hold=z2,
+        sensor=(z2, z2),
     )
     return (y0, lo0, acc0), prepare(scenario)
 
@@ -429,9 +373,9 @@ def _finish(settings: SimSettings, scenario: Scenario, carry) -> Metrics:
     yT, loT, accT = carry
     if loT:  # the compensated state's value, rounded once
         yT = tuple(a + b for a, b in zip(yT, loT))
-    stack2 = lambda x: jnp.stack(x) if isinstance(x, tuple) else x  # noqa: E731
-    accT = _Acc(*(stack2(x) for x in accT))
-    return _finalize(settings, loop_state(yT, _initial_state(scenario)).quad, accT)
+    metrics = tuple(tuple(jnp.stack(pair) for pair in acc) for acc in accT.metrics)
+    quad = loop_state(yT, _initial_state(scenario)).quad
+    return _finalize(settings, quad, metrics, accT.status)
 
 
 def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
@@ -469,15 +413,16 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
         sens = scen.sensor
         now = (n % hold) == 0
         if sens is not None:
-            q, dq, q_prev, dq_filt = sens.measure(
-                n // hold, q, dq, acc.meas_prev, acc.dq_filt, Tc, n == 0
-            )
+            meas_prev, dq_filt = acc.sensor
+            q, dq, q_prev, filt = sens.measure(n // hold, q, dq, meas_prev, dq_filt, Tc, n == 0)
             acc = acc._replace(
-                meas_prev=tuple(where(now, a, b) for a, b in zip(q_prev, acc.meas_prev)),
-                dq_filt=tuple(where(now, a, b) for a, b in zip(dq_filt, acc.dq_filt)),
+                sensor=(
+                    tuple(where(now, a, b) for a, b in zip(q_prev, meas_prev)),
+                    tuple(where(now, a, b) for a, b in zip(filt, dq_filt)),
+                )
             )
         tau, ds = scen.controller.scalar_call(t0, q, dq, scen.reference.scalars(t0), s)
-        tau, ds = limited_command(scen, tau, ds, acc.tau_hold, Tc)
+        tau, ds = limited_command(scen, tau, ds, acc.hold, Tc)
         s_lo = lo[layout.ctrl] if comp else (None,) * n_ctrl
         new = [add(a, a_lo, Tc * d) for a, a_lo, d in zip(s, s_lo, ds)]
         before, rest = slice(0, ARM_STATES), slice(layout.ctrl.stop, None)
@@ -485,54 +430,28 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
         if comp:
             s_lo = tuple(where(now, x_lo, a) for (_, x_lo), a in zip(new, s_lo))
             lo = (*lo[before], *s_lo, *lo[rest])
-        tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.tau_hold))
-        return y, lo, acc._replace(tau_hold=tau_hold)
+        tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.hold))
+        return y, lo, acc._replace(hold=tau_hold)
 
-    def one_step(n, carry, scen):
-        """One solver step and the metrics' accumulators; pure in (n, carry, scen)."""
-        y, lo, acc = carry
-        t0 = n.astype(dtype) * dt
-        t1 = t0 + dt
-        if sampled:
-            y, lo, acc = control_update(n, t0, y, lo, acc, scen)
-            args = (scen, acc.tau_hold)
-        else:
-            args = (scen, None)
+    def integrate(t0, t1, y, lo, args):
+        """One solver step of the flat state: ``(y1, lo1, dy)``."""
         dy = solver.increment(term, t0, t1, y, args)
         if comp:
             y1, lo1 = compensated_add(y, lo, dy)
         else:
             y1, lo1 = tuple(a + b for a, b in zip(y, dy)), lo
-        dquad = dy[layout.quad]  # the step's increments of the integrals of e^2, |e|, tau, tau^2
-        tau_mean = tuple(dquad[QUAD_TAU + k] / dt for k in range(2))
-        first = n == 0
-        tv = [
-            add(
-                acc.tv[k],
-                acc.tv_lo[k],
-                where(first, zero, jnp.abs(tau_mean[k] - acc.tau_prev[k])),
-            )
-            for k in range(2)
-        ]
-        # |e| over the step from its integral (the solver's quadrature of |e|): no extra
-        # evaluation of the reference per step; within O(dt) of the pointwise maximum.
-        e_step = tuple(dquad[QUAD_AE + k] / dt for k in range(2))
-        settled = n >= settle_step
-        max_e = tuple(
-            where(settled, jnp.maximum(acc.max_e_settled[k], e_step[k]), acc.max_e_settled[k])
-            for k in range(2)
-        )
-        e2s = [
-            add(
-                acc.e2_settled[k],
-                acc.e2_settled_lo[k],
-                where(settled, dquad[QUAD_E2 + k], zero),
-            )
-            for k in range(2)
-        ]
-        t_mid = t0 + 0.5 * dt
-        te2 = [add(acc.te2[k], acc.te2_lo[k], t_mid * dquad[QUAD_E2 + k]) for k in range(2)]
-        # q, dq and the torque integral: a blow-up of the controller state shows in the torque.
+        return y1, lo1, dy
+
+    def metrics_step(n, t0, dy, metrics):
+        """Every metric's accumulator after the step (its increments ``dy``)."""
+        view = step_view(
+            dy[layout.quad], dt, n == 0, n >= settle_step, t0 + 0.5 * dt, zero, add
+        )  # fmt: skip
+        return tuple(m.step(acc, view) for m, acc in zip(METRICS, metrics))
+
+    def diverges(y1):
+        """``(bad, finite)`` of the new state: out of the bounds or non-finite (q, dq and the
+        torque integral: a blow-up of the controller state shows in the torque)."""
         quad1 = y1[layout.quad]
         watch = (*y1[:ARM_STATES], quad1[QUAD_TAU], quad1[QUAD_TAU + 1])
         finite = jnp.all(jnp.isfinite(jnp.stack(watch)))
@@ -543,31 +462,37 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
         # copied the whole check (y1 of q and dq, |.|, the bounds) into each of them (~170
         # times a step). A square root is an op XLA does not duplicate (sqrt of 0 or 1 is
         # exact); ara_jax._materialize's division is rewritten away for this value.
-        bad = jnp.sqrt(bad.astype(dtype)) > 0
-        newly = bad & ~acc.diverged
-        diverged = acc.diverged | bad
+        return jnp.sqrt(bad.astype(dtype)) > 0, finite
+
+    def one_step(n, carry, scen):
+        """One solver step and the metrics' accumulators; pure in (n, carry, scen)."""
+        y, lo, acc = carry
+        t0 = n.astype(dtype) * dt
+        t1 = t0 + dt
+        if sampled:
+            y, lo, acc = control_update(n, t0, y, lo, acc, scen)
+            args = (scen, acc.hold)
+        else:
+            args = (scen, None)
+        y1, lo1, dy = integrate(t0, t1, y, lo, args)
+        metrics = metrics_step(n, t0, dy, acc.metrics)
+        bad, finite = diverges(y1)
+        st = acc.status
+        newly = bad & ~st.diverged
+        diverged = st.diverged | bad
         # A diverged run is frozen at its last good state, so nothing downstream turns into NaN.
         y_next = tuple(where(diverged, a, b) for a, b in zip(y, y1))
         lo_next = tuple(where(diverged, a, b) for a, b in zip(lo, lo1))
-        new = _Acc(
-            tau_prev=tau_mean,
-            tv=tuple(x for x, _ in tv),
-            max_tau=tuple(jnp.maximum(acc.max_tau[k], jnp.abs(tau_mean[k])) for k in range(2)),
-            max_e_settled=max_e,
-            e2_settled=tuple(x for x, _ in e2s),
+        status = Status(
             diverged=diverged,
-            t_diverged=where(newly, t1, acc.t_diverged),
-            nonfinite=acc.nonfinite | (newly & ~finite),
-            tau_hold=acc.tau_hold,
-            tv_lo=tuple(x for _, x in tv),
-            e2_settled_lo=tuple(x for _, x in e2s),
-            meas_prev=acc.meas_prev,
-            dq_filt=acc.dq_filt,
-            te2=tuple(x for x, _ in te2),
-            te2_lo=tuple(x for _, x in te2),
+            t_diverged=where(newly, t1, st.t_diverged),
+            nonfinite=st.nonfinite | (newly & ~finite),
         )
-        new = jax.tree_util.tree_map(lambda a, b: where(acc.diverged, a, b), acc, new)
-        return y_next, lo_next, new
+        frozen = lambda old, new: jax.tree_util.tree_map(  # noqa: E731
+            lambda a, b: where(st.diverged, a, b), old, new
+        )
+        acc = acc._replace(metrics=frozen(acc.metrics, metrics), status=frozen(st, status))
+        return y_next, lo_next, acc
 
     one_step.control_update = control_update  # the rows of a saved trajectory reuse it
     return one_step
@@ -608,7 +533,7 @@ def simulate_trajectory(
     def instant_tau(t, y, lo, acc, n):
         """The torque the plant receives at ``t = n dt`` (after the actuator)."""
         if sampled:
-            u = one_step.control_update(n, t, y, lo, acc, scenario)[2].tau_hold
+            u = one_step.control_update(n, t, y, lo, acc, scenario)[2].hold
         else:
             s = y[layout.ctrl]
             ref = scenario.reference.scalars(t)
@@ -741,33 +666,22 @@ def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:
     traj = Trajectory(ts, *rows)
     yT = at(-1)
     settled = ts >= settings.settle_time - 1e-12
-    e = jnp.abs(traj.qd - traj.q)
-    i_settle = jnp.argmax(settled)
-    tau = traj.tau
     finite = jnp.all(jnp.isfinite(traj.q)) & (sol.result == diffrax.RESULTS.successful)
-    zero2 = jnp.zeros_like(tau[-1])
-    acc = _Acc(
-        tau_prev=tau[-1],
-        tv=jnp.sum(jnp.abs(jnp.diff(tau, axis=0)), axis=0),
-        max_tau=jnp.max(jnp.abs(tau), axis=0),
-        max_e_settled=jnp.max(jnp.where(settled[:, None], e, 0.0), axis=0),
-        e2_settled=ys.quad.e2[-1] - ys.quad.e2[i_settle],
+    S = Samples(
+        t=ts,
+        e=jnp.abs(traj.qd - traj.q),
+        tau=traj.tau,
+        settled=settled,
+        quad=ys.quad,
+        i_settle=jnp.argmax(settled),
+    )
+    status = Status(
         diverged=~finite,
         t_diverged=jnp.where(finite, jnp.nan, ts[-1]),
         nonfinite=~jnp.all(jnp.isfinite(traj.q)),
-        tau_hold=tau[-1],
-        tv_lo=zero2,
-        e2_settled_lo=zero2,
-        meas_prev=zero2,
-        dq_filt=zero2,
-        te2=_trapezoid(ts[:, None] * e**2, ts),
-        te2_lo=zero2,
     )
-    return SimOutput(_finalize(settings, yT.quad, acc), traj)
-
-
-def _trapezoid(y, t):
-    return jnp.sum(0.5 * (y[1:] + y[:-1]) * jnp.diff(t)[:, None], axis=0)
+    metrics = tuple(m.samples(S) for m in METRICS)
+    return SimOutput(_finalize(settings, yT.quad, metrics, status), traj)
 
 
 def simulate_diffeqsolve(scenario: Scenario, settings: SimSettings):
