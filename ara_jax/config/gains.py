@@ -71,7 +71,8 @@ def _optional(kind: str) -> set[str]:
     """The optional controller fields of a kind: the anti-windup where it has one (written when
     it differs from the paper's controller), and every other kind's gains (read, not applied)."""
     own = specs(CONTROLLER_KINDS[kind])
-    return {k for k in ("anti_windup", "anti_windup_gain") if k in own} | set(ALL_GAINS)
+    keys = ("anti_windup", "anti_windup_gain", "sign", "sign_width")
+    return {k for k in keys if k in own} | set(ALL_GAINS)
 
 
 def _has_rbf(kind) -> bool:
@@ -84,8 +85,9 @@ def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict |
     c: dict[str, Any] = {"kind": kind}
     for g in kind_gains(kind):
         c[g] = [float(x) for x in np.asarray(cfg[f"controller.{g}"], float)]
-    c["sign"] = "exact" if cfg["controller.sign"] == "sign" else cfg["controller.sign"]
-    c["sign_width"] = float(cfg["controller.sign_width"])
+    if "controller.sign" in cfg:  # the kinds with a switching term
+        c["sign"] = "exact" if cfg["controller.sign"] == "sign" else cfg["controller.sign"]
+        c["sign_width"] = float(cfg["controller.sign_width"])
     if cfg.get("controller.anti_windup", "none") != "none":
         c["anti_windup"] = cfg["controller.anti_windup"]
         c["anti_windup_gain"] = float(cfg["controller.anti_windup_gain"])
@@ -177,7 +179,9 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
         kind = c.get("kind")
         known = kind in CONTROLLER_KINDS
         gains = kind_gains(kind) if known else ALL_GAINS
-        req = {"kind", *gains, "sign", "sign_width"} | ({"rbf"} if _has_rbf(kind) else set())
+        signed = not known or "sign" in specs(CONTROLLER_KINDS[kind])
+        req = {"kind", *gains} | ({"sign", "sign_width"} if signed else set())
+        req |= {"rbf"} if _has_rbf(kind) else set()
         optional = _optional(kind) if known else {"anti_windup", "anti_windup_gain"}
         _fields(f"{source}.controller", c, req, p, optional - req)
         if "anti_windup" in c and c["anti_windup"] not in ANTI_WINDUP_KINDS:
@@ -260,9 +264,7 @@ def apply_gains(raw: dict, doc: dict) -> dict:
     ctrl["kind"] = kind
     for g in kind_gains(kind):
         ctrl[g] = list(c[g])
-    ctrl["sign"] = c["sign"]
-    ctrl["sign_width"] = c["sign_width"]
-    for k in ("anti_windup", "anti_windup_gain"):
+    for k in ("sign", "sign_width", "anti_windup", "anti_windup_gain"):
         if k in c:
             ctrl[k] = c[k]
     if _has_rbf(kind):

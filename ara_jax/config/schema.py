@@ -615,7 +615,9 @@ def _resolve_controller(values: dict, out: dict, problems: list[str]) -> None:
         out[key] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
     table = {k.split(".", 1)[1]: v for k, v in out.items() if k.startswith("controller.")}
     for key, d in derived.items():
-        out[key] = d.fn(table)
+        out[key] = table[key.split(".", 1)[1]] = d.fn(table)
+    if not problems:
+        problems += cls.problems(table, float(out["controller.control_rate_hz"]))
     has = subtables(cls)
     given_model = any(k.startswith("controller.model.") for k in values)
     if given_model:  # checked whoever reads it; kept where the kind has a model

@@ -23,7 +23,6 @@ from jaxtyping import Array, Float
 
 from ..model.dynamics import mcg_scalars
 from ..model.plants import AbstractPlant
-from .sign import AbstractSign
 
 __all__ = [
     "AbstractController",
@@ -115,13 +114,14 @@ def _pair(x) -> tuple:
 
 
 class AbstractController(eqx.Module):
-    """Swappable controller. Concrete controllers are final and implement the scalar core."""
+    """Swappable controller. Concrete controllers are final and implement the scalar core.
 
-    sign: eqx.AbstractVar[AbstractSign]
+    Its state is a PyTree of the controller's choosing (:meth:`init`; :class:`ControllerState`
+    for the paper's kinds, ``PIDState`` for the PID), flattened into the loop's scalars."""
 
     @abc.abstractmethod
-    def init(self, dtype=None) -> ControllerState:
-        """Initial controller state: zero integral (and zero RBF weights)."""
+    def init(self, dtype=None):
+        """Initial controller state (a PyTree of arrays: zero integral, zero RBF weights...)."""
 
     @abc.abstractmethod
     def scalar_call(self, t, q, dq, ref, s):
@@ -144,6 +144,17 @@ class AbstractController(eqx.Module):
         the command ``tau_cmd`` to ``tau_lim`` (2-tuples, N m): controllers with an integral of r
         apply their anti-windup strategy to it; the others return ``ds`` unchanged."""
         return ds
+
+    def integral_state(self, state):
+        """The integral term's state (2,) of ``state``, for the Lyapunov diagnostic (its
+        ``z``; zero where the state has none)."""
+        z = getattr(state, "z", None)
+        return jnp.zeros(2) if z is None else z
+
+    def adapted_weights(self, state) -> list:
+        """The adapted weights of ``state`` (its ``W``'s leaves; none where it has none), for
+        the weight-norm diagnostic."""
+        return jax.tree_util.tree_leaves(getattr(state, "W", None))
 
     @property
     def integral_gain(self):

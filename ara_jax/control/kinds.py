@@ -46,17 +46,21 @@ __all__ = [
 class AbstractControllerParams(eqx.Module):
     """The ``[controller]`` table of one kind, a field a key (``kind`` is the class's).
 
-    Every kind has a ``sign`` (static) and its ``sign_width``; the rest is the kind's own.
     ``build(plant, dtype)`` makes the controller, every array in ``dtype``; ``plant`` is the
     true arm (a kind with a calculated model takes it without its payload, section 7.2, unless
-    its ``model`` table is given)."""
+    its ``model`` table is given). ``problems`` checks the resolved table across its fields."""
 
     kind: ClassVar[str]
-    sign: eqx.AbstractVar[str]
 
     @abc.abstractmethod
     def build(self, plant: AbstractPlant, dtype) -> AbstractController:
         """The controller these parameters describe."""
+
+    @classmethod
+    def problems(cls, table: dict, control_rate_hz: float) -> list[str]:
+        """What is wrong with a resolved table (field name -> value) beyond each field's own
+        bounds, at the control rate (0: continuous): one line per problem, naming the key."""
+        return []
 
 
 #: The controller kinds by ``controller.kind`` name, in registration order: the one list.

@@ -291,9 +291,9 @@ def diagnostics(scenario: Scenario, t, y: LoopState):
     e, de = ref.qd - y.q, ref.dqd - y.dq
     r = de + ctrl.sliding_gain * e
     M, C, G = mcg(scenario.plant, y.q, y.dq)
-    V = 0.5 * r @ (M @ r) + 0.5 * jnp.sum(ctrl.integral_gain * y.ctrl.z**2)
+    V = 0.5 * r @ (M @ r) + 0.5 * jnp.sum(ctrl.integral_gain * ctrl.integral_state(y.ctrl) ** 2)
     Mh, Ch, Gh = ctrl.estimates(y.q, y.dq, y.ctrl)
-    W = jax.tree_util.tree_leaves(y.ctrl.W)
+    W = ctrl.adapted_weights(y.ctrl)
     w_norm = jnp.sqrt(sum(jnp.sum(w * w) for w in W)) if W else jnp.zeros_like(V)
     return jnp.stack([V, _fro(Mh), _fro(M), _fro(Ch), _fro(C), _fro(Gh), _fro(G), w_norm])
 
