@@ -211,7 +211,7 @@ def test_input_that_changes_or_misses_the_config_is_said(tmp_path, capsys):
     one_error_line(capsys, "controller.rbf.width", "only controller.kind = 'adaptive_rbf' reads")
     # So is a robust/adaptive-only key given to a PD controller, or Kd to the paper's controller.
     assert main(["simulate", "--set", "controller.Kd=5", "--out", str(tmp_path / "o")]) == 2
-    one_error_line(capsys, "controller.Kd", "'pd' or 'computed_torque' reads it")
+    one_error_line(capsys, "controller.Kd", "'pd' or 'computed_torque' or 'pid' reads it")
     # Gains of another kind: a notice, and the gains' kind is the one used.
     robust = tmp_path / "robust.json"
     assert main(["export", "--set", "controller.kind='robust'", "--out", str(robust)]) == 0
