@@ -341,6 +341,14 @@ def test_adaptive_solver_reference_run_agrees_with_rk4():
     ours = SIM(sc, st, True)
     np.testing.assert_allclose(ours.trajectory.q, ref.trajectory.q, atol=1e-8)
     np.testing.assert_allclose(ours.metrics.rms_error, ref.metrics.rms_error, rtol=1e-6)
+    # max_abs_error, the whole run's largest |e|, from both loop paths (the adaptive one over its
+    # saved samples, the fixed-step one over step means): here the start-up error at t = 0.
+    e = np.abs(np.asarray(ref.trajectory.qd - ref.trajectory.q))
+    assert np.all(e[0] >= e.max(axis=0))  # the premise: the error is largest at the start
+    np.testing.assert_allclose(ref.metrics.max_abs_error, e[0], rtol=1e-12)
+    np.testing.assert_allclose(ours.metrics.max_abs_error, e[0], atol=1e-4)
+    for m in (ref.metrics, ours.metrics):
+        assert np.all(m.max_abs_error >= m.max_abs_error_settled)
 
 
 def test_vector_field_is_pure_function_of_state():

@@ -118,7 +118,8 @@ def test_rows_equal_single_runs(tmp_path):
             f"disturbance.coulomb=[25.0, {coul}]",
             f"controller.rbf.width={width}",
         )
-        for name in ("rms_error", "rms_error_settled", "max_abs_torque", "torque_variation"):
+        for name in ("rms_error", "rms_error_settled", "max_abs_torque", "torque_variation",
+                     "max_abs_error"):  # fmt: skip
             for j in range(2):
                 np.testing.assert_allclose(
                     float(rows[i][f"{name}_{j + 1}"]), single[name][j], rtol=1e-9

@@ -140,3 +140,7 @@ def test_actuated_tuning_with_cvar_leakage_and_anti_windup(tmp_path):
     assert hold["scenarios"] == 6
     assert len(hold["rms_error_settled_p95"]) == 2
     assert hold["rms_error_settled_median"][0] <= hold["rms_error_settled_worst"][0]
+    # the held-out table's whole-run max |e| bounds every scenario's settled RMS error
+    for k in range(2):
+        assert hold["max_abs_error_median"][k] <= hold["max_abs_error_worst"][k]
+        assert hold["max_abs_error_worst"][k] >= hold["rms_error_settled_worst"][k]

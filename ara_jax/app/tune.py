@@ -66,17 +66,19 @@ def run_tune_command(args, progress=print) -> int:
 
 def holdout_table(before: dict, after: dict) -> list[str]:
     """The held-out report as text lines: settled RMS error per joint (median, 95th percentile,
-    worst) and divergences, before and after."""
+    worst), the worst |e| of the whole run and divergences, before and after."""
 
     def fmt(v):
         return "n/a" if v is None else "/".join(f"{x:.4g}" for x in v)
 
     lines = [
         f"held-out set ({before['scenarios']} scenarios), settled RMS error per joint (rad):",
-        "           median              p95                 worst               diverged",
+        "           median              p95                 worst               "
+        "worst max |e|       diverged",
     ]
     for name, d in (("before", before), ("after", after)):
         cols = [fmt(d[f"rms_error_settled_{s}"]) for s in ("median", "p95", "worst")]
+        cols.append(fmt(d.get("max_abs_error_worst")))
         lines.append(f"  {name:7s}  " + "  ".join(f"{c:18s}" for c in cols) + f"  {d['diverged']}")
     return lines
 

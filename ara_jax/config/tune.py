@@ -561,6 +561,8 @@ def evaluate(raw: dict, sspec: SweepSpec) -> dict:
         "rms_error_settled_median": per_joint(e, np.median),
         "rms_error_settled_p95": per_joint(e, lambda x, axis: np.percentile(x, 95, axis=axis)),
         "rms_error_settled_worst": per_joint(e, np.max),
+        "max_abs_error_median": per_joint(res.metrics["max_abs_error"], np.median),
+        "max_abs_error_worst": per_joint(res.metrics["max_abs_error"], np.max),
         "torque_variation_median": per_joint(res.metrics["torque_variation"], np.median),
         "max_abs_torque_worst": per_joint(res.metrics["max_abs_torque"], np.max),
         "saturation_fraction_mean": per_joint(res.metrics["saturation_fraction"], np.mean),

@@ -212,6 +212,13 @@ METRICS: tuple[Metric, ...] = (
         samples=lambda S: (_trapezoid(S.t[:, None] * S.e**2, S.t), _zero_lo(S)),
         raw=("te2_integral", lambda acc, f: _summed(acc)),
     ),
+    Metric(
+        "max_abs_error", "rad", "max |e| over the whole run, start-up included (per step)",
+        init=lambda zero: ((zero, zero),),
+        step=_max_step(lambda v, k: v.e_step[k]),
+        finish=lambda acc, f: acc[0],
+        samples=lambda S: (jnp.max(S.e, axis=0),),
+    ),
 )  # fmt: skip
 
 METRIC_NAMES = tuple(m.name for m in METRICS)
