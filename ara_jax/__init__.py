@@ -1,14 +1,9 @@
 """ara-jax: adaptive robust control of an aerial robot arm, in JAX.
 
-Importing ara_jax enables JAX's 64-bit mode once, for the whole process: float32 and float64
-programs then share the process, each array built with an explicit dtype (``sim.precision``
-chooses which; nothing switches the mode later).
+Importing ara_jax changes no process-wide setting. Every array is built with an explicit dtype
+(``sim.precision`` chooses which); a float64 run turns JAX's 64-bit mode on where it starts
+(``ara_jax._x64``), and the ``ara-jax`` command turns it on at its start.
 """
-
-# ruff: noqa: E402 - x64 is enabled before any module of the package builds an array
-import jax as _jax
-
-_jax.config.update("jax_enable_x64", True)
 
 from ._errors import AraError as AraError
 from ._errors import ConfigError as ConfigError

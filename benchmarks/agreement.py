@@ -18,6 +18,7 @@ import os  # noqa: E402
 from ara_jax.app._xla import configure_process  # noqa: E402
 
 configure_process(os.environ)  # as `ara-jax sweep` and `make bench` run it
+import jax  # noqa: E402
 import numba_loop  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy_batch_last  # noqa: E402
@@ -25,6 +26,8 @@ import numpy_batch_last  # noqa: E402
 from ara_jax.app.sweep import run_sweep  # noqa: E402
 from ara_jax.config.schema import resolve  # noqa: E402
 from ara_jax.config.sweep import parse_sweep  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
 
 B, T = 64, 0.6
 

@@ -37,6 +37,8 @@ RUNGS = [
 
 PROBE = r"""
 import sys, time
+import jax
+jax.config.update("jax_enable_x64", True)  # as the command runs (older commits: at import)
 sys.path.insert(0, sys.argv[1] + "/benchmarks")
 sys.path.insert(1, sys.argv[1])
 from run import sweep_config

@@ -30,8 +30,11 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(1, str(HERE.parent))
 
+import jax  # noqa: E402
 from case72 import DT  # noqa: E402
 from machine import cpu_model  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
 
 
 def sweep_config(B: int, t_final: float) -> dict:

@@ -12,9 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import ara_jax  # noqa: F401 - enables x64 once
 from ara_jax.config import build_scenario, resolve, sim_settings
 from ara_jax.sim import simulate
+
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
 
 SIM = jax.jit(simulate, static_argnums=(1, 2))
 

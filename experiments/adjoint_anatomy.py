@@ -36,6 +36,8 @@ from ara_jax.config.load import load_raw
 from ara_jax.config.tune import make_problem, parse_tune
 from ara_jax.sim.params import build
 
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
+
 # The modules (ara_jax.sim re-exports a function named ``simulate``).
 A = importlib.import_module("ara_jax.sim.adjoint")
 S = importlib.import_module("ara_jax.sim.simulate")

@@ -32,6 +32,8 @@ from ara_jax.config.load import load_raw
 from ara_jax.config.tune import PROBE_PARAMS, make_problem, parse_tune
 from ara_jax.tune.tune import forward_value_and_grad
 
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
+
 FIVE = list(PROBE_PARAMS)
 
 

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "ara_jax"
 
 #: The layers, bottom first: a package may import its own layer and those below it.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("_errors", "_version", "_materialize", "_declare", "io")),
+    ("base", ("_errors", "_version", "_materialize", "_declare", "_x64", "io")),
     ("model", ("model",)),
     ("control", ("control",)),
     ("sim", ("sim",)),

@@ -38,6 +38,8 @@ from ara_jax.sim import METRIC_NAMES, simulate  # noqa: E402
 from ara_jax.sim.params import cast  # noqa: E402
 from benchmarks.machine import cpu_model  # noqa: E402
 
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
+
 PRECISIONS = ("float64", "compensated", "float32")
 CASES = {
     "RBF 5 nodes, tanh signs, RK4, dt 1e-4, 10 s": {

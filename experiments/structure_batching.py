@@ -29,6 +29,8 @@ from ara_jax.config.schema import resolve
 from ara_jax.config.tune import make_problem, method_of, parse_tune
 from ara_jax.tune.tune import optimise
 
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
+
 NODES = [3, 5, 7, 9, 11]
 
 

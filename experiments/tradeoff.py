@@ -18,6 +18,10 @@ import csv
 import json
 from pathlib import Path
 
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
+
 HERE = Path(__file__).resolve().parent
 WEIGHTS = (1e-9, 1e-7, 1e-6, 1e-5)
 SHORT = ["tune.steps=12", "tune.patience=0", "tune.structure.nodes=[7]"]

@@ -18,9 +18,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import jax  # noqa: E402
+
 from ara_jax.config.gains import apply_gains, load_gains  # noqa: E402
 from ara_jax.config.schema import load_toml, resolve  # noqa: E402
 from ara_jax.config.tune import evaluate, parse_tune  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
 
 ROWS = (
     ("rms_error_settled_mean", "validation `rms_error_settled` (rad)", "{:.3g}"),

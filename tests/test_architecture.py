@@ -1,7 +1,10 @@
-"""The package's layering (docs/architecture.md): no import cycle, and imports point down the
-layers, but for the ones listed here, which the typed parameter tree is to remove."""
+"""The package's architecture (docs/architecture.md): no import cycle, imports point down the
+layers and take public names, a kind's name lives in its own module, and importing the package
+changes no process-wide setting."""
 
+import ast
 import importlib.util
+import os
 from pathlib import Path
 
 import pytest
@@ -41,3 +44,113 @@ def test_the_reader_finds_a_cycle_and_an_upward_import():
     }
     assert graph_mod.cycles(g) == [["ara_jax.config.b", "ara_jax.model.a"]]
     assert graph_mod.upward(g) == [("ara_jax.model.a", "ara_jax.config.b")]
+
+
+@pytest.mark.check
+def test_cross_package_imports_take_public_names():
+    """A name imported from another package is in its module's ``__all__`` (or the module is
+    private and so named): the public surface is explicit."""
+    assert graph_mod.private_imports() == []
+
+
+@pytest.mark.check
+def test_the_import_reader_finds_a_private_name(tmp_path, monkeypatch):
+    """The check can fail: a module importing a name its source module does not export."""
+    pkg = tmp_path / "ara_jax"
+    (pkg / "model").mkdir(parents=True)
+    (pkg / "sim").mkdir()
+    for d in (pkg, pkg / "model", pkg / "sim"):
+        (d / "__init__.py").write_text("")
+    (pkg / "model" / "m.py").write_text('__all__ = ["a"]\na = 1\nb = 2\n')
+    (pkg / "sim" / "s.py").write_text("from ..model.m import a, b\n")
+    monkeypatch.setattr(graph_mod, "ROOT", pkg)
+    assert graph_mod.private_imports() == [("ara_jax.sim.s", "ara_jax.model.m", "b")]
+
+
+def _string_constants(path: Path):
+    """``(line, value)`` of every string constant of a module but its docstrings."""
+    tree = ast.parse(path.read_text())
+    docs = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                docs.add(id(body[0].value))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
+            yield node.lineno, node.value
+
+
+def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, str]]:
+    """``(file, line, kind)`` for a kind's name spelled as a string outside its own module and
+    the registries (``kinds``: name -> the file of its module, relative to ``root``)."""
+    allowed = {"control/kinds.py"}  # the controller registry (its default kind)
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        for line, value in _string_constants(path):
+            if value in kinds and rel != kinds[value] and rel not in allowed:
+                out.append((rel, line, value))
+    return out
+
+
+def _controller_kind_files() -> dict[str, str]:
+    import inspect
+
+    from ara_jax.control import CONTROLLER_KINDS
+
+    root = Path(graph_mod.ROOT)
+    return {
+        name: Path(inspect.getsourcefile(cls)).relative_to(root).as_posix()
+        for name, cls in CONTROLLER_KINDS.items()
+    }
+
+
+@pytest.mark.check
+def test_a_kind_name_is_spelled_in_its_own_module_only():
+    """Adding a kind is its module and one registration line: no other module of the package
+    spells a kind's name (a new kind needs no if-branch elsewhere)."""
+    assert _kind_literals(Path(graph_mod.ROOT), _controller_kind_files()) == []
+
+
+@pytest.mark.check
+def test_the_kind_literal_check_can_fail(tmp_path):
+    (tmp_path / "control").mkdir()
+    (tmp_path / "control" / "robust.py").write_text('kind = "robust"\n')
+    (tmp_path / "config.py").write_text(
+        '"""robust: a docstring is fine."""\nif k == "robust": pass\n'
+    )
+    found = _kind_literals(tmp_path, {"robust": "control/robust.py"})
+    assert found == [("config.py", 2, "robust")]
+
+
+_SETTINGS_PROBE = r"""
+import json, os, jax
+names = sorted(n for n in jax.config.values if n.startswith(("jax_", "xla_")))
+def snapshot():
+    return {n: repr(jax.config.values[n]) for n in names}, os.environ.get("XLA_FLAGS")
+before = snapshot()
+import ara_jax, ara_jax.app.main, ara_jax.config.tune  # the package face and the command
+after = snapshot()
+changed = sorted(n for n in names if before[0][n] != after[0][n])
+print(json.dumps({"changed": changed, "xla_flags": [before[1], after[1]]}))
+"""
+
+
+@pytest.mark.check
+def test_importing_the_package_changes_no_process_setting():
+    """``import ara_jax`` (and its command's module) leaves every JAX option and XLA_FLAGS as
+    they were: a run that needs float64 asks for it where it starts."""
+    import json
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_ENABLE_X64", "XLA_FLAGS")}
+    res = subprocess.run(
+        [sys.executable, "-c", _SETTINGS_PROBE], capture_output=True, text=True, env=env,
+        timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["changed"] == []
+    assert out["xla_flags"][0] == out["xla_flags"][1]

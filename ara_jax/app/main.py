@@ -15,6 +15,8 @@ from pathlib import Path
 from .._errors import AraError, AraNotice
 from ..io.files import os_error_text, prepare_out_dir
 
+__all__ = ["entry", "main", "build_parser", "EXIT_BAD_INPUT"]
+
 EXIT_BAD_INPUT = 2
 
 
@@ -338,10 +340,13 @@ def main(argv=None) -> int:
 
 def entry() -> int:
     """The ``ara-jax`` command (and ``python -m ara_jax``): :func:`main` in a process started
-    with the command's XLA options (``app/_xla.py``), set before JAX starts its backend."""
+    with the command's XLA options (``app/_xla.py``), set before JAX starts its backend, and
+    JAX's 64-bit mode on (what a float64 run needs; the float32 programs are the same with it)."""
+    from .._x64 import ensure_x64
     from ._xla import configure_process
 
     configure_process(os.environ)
+    ensure_x64()
     return main()
 
 

@@ -29,7 +29,15 @@ from ..io.files import read_npz, write_json, write_npz
 from ..sim.params import ScenarioParams, apply_axes, build, cast
 from ..sim.simulate import SimSettings, simulate_trajectory
 
-__all__ = ["SweepResult", "run_batch", "make_chunk_runner", "cpu_threads", "GROUP_LANES"]
+__all__ = [
+    "SweepResult",
+    "run_batch",
+    "make_chunk_runner",
+    "cpu_threads",
+    "GROUP_LANES",
+    "STATUS",
+    "ChunkStore",
+]
 
 STATUS = ("ok", "diverged", "non-finite")
 

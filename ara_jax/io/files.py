@@ -38,6 +38,8 @@ __all__ = [
     "write_csv",
     "save_figure",
     "to_jsonable",
+    "write_npz",
+    "read_npz",
 ]
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "physical_arm",
     "lumped_arm",
     "lumped_from_physical",
+    "AbstractArmParameters",
 ]
 
 

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from .plants import LumpedArm, PhysicalArm, lumped_arm, physical_arm
 
-__all__ = ["table2", "paper_7_2", "G_PAPER", "P_7_2"]
+__all__ = [
+    "table2",
+    "paper_7_2",
+    "G_PAPER",
+    "P_7_2",
+    "table2_lumped_p",
+]
 
 #: g used throughout the paper, m/s^2.
 G_PAPER = 9.81

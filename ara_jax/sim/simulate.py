@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
+from .._x64 import ensure_x64
 from ..control.base import AbstractController
 from ..model.dynamics import mcg
 from .adjoint import block_length, fixed_step_loop
@@ -73,6 +74,7 @@ __all__ = [
     "METRIC_UNITS",
     "DIAGNOSTIC_NAMES",
     "PRECISIONS",
+    "precision_dtype",
 ]
 
 #: ``sim.precision``: the arithmetic of a run. ``"float32"`` plain single precision (fast; its
@@ -83,9 +85,13 @@ PRECISIONS = ("float32", "compensated", "float64")
 
 
 def precision_dtype(precision: str):
-    """The dtype every array of a run at ``precision`` is built in: float64 for "float64", else
-    float32 (the compensated solvers accumulate in float32 pairs)."""
-    return jnp.float64 if precision == "float64" else jnp.float32
+    """The dtype every array of a run at ``precision`` is built in: float64 for "float64" (JAX's
+    64-bit mode is turned on here if it is off: where a float64 run starts), else float32 (the
+    compensated solvers accumulate in float32 pairs)."""
+    if precision == "float64":
+        ensure_x64()
+        return jnp.float64
+    return jnp.float32
 
 
 DIAGNOSTIC_NAMES = (
@@ -215,6 +221,12 @@ class SimSettings:
             raise ValueError(
                 f"sim.precision: {self.precision!r} runs {jnp.dtype(self.dtype).name} scenarios, "
                 f"got one built in {jnp.dtype(dtype).name}"
+                + (
+                    " (a float64 scenario needs JAX's 64-bit mode on when it is built: "
+                    "jax.config.update('jax_enable_x64', True))"
+                    if self.precision == "float64"
+                    else ""
+                )
             )
 
 

@@ -60,6 +60,8 @@ __all__ = [
     "ForwardGradient",
     "ReverseGradient",
     "GRADIENT_MODES",
+    "AGGREGATES",
+    "LOSS_WEIGHTINGS",
 ]
 
 AGGREGATES = ("mean", "max", "cvar")
