@@ -257,7 +257,7 @@ def _say(fig, said: str) -> None:
 def sweep_summary(res, out: Path) -> str:
     """The closing line of a sweep, in words."""
     n = len(res.status)
-    counts = ", ".join(f"{res.status.count(s)} {s}" for s in ("ok", "diverged", "non-finite"))
+    counts = ", ".join(f"{res.status.count(s)} {s}" for s in STATUS)
     if res.chunks_computed == 0:
         return (
             f"already finished: {n} scenarios ({counts}); results.csv and manifest.json "

@@ -24,7 +24,10 @@ from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
 from ..control.kinds import CONTROLLER_KINDS, DEFAULT_KIND
 from ..control.sign import SIGN_KINDS
+from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
 from ..sim.hardware import DQ_ESTIMATES
+from ..sim.simulate import PRECISIONS
+from ..sim.solvers import ADAPTIVE, FIXED_STEP
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -210,14 +213,12 @@ SCHEMA.update(
         "sensor.seed": Field("int", lo=0, doc="the noise's seed (sweepable)"),
         "sim.t_final": Field("float", numeric=False, **POS),
         "sim.dt": Field("float", numeric=False, **POS),
-        "sim.solver": Field(
-            "str", choices=("euler", "heun", "rk4", "tsit5", "dopri5", "dopri8"), numeric=False
-        ),
+        "sim.solver": Field("str", choices=(*FIXED_STEP, *ADAPTIVE), numeric=False),
         "sim.save_dt": Field("float", numeric=False, **POS),
         "sim.settle_time": Field("float", numeric=False, **NONNEG),
         "sim.precision": Field(
             "str",
-            choices=("float32", "compensated", "float64"),
+            choices=PRECISIONS,
             numeric=False,
             doc="float32 (plain, an approximation), compensated (float32 arithmetic with "
             "compensated accumulation: the default) or float64",
@@ -643,10 +644,7 @@ def _plant_defaults(model: str, preset: str | None, prefix: str, problems: list[
             )
             preset = "table2"
         return preset, {
-            "m": np.array([1.0, 1.0]),
-            "l": np.array([1.0, 1.0]),
-            "w": np.array([0.2, 0.2]),
-            "h": np.array([0.3, 0.3]),
+            **{k: np.full(2, TABLE2[k]) for k in ("m", "l", "w", "h")},
             "lc": None,
             "g": G_PAPER,
             "mount": np.zeros(3),
@@ -679,15 +677,12 @@ def _resolve_plant(values: dict, prefix: str, problems: list[str], model_default
         if out[f"{prefix}.lc"] is None:
             out[f"{prefix}.lc"] = np.asarray(out[f"{prefix}.l"]) / 2.0
         lc, l = np.asarray(out[f"{prefix}.lc"]), np.asarray(out[f"{prefix}.l"])
-        if np.any(lc > l):
-            problems.append(f"{prefix}.lc: expected 0 < lc <= l, got {lc.tolist()}")
+        if not lc_ok(lc, l):
+            problems.append(f"{prefix}.lc: expected {LC_RULE}, got {lc.tolist()}")
     else:
         p = np.asarray(out[f"{prefix}.p"])
-        if not (p[0] > 0 and p[1] > 0 and p[0] * p[1] > p[2] ** 2):
-            problems.append(
-                f"{prefix}.p: expected p1 > 0, p2 > 0 and p1*p2 > p3^2 "
-                f"(M positive definite for every q2), got {p.tolist()}"
-            )
+        if not lumped_p_ok(p):
+            problems.append(f"{prefix}.p: expected {LUMPED_P_RULE}, got {p.tolist()}")
     return out
 
 

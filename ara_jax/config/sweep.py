@@ -41,6 +41,7 @@ import numpy as np
 from .._errors import ConfigError
 from ..batch.run import ChunkStore, SweepResult, run_batch
 from ..io.files import mark_out_dir
+from ..model.plants import LUMPED_P_RULE, lumped_p_ok
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
 from .schema import SCHEMA, key_spec, sim_settings, suggest
@@ -391,10 +392,9 @@ def _check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
             p[:] = values[:, i : i + 1]
         else:
             p[:, ax.index] = values[:, i]
-    ok = (p[:, 0] > 0) & (p[:, 1] > 0) & (p[:, 0] * p[:, 1] > p[:, 2] ** 2)
-    if not np.all(ok):
+    if not np.all(lumped_p_ok(p)):
         names = ", ".join(f"sweep.axes.{spec.axes[i].key}" for i in ps)
-        raise ConfigError(f"{names}: values make M not positive definite (need p1*p2 > p3^2)")
+        raise ConfigError(f"{names}: values break {LUMPED_P_RULE}")
 
 
 def sweep_config(

@@ -22,3 +22,9 @@ class Disturbance(eqx.Module):
     viscous: Float[Array, 2]
     wrench: Float[Array, 6]
     sign: Callable[[Array], Array]  # an ara_jax.control sign function (AbstractSign)
+
+    def friction(self, dq, k: int | None = None):
+        """``coulomb sgn(dq) + viscous dq`` (N m): of the joints' velocities ``dq`` (2,), or of
+        joint ``k``'s scalar velocity. The one statement of the friction law."""
+        c, b = (self.coulomb, self.viscous) if k is None else (self.coulomb[k], self.viscous[k])
+        return c * self.sign(dq) + b * dq

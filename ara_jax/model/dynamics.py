@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from . import kinematics as kin
 from .base import BaseMotion, fixed_base
+from .disturbance import Disturbance
 from .plants import AbstractPlant, LumpedArm, PhysicalArm
 from .trig import sincos
 
@@ -271,11 +272,10 @@ def external_torque(
     force and moment (earth frame, N and N m) that the end effector exerts on the held object
     (Eqs. 19-20); ``euler`` the body attitude for J_e (default level); ``sign`` the sign function.
     """
-    tau = jnp.zeros_like(dq)
-    if coulomb_gain is not None:
-        tau = tau + coulomb_gain * sign(dq)
-    if viscous is not None:
-        tau = tau + viscous * dq
+    zero = jnp.zeros_like(dq)
+    k = zero if coulomb_gain is None else coulomb_gain
+    b = zero if viscous is None else viscous
+    tau = Disturbance(coulomb=k, viscous=b, wrench=jnp.zeros(6, dq.dtype), sign=sign).friction(dq)
     if wrench is not None:
         tau = tau + kin.end_effector_jacobian(plant.lengths, q, euler).T @ wrench
     return tau

@@ -24,6 +24,12 @@ from jaxtyping import Array, Float
 from .._errors import ParameterError
 
 __all__ = [
+    "TABLE2",
+    "LUMPED_P_RULE",
+    "LC_RULE",
+    "lumped_p_ok",
+    "lc_ok",
+    "bar_inertia_diag",
     "AbstractPlant",
     "PhysicalArm",
     "LumpedArm",
@@ -74,13 +80,41 @@ def _check_inertia(field: str, x, shape: tuple) -> None:
             )
 
 
+#: Table 2's arm (docs/paper.md §3.2), per link: mass kg, length, width and height m (the centre of
+#: mass at mid-length). The one statement of those values: the presets, the physical plant's
+#: defaults and the configuration read it.
+TABLE2 = {"m": 1.0, "l": 1.0, "w": 0.2, "h": 0.3}
+#: What makes a lumped ``p`` a plant: M positive definite for every q2 (``lumped_p_ok``).
+LUMPED_P_RULE = "p1 > 0, p2 > 0 and p1*p2 > p3^2 (M positive definite for every q2)"
+#: Where a link's centre of mass may lie (``lc_ok``).
+LC_RULE = "0 < lc <= l (centre of mass on the link)"
+
+
+def lumped_p_ok(p):
+    """Whether lumped ``p`` (..., 5) satisfies :data:`LUMPED_P_RULE` (NumPy, per leading index)."""
+    p = np.asarray(p, dtype=float)
+    return (p[..., 0] > 0) & (p[..., 1] > 0) & (p[..., 0] * p[..., 1] > p[..., 2] ** 2)
+
+
+def lc_ok(lc, l) -> bool:
+    """Whether every ``lc <= l`` (:data:`LC_RULE`; ``lc > 0`` is each value's own bound)."""
+    return not np.any(np.asarray(lc) > np.asarray(l))
+
+
+def bar_inertia_diag(m, l, w, h):
+    """The principal moments of a solid bar about its centre of mass (Eq. 53), kg m^2: about its
+    long axis, across, and about the joint axis; scalars in, scalars out (NumPy or JAX)."""
+    k = m / 12.0
+    return k * (w**2 + h**2), k * (l**2 + h**2), k * (l**2 + w**2)
+
+
 def bar_inertia(m, l, w, h):
     """Inertia of a homogeneous bar about its centre (Eq. 53), in its own frame.
 
     Length ``l`` along x, width ``w`` along y, height ``h`` along z:
     ``I = m/12 diag(w^2 + h^2, l^2 + h^2, l^2 + w^2)``. Scalars in, shape (3, 3) out, kg m^2.
     """
-    return (m / 12.0) * jnp.diag(jnp.stack([w**2 + h**2, l**2 + h**2, l**2 + w**2]))
+    return jnp.diag(jnp.stack(bar_inertia_diag(m, l, w, h)))
 
 
 class AbstractArmParameters(eqx.Module):
@@ -145,10 +179,8 @@ class PhysicalArm(AbstractPlant):
         _check("plant.h", self.h, (2,), positive=True)
         _check("plant.lc", self.lc, (2,), positive=True)
         lc, l = _concrete(self.lc), _concrete(self.l)
-        if lc is not None and l is not None and lc.shape == l.shape and np.any(lc > l):
-            raise ParameterError(
-                "plant.lc", "0 < lc <= l (centre of mass on the link)", lc.tolist()
-            )
+        if lc is not None and l is not None and lc.shape == l.shape and not lc_ok(lc, l):
+            raise ParameterError("plant.lc", LC_RULE, lc.tolist())
         _check_inertia("plant.inertia", self.inertia, (2, 3, 3))
         _check("plant.payload_mass", self.payload_mass, (), nonneg=True)
         _check_inertia("plant.payload_inertia", self.payload_inertia, (3, 3))
@@ -201,12 +233,8 @@ class LumpedArm(AbstractPlant):
         _check("plant.p", self.p, (5,))
         p = _concrete(self.p)
         if p is not None and p.shape == (5,):
-            if not (p[0] > 0 and p[1] > 0 and p[0] * p[1] > p[2] ** 2):
-                raise ParameterError(
-                    "plant.p",
-                    "p1 > 0, p2 > 0 and p1*p2 > p3^2 (M positive definite for every q2)",
-                    p.tolist(),
-                )
+            if not lumped_p_ok(p):
+                raise ParameterError("plant.p", LUMPED_P_RULE, p.tolist())
         _check("plant.l", self.l, (2,), positive=True)
         _check("plant.payload_mass", self.payload_mass, (), nonneg=True)
         _check("plant.payload_izz", self.payload_izz, (), nonneg=True)
@@ -270,10 +298,10 @@ def _arr(x, shape, dtype):
 
 
 def physical_arm(
-    m=(1.0, 1.0),
-    l=(1.0, 1.0),
-    w=(0.2, 0.2),
-    h=(0.3, 0.3),
+    m=(TABLE2["m"],) * 2,
+    l=(TABLE2["l"],) * 2,
+    w=(TABLE2["w"],) * 2,
+    h=(TABLE2["h"],) * 2,
     lc=None,
     inertia=None,
     payload_mass=0.0,

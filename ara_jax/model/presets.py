@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .plants import LumpedArm, PhysicalArm, lumped_arm, physical_arm
+from .plants import TABLE2, LumpedArm, PhysicalArm, bar_inertia_diag, lumped_arm, physical_arm
 
 __all__ = [
     "table2",
@@ -25,10 +25,7 @@ def table2(payload_mass: float = 0.0, dtype=None) -> PhysicalArm:
     The centre of mass is at mid-length; ``payload_mass`` (kg) is a point mass at the end effector.
     """
     return physical_arm(
-        m=(1.0, 1.0),
-        l=(1.0, 1.0),
-        w=(0.2, 0.2),
-        h=(0.3, 0.3),
+        **{k: (v, v) for k, v in TABLE2.items()},
         payload_mass=payload_mass,
         g=G_PAPER,
         dtype=dtype,
@@ -47,8 +44,9 @@ def table2_lumped_p():
     """
     import numpy as np
 
-    m, l, w, lc = 1.0, 1.0, 0.2, 0.5
-    izz = m / 12.0 * (l**2 + w**2)  # Eq. 53, about the joint axis
+    m, l, w, h = (TABLE2[k] for k in ("m", "l", "w", "h"))
+    lc = l / 2.0
+    izz = bar_inertia_diag(m, l, w, h)[2]  # Eq. 53, about the joint axis
     return np.array(
         [izz + m * lc**2 + m * l**2, izz + m * lc**2, l * m * lc, m * lc + m * l, m * lc]
     )

@@ -126,7 +126,7 @@ def plant_acceleration(scenario: Scenario, t, q, dq, tau):
     Fixed base: the closed form in scalars. Hover: the floating-base dynamics (autodiff).
     """
     plant, dist = scenario.plant, scenario.disturbance
-    tau_ext = [dist.coulomb[k] * dist.sign(dq[k]) + dist.viscous[k] * dq[k] for k in range(2)]
+    tau_ext = [dist.friction(dq[k], k) for k in range(2)]
     if scenario.base is None:
         w = _wrench_torque_level(plant.lengths, q, dist.wrench)
         (M11, M12, M22, Cdq1, Cdq2, G1, G2), _ = mcg_scalars(
@@ -157,7 +157,7 @@ def required_torque(scenario: Scenario, t):
     else:
         J_e = kin.end_effector_jacobian(plant.lengths, ref.qd, base.euler)
         w = J_e.T @ jnp.asarray(dist.wrench)
-    friction = dist.coulomb * dist.sign(ref.dqd) + dist.viscous * ref.dqd
+    friction = dist.friction(ref.dqd)
     return M @ ref.ddqd + h + friction + w
 
 
