@@ -26,6 +26,7 @@ __all__ = [
     "Derived",
     "param",
     "choice",
+    "setting",
     "subtable",
     "specs",
     "subtables",
@@ -136,6 +137,13 @@ def subtable(module, doc: str = "") -> Any:
     """A field holding a table of its own (``controller.model``, ``controller.rbf``): the
     parameter module ``module``, or None where the configuration gives none."""
     return eqx.field(default=None, kw_only=True, metadata={"subtable": module, "doc": doc})
+
+
+def setting(kind: str, default, **spec) -> Any:
+    """A field of a static settings dataclass (``[sim]``: changing it recompiles), with its
+    :class:`Spec` (never traced: ``numeric=False``)."""
+    s = Spec(kind=kind, numeric=False, default=default, **spec)
+    return dataclasses.field(default=default, metadata={"spec": s})
 
 
 def specs(cls) -> dict[str, Spec]:

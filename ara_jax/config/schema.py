@@ -19,15 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from .._declare import MISSING, NONNEG, POS, Derived, Spec, specs, subtables
+from .._declare import MISSING, NONNEG, Derived, Spec, specs, subtables
 from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
 from ..control.kinds import CONTROLLER_KINDS, DEFAULT_KIND
-from ..control.sign import SIGN_KINDS
+from ..control.reference import SineReference
+from ..model.params import PLANT_CONFIG_KEYS, PlantParams
 from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
-from ..sim.hardware import DQ_ESTIMATES
-from ..sim.simulate import PRECISIONS
-from ..sim.solvers import ADAPTIVE, FIXED_STEP
+from ..sim.hardware import Actuator, Sensor
+from ..sim.params import BaseParams, DisturbanceParams, InitialParams
+from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -47,60 +48,53 @@ __all__ = [
     "raw_kind",
     "kind_defaults",
     "CONTROLLER_COMMON",
+    "TABLES",
+    "table_specs",
 ]
-ACTUATOR_KEYS = ("tau_max", "rate_max", "time_constant")
-#: A [sensor] table's defaults: a perfect sensor, until a noise is given.
-SENSOR_DEFAULTS = {
-    "q_noise_std": [0.0, 0.0],
-    "q_resolution": [0.0, 0.0],
-    "dq_noise_std": [0.0, 0.0],
-    "dq_estimate": "measured",
-    "dq_filter_hz": [50.0, 50.0],
-    "seed": 0,
-}
 #: The shortest motor lag, in steps of sim.dt, that the fixed-step solvers integrate accurately.
 MIN_LAG_STEPS = 5
 
-#: The embedded defaults: the paper's section 7.2 (docs/paper.md).
+#: The tables of a scenario and the modules that declare their keys (``[controller]`` is each
+#: kind's own, :func:`kind_specs`); beside them the keys that are no field of the module.
+TABLES = {
+    "plant": PlantParams,
+    "disturbance": DisturbanceParams,
+    "base": BaseParams,
+    "reference": SineReference,
+    "initial": InitialParams,
+    "actuator": Actuator,
+    "sensor": Sensor,
+    "sim": SimSettings,
+}
+CONFIG_KEYS = {"plant": PLANT_CONFIG_KEYS, "sim": SIM_CONFIG_KEYS}
+#: Tables that are absent unless given (the paper's ideal actuators and sensors): their keys'
+#: defaults apply only when the table is there.
+OPTIONAL_TABLES = ("actuator", "sensor")
+
+
+def table_specs(table: str) -> dict[str, Spec]:
+    """The keys of a (non-controller) table, by name: its module's declarations, then the
+    table's keys that are no field of it."""
+    return {**specs(TABLES[table]), **CONFIG_KEYS.get(table, {})}
+
+
+def _plain_defaults(fields: dict[str, Spec]) -> dict[str, Any]:
+    return {
+        k: copy.deepcopy(f.default)
+        for k, f in fields.items()
+        if f.default is not MISSING and not isinstance(f.default, Derived)
+    }
+
+
+ACTUATOR_KEYS = tuple(table_specs("actuator"))
+#: A [sensor] table's defaults: a perfect sensor, until a noise is given.
+SENSOR_DEFAULTS = _plain_defaults(table_specs("sensor"))
+
+#: The embedded defaults (the paper's section 7.2, docs/paper.md), read off the declarations: a
+#: table a dict of its keys' plain defaults (an optional table empty; a derived default, or a
+#: key without a value, is resolved by :func:`resolve`).
 DEFAULT_CONFIG: dict[str, Any] = {
-    "plant": {"model": "lumped", "preset": "paper_7_2", "payload_mass": 0.0},
-    "disturbance": {
-        "coulomb": [25.0, 25.0],
-        "viscous": [0.0, 0.0],
-        "wrench": [0.0] * 6,
-        "sign": "exact",
-        "sign_width": 0.01,
-    },
-    "base": {
-        "motion": "fixed",
-        "euler_amplitude": [0.05, 0.05, 0.0],
-        "euler_frequency_hz": [0.5, 0.4, 0.3],
-        "position_amplitude": [0.05, 0.05, 0.1],
-        "position_frequency_hz": [0.3, 0.3, 0.5],
-    },
-    "controller": {},  # each kind's own: kind_defaults(), filled in below
-    "reference": {
-        "amplitude": [0.2, 0.3],
-        "frequency_hz": [0.5, 0.5],
-        "phase": [0.0, 0.0],
-        "offset": [0.0, 0.0],
-    },
-    "initial": {"q": [0.1, 0.11], "dq": [0.0, 0.0]},
-    # Optional tables: absent, the arm has ideal actuators and sensors (the paper's).
-    "actuator": {},
-    "sensor": {},
-    "sim": {
-        "t_final": 10.0,
-        "dt": 2e-4,
-        "solver": "heun",
-        "save_dt": 0.01,
-        "settle_time": 2.0,
-        "precision": "compensated",
-        "q_bound": 50.0,
-        "dq_bound": 1000.0,
-        "rtol": 1e-6,
-        "atol": 1e-8,
-    },
+    t: {} if t in OPTIONAL_TABLES else _plain_defaults(table_specs(t)) for t in TABLES
 }
 
 
@@ -148,20 +142,7 @@ def kind_defaults(kind: str) -> dict[str, Any]:
 DEFAULT_CONFIG["controller"] = kind_defaults(DEFAULT_KIND)
 
 
-_PLANT_FIELDS = {
-    "model": Field("str", choices=("physical", "lumped"), numeric=False),
-    "preset": Field("str", choices=("table2", "paper_7_2"), numeric=False),
-    "payload_mass": Field("float", **NONNEG),
-    "payload_izz": Field("float", **NONNEG),
-    "m": Field("vec", 2, **POS),
-    "l": Field("vec", 2, **POS),
-    "w": Field("vec", 2, **POS),
-    "h": Field("vec", 2, **POS),
-    "lc": Field("vec", 2, **POS),
-    "g": Field("float", **NONNEG),
-    "p": Field("vec", 5),
-    "mount": Field("vec", 3),
-}
+_PLANT_FIELDS = table_specs("plant")
 
 SCHEMA: dict[str, Field] = {f"plant.{k}": f for k, f in _PLANT_FIELDS.items()}
 #: Every kind's ``[controller]`` keys (a key of several kinds: its first declaration; what a
@@ -171,107 +152,16 @@ for _kind in CONTROLLER_KINDS:
         SCHEMA.setdefault(_k, _f)
 SCHEMA.update(_rbf_specs())
 SCHEMA.update({f"controller.model.{k}": f for k, f in _PLANT_FIELDS.items()})
-SCHEMA.update(
-    {
-        "disturbance.coulomb": Field("vec", 2, **NONNEG),
-        "disturbance.viscous": Field("vec", 2, **NONNEG),
-        "disturbance.wrench": Field("vec", 6),
-        "disturbance.sign": Field("str", choices=tuple(SIGN_KINDS), numeric=False),
-        "disturbance.sign_width": Field("float", **POS),
-        "base.motion": Field("str", choices=("fixed", "hover"), numeric=False),
-        "base.euler_amplitude": Field("vec", 3),
-        "base.euler_frequency_hz": Field("vec", 3, **NONNEG),
-        "base.position_amplitude": Field("vec", 3),
-        "base.position_frequency_hz": Field("vec", 3, **NONNEG),
-        "reference.amplitude": Field("vec", 2),
-        "reference.frequency_hz": Field("vec", 2, **NONNEG),
-        "reference.phase": Field("vec", 2),
-        "reference.offset": Field("vec", 2),
-        "initial.q": Field("vec", 2),
-        "initial.dq": Field("vec", 2),
-        "actuator.tau_max": Field("vec", 2, doc="the torque limit, +-tau_max", **POS),
-        "actuator.rate_max": Field(
-            "vec", 2, doc="slew limit of the command, at each control sample", **POS
-        ),
-        "actuator.time_constant": Field(
-            "vec", 2, doc="first-order motor lag (two states); at least 5 sim.dt", **POS
-        ),
-        "sensor.q_noise_std": Field(
-            "vec", 2, doc="encoder noise, at each control sample", **NONNEG
-        ),
-        "sensor.q_resolution": Field("vec", 2, doc="encoder quantisation step (0: none)", **NONNEG),
-        "sensor.dq_noise_std": Field("vec", 2, doc="noise of a measured velocity", **NONNEG),
-        "sensor.dq_estimate": Field(
-            "str",
-            choices=DQ_ESTIMATES,
-            numeric=False,
-            doc="measured (dq plus noise) or difference (of the measured q, filtered)",
-        ),
-        "sensor.dq_filter_hz": Field(
-            "vec", 2, doc="difference: the first-order filter's corner", **POS
-        ),
-        "sensor.seed": Field("int", lo=0, doc="the noise's seed (sweepable)"),
-        "sim.t_final": Field("float", numeric=False, **POS),
-        "sim.dt": Field("float", numeric=False, **POS),
-        "sim.solver": Field("str", choices=(*FIXED_STEP, *ADAPTIVE), numeric=False),
-        "sim.save_dt": Field("float", numeric=False, **POS),
-        "sim.settle_time": Field("float", numeric=False, **NONNEG),
-        "sim.precision": Field(
-            "str",
-            choices=PRECISIONS,
-            numeric=False,
-            doc="float32 (plain, an approximation), compensated (float32 arithmetic with "
-            "compensated accumulation: the default) or float64",
-        ),
-        "sim.x64": Field("bool", numeric=False, doc="alias: true is precision = 'float64'"),
-        "sim.q_bound": Field("float", numeric=False, **POS),
-        "sim.dq_bound": Field("float", numeric=False, **POS),
-        "sim.rtol": Field("float", numeric=False, **POS),
-        "sim.atol": Field("float", numeric=False, **POS),
-    }
-)
+for _t in TABLES:
+    if _t != "plant":
+        SCHEMA.update({f"{_t}.{k}": f for k, f in table_specs(_t).items()})
 
-_PLANT_UNITS = {
-    "payload_mass": "kg",
-    "payload_izz": "kg m^2",
-    "m": "kg",
-    "l": "m",
-    "w": "m",
-    "h": "m",
-    "lc": "m",
-    "g": "m/s^2",
-    "mount": "m",
-}
 #: The physical unit of each numeric key outside [controller] that has one (sweep axes, plots,
-#: manifest.json); a controller key's unit is its kind's declaration (:func:`key_unit`).
+#: manifest.json), from the declarations; a controller key's unit is its kind's (:func:`key_unit`).
 UNITS: dict[str, str] = {
-    **{f"plant.{k}": u for k, u in _PLANT_UNITS.items()},
-    **{f"controller.model.{k}": u for k, u in _PLANT_UNITS.items()},
-    "disturbance.coulomb": "N m",
-    "disturbance.viscous": "N m s/rad",
-    "base.euler_amplitude": "rad",
-    "base.euler_frequency_hz": "Hz",
-    "base.position_amplitude": "m",
-    "base.position_frequency_hz": "Hz",
-    "reference.amplitude": "rad",
-    "reference.frequency_hz": "Hz",
-    "reference.phase": "rad",
-    "reference.offset": "rad",
-    "initial.q": "rad",
-    "initial.dq": "rad/s",
-    "actuator.tau_max": "N m",
-    "actuator.rate_max": "N m/s",
-    "actuator.time_constant": "s",
-    "sensor.q_noise_std": "rad",
-    "sensor.q_resolution": "rad",
-    "sensor.dq_noise_std": "rad/s",
-    "sensor.dq_filter_hz": "Hz",
-    "sim.t_final": "s",
-    "sim.dt": "s",
-    "sim.save_dt": "s",
-    "sim.settle_time": "s",
-    "sim.q_bound": "rad",
-    "sim.dq_bound": "rad/s",
+    k: f.unit
+    for k, f in SCHEMA.items()
+    if f.unit and not (k.startswith("controller.") and not k.startswith("controller.model."))
 }
 
 
@@ -296,42 +186,22 @@ def key_unit(key: str, kind: str | None = None) -> str:
     return f.unit if f is not None else ""
 
 
-# Keys whose default is not a plain value of DEFAULT_CONFIG: what an omitted one means.
-_DEFAULT_WORDS = {
-    "plant.payload_izz": "0 (a point mass)",
-    "plant.m": "the preset's",
-    "plant.l": "the preset's",
-    "plant.w": "the preset's",
-    "plant.h": "the preset's",
-    "plant.lc": "half of l (mid-length)",
-    "plant.g": "the preset's (9.81)",
-    "plant.p": "the preset's",
-    "plant.mount": "[0, 0, 0]",
-    "sim.x64": "false (sim.precision decides)",
-    "actuator.tau_max": "none (no limit)",
-    "actuator.rate_max": "none (no limit)",
-    "actuator.time_constant": "none (no lag)",
-    **{f"sensor.{k}": f"{v} (with a [sensor] table)" for k, v in SENSOR_DEFAULTS.items()},
-}
-
-
 def _default_text(key: str, f: Spec | None = None) -> str:
-    if key in _DEFAULT_WORDS:
-        return _DEFAULT_WORDS[key]
+    """What an omitted key means, in words (docs/config.md)."""
+    f = SCHEMA.get(key) if f is None else f
+    table = key.split(".", 1)[0]
     if key.startswith("controller.model."):
         return "model_scale x the true plant without its payload"
-    if f is not None and key.startswith("controller."):
-        if isinstance(f.default, Derived):
-            return f.default.words
-        if f.default is MISSING:
-            return f.default_text
-        return json.dumps(f.default) if not isinstance(f.default, str) else repr(f.default)
-    node: Any = DEFAULT_CONFIG
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return ""
-        node = node[part]
-    return json.dumps(node) if not isinstance(node, str) else repr(node)
+    if f is None:
+        return ""
+    if f.default_text:
+        return f.default_text
+    if isinstance(f.default, Derived):
+        return f.default.words
+    if f.default is MISSING:
+        return ""
+    text = json.dumps(f.default) if not isinstance(f.default, str) else repr(f.default)
+    return f"{text} (with a [{table}] table)" if table in OPTIONAL_TABLES else text
 
 
 def reference_markdown() -> str:

@@ -6,6 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, param
 from ..model.trig import sincos
 from .base import Reference
 
@@ -18,10 +19,12 @@ class SineReference(eqx.Module):
     The paper's section 7 uses amplitude [0.2, 0.3], f = 0.5 Hz (``sin(pi t)``), no phase or offset.
     """
 
-    offset: Float[Array, 2]
-    amplitude: Float[Array, 2]
-    frequency_hz: Float[Array, 2]
-    phase: Float[Array, 2]
+    offset: Float[Array, 2] = param(unit="rad", default=[0.0, 0.0], doc="q_d's offset")
+    amplitude: Float[Array, 2] = param(unit="rad", default=[0.2, 0.3], doc="q_d's amplitude")
+    frequency_hz: Float[Array, 2] = param(
+        unit="Hz", default=[0.5, 0.5], doc="q_d's frequency", **NONNEG
+    )
+    phase: Float[Array, 2] = param(unit="rad", default=[0.0, 0.0], doc="q_d's phase at t = 0")
 
     def scalars(self, t):
         """``(qd, dqd, ddqd)`` as 2-tuples of scalars."""

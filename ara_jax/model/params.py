@@ -7,9 +7,10 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, POS, Spec, choice, param
 from .plants import AbstractPlant, LumpedArm, PhysicalArm, bar_inertia
 
-__all__ = ["PlantParams", "build_plant"]
+__all__ = ["PlantParams", "PLANT_CONFIG_KEYS", "build_plant"]
 
 Leaf = Float[Array, "..."]
 
@@ -22,17 +23,31 @@ class PlantParams(eqx.Module):
     but ``mount``); both have ``payload_mass`` kg and ``g`` m/s^2. A model's other fields are None.
     """
 
-    model: str = eqx.field(static=True)
-    payload_mass: Leaf
-    g: Leaf
-    p: Leaf | None = None
-    l: Leaf | None = None
-    payload_izz: Leaf | None = None
-    m: Leaf | None = None
-    w: Leaf | None = None
-    h: Leaf | None = None
-    lc: Leaf | None = None
-    mount: Leaf | None = None
+    model: str = choice(("physical", "lumped"), "lumped", doc="rigid bars, or Table 2's lumped p")
+    payload_mass: Leaf = param(
+        "float", unit="kg", default=0.0, doc="a point mass at the end effector", **NONNEG
+    )
+    g: Leaf = param("float", unit="m/s^2", default_text="the preset's (9.81)", **NONNEG)
+    p: Leaf | None = param("vec", 5, optional=True, default_text="the preset's",
+                           doc="lumped: p1..p3 kg m^2, p4, p5 kg m")  # fmt: skip
+    l: Leaf | None = param(optional=True, unit="m", default_text="the preset's", **POS)
+    payload_izz: Leaf | None = param(
+        "float", optional=True, unit="kg m^2", default_text="0 (a point mass)", **NONNEG
+    )
+    m: Leaf | None = param(optional=True, unit="kg", default_text="the preset's", **POS)
+    w: Leaf | None = param(optional=True, unit="m", default_text="the preset's", **POS)
+    h: Leaf | None = param(optional=True, unit="m", default_text="the preset's", **POS)
+    lc: Leaf | None = param(optional=True, unit="m", default_text="half of l (mid-length)", **POS)
+    mount: Leaf | None = param("vec", 3, optional=True, unit="m", default_text="[0, 0, 0]")
+
+
+#: ``[plant]`` keys that are no field of the tree: the preset the other keys default to.
+PLANT_CONFIG_KEYS = {
+    "preset": Spec(
+        "str", choices=("table2", "paper_7_2"), numeric=False, default="paper_7_2",
+        doc="the arm the other keys default to (paper_7_2 is lumped, table2 physical)",
+    ),
+}  # fmt: skip
 
 
 def build_plant(p: PlantParams, dtype) -> AbstractPlant:

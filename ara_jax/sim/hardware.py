@@ -28,6 +28,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, POS, choice, param
+
 __all__ = ["Actuator", "Sensor", "DQ_ESTIMATES"]
 
 DQ_ESTIMATES = ("measured", "difference")
@@ -40,9 +42,27 @@ class Actuator(eqx.Module):
     (> 0; adds two states).
     """
 
-    tau_max: Float[Array, 2] | None = None
-    rate_max: Float[Array, 2] | None = None
-    time_constant: Float[Array, 2] | None = None
+    tau_max: Float[Array, 2] | None = param(
+        optional=True,
+        unit="N m",
+        default_text="none (no limit)",
+        doc="the torque limit, +-tau_max",
+        **POS,
+    )
+    rate_max: Float[Array, 2] | None = param(
+        optional=True,
+        unit="N m/s",
+        default_text="none (no limit)",
+        doc="slew limit of the command, at each control sample",
+        **POS,
+    )
+    time_constant: Float[Array, 2] | None = param(
+        optional=True,
+        unit="s",
+        default_text="none (no lag)",
+        doc="first-order motor lag (two states); at least 5 sim.dt",
+        **POS,
+    )
 
     @property
     def n_states(self) -> int:
@@ -81,12 +101,23 @@ class Sensor(eqx.Module):
     a whole number); ``dq_estimate`` ("measured" or "difference") is static.
     """
 
-    q_noise_std: Float[Array, 2]
-    q_resolution: Float[Array, 2]
-    dq_noise_std: Float[Array, 2]
-    dq_filter_hz: Float[Array, 2]
-    seed: Float[Array, ""]
-    dq_estimate: str = eqx.field(static=True, default="measured")
+    q_noise_std: Float[Array, 2] = param(
+        unit="rad", default=[0.0, 0.0], doc="encoder noise, at each control sample", **NONNEG
+    )
+    q_resolution: Float[Array, 2] = param(
+        unit="rad", default=[0.0, 0.0], doc="encoder quantisation step (0: none)", **NONNEG
+    )
+    dq_noise_std: Float[Array, 2] = param(
+        unit="rad/s", default=[0.0, 0.0], doc="noise of a measured velocity", **NONNEG
+    )
+    dq_filter_hz: Float[Array, 2] = param(
+        unit="Hz", default=[50.0, 50.0], doc="difference: the first-order filter's corner", **POS
+    )
+    seed: Float[Array, ""] = param("int", default=0, doc="the noise's seed (sweepable)", lo=0)
+    dq_estimate: str = choice(
+        DQ_ESTIMATES, "measured",
+        doc="measured (dq plus noise) or difference (of the measured q, filtered)",
+    )  # fmt: skip
 
     def noise(self, k, dtype):
         """Four standard normal numbers (q1, q2, dq1, dq2) for sample ``k`` (an integer)."""

@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, POS, choice, param
 from ..control.adaptive_rbf import RBF_INPUTS, RBF_NETS, RBFParams
 from ..control.kinds import CONTROLLER_KINDS, AbstractControllerParams
 from ..control.reference import SineReference
-from ..control.sign import make_sign
+from ..control.sign import SIGN_KINDS, make_sign
 from ..model.base import HoverMotion
 from ..model.disturbance import Disturbance
 from ..model.params import PlantParams, build_plant
@@ -63,29 +64,42 @@ class DisturbanceParams(eqx.Module):
     """``[disturbance]``: ``coulomb`` (2,) N m, ``viscous`` (2,) N m s/rad, ``wrench`` (6,) N and
     N m, the friction's ``sign`` kind (static) and ``sign_width`` rad/s."""
 
-    coulomb: Leaf
-    viscous: Leaf
-    wrench: Leaf
-    sign_width: Leaf
-    sign: str = eqx.field(static=True, default="exact")
+    coulomb: Leaf = param(unit="N m", default=[25.0, 25.0], doc="Coulomb friction", **NONNEG)
+    viscous: Leaf = param(unit="N m s/rad", default=[0.0, 0.0], doc="viscous friction", **NONNEG)
+    wrench: Leaf = param(
+        "vec", 6, unit="N, N m", default=[0.0] * 6,
+        doc="force and moment the end effector exerts, earth frame",
+    )  # fmt: skip
+    sign_width: Leaf = param(
+        "float", unit="rad/s", default=0.01, doc="a smooth friction sign's width", **POS
+    )
+    sign: str = choice(SIGN_KINDS, "exact", doc="the friction's sign function")
 
 
 class BaseParams(eqx.Module):
     """``[base]``: ``motion`` (static) "fixed" or "hover", with the hover's amplitudes (3,) rad
     and m and frequencies (3,) Hz (kept, unused, under a fixed base)."""
 
-    euler_amplitude: Leaf
-    euler_frequency_hz: Leaf
-    position_amplitude: Leaf
-    position_frequency_hz: Leaf
-    motion: str = eqx.field(static=True, default="fixed")
+    euler_amplitude: Leaf = param(
+        "vec", 3, unit="rad", default=[0.05, 0.05, 0.0], doc="hover: roll, pitch, yaw amplitude"
+    )
+    euler_frequency_hz: Leaf = param(
+        "vec", 3, unit="Hz", default=[0.5, 0.4, 0.3], doc="hover: their frequencies", **NONNEG
+    )
+    position_amplitude: Leaf = param(
+        "vec", 3, unit="m", default=[0.05, 0.05, 0.1], doc="hover: x, y, z amplitude"
+    )
+    position_frequency_hz: Leaf = param(
+        "vec", 3, unit="Hz", default=[0.3, 0.3, 0.5], doc="hover: their frequencies", **NONNEG
+    )
+    motion: str = choice(("fixed", "hover"), "fixed", doc="the body: fixed, or a prescribed hover")
 
 
 class InitialParams(eqx.Module):
     """``[initial]``: ``q`` (2,) rad and ``dq`` (2,) rad/s at t = 0."""
 
-    q: Leaf
-    dq: Leaf
+    q: Leaf = param(unit="rad", default=[0.1, 0.11], doc="joint angles at t = 0")
+    dq: Leaf = param(unit="rad/s", default=[0.0, 0.0], doc="joint velocities at t = 0")
 
 
 class ScenarioParams(eqx.Module):

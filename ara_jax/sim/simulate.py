@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
+from .._declare import NONNEG, POS, Spec, setting
 from .._x64 import ensure_x64
 from ..control.base import AbstractController
 from ..model.dynamics import mcg
@@ -75,6 +76,7 @@ __all__ = [
     "DIAGNOSTIC_NAMES",
     "PRECISIONS",
     "precision_dtype",
+    "SIM_CONFIG_KEYS",
 ]
 
 #: ``sim.precision``: the arithmetic of a run. ``"float32"`` plain single precision (fast; its
@@ -82,6 +84,15 @@ __all__ = [
 #: float32 arithmetic with the state and the metric integrals accumulated by compensated (two-sum)
 #: summation (the default: agrees with float64 to ~1e-4 relative); ``"float64"`` double precision.
 PRECISIONS = ("float32", "compensated", "float64")
+
+
+#: ``[sim]`` keys that are no field of :class:`SimSettings`: the old spelling of the precision.
+SIM_CONFIG_KEYS = {
+    "x64": Spec(
+        "bool", numeric=False, default_text="false (sim.precision decides)",
+        doc="alias: true is precision = 'float64'",
+    ),
+}  # fmt: skip
 
 
 def precision_dtype(precision: str):
@@ -121,18 +132,24 @@ class SimSettings:
     scenario must be built in :attr:`dtype`).
     """
 
-    t_final: float = 10.0
-    dt: float = 2e-4
-    solver: str | type = "heun"
-    save_dt: float = 0.01
-    settle_time: float = 2.0
-    control_rate_hz: float = 0.0
-    q_bound: float = 50.0
-    dq_bound: float = 1e3
-    rtol: float = 1e-6
-    atol: float = 1e-8
+    t_final: float = setting("float", 10.0, unit="s", doc="the horizon", **POS)
+    dt: float = setting("float", 2e-4, unit="s", doc="the (first) step", **POS)
+    solver: str | type = setting("str", "heun", choices=(*FIXED_STEP, *ADAPTIVE))
+    save_dt: float = setting("float", 0.01, unit="s", doc="the saved samples' spacing", **POS)
+    settle_time: float = setting(
+        "float", 2.0, unit="s", doc="the *_settled metrics start here", **NONNEG
+    )
+    control_rate_hz: float = 0.0  # the [controller] table's key
+    q_bound: float = setting("float", 50.0, unit="rad", doc="|q| past it: diverged", **POS)
+    dq_bound: float = setting("float", 1000.0, unit="rad/s", doc="|dq| past it: diverged", **POS)
+    rtol: float = setting("float", 1e-6, doc="adaptive solvers' relative tolerance", **POS)
+    atol: float = setting("float", 1e-8, doc="adaptive solvers' absolute tolerance", **POS)
     max_steps: int = 1_000_000
-    precision: str = "compensated"
+    precision: str = setting(
+        "str", "compensated", choices=PRECISIONS,
+        doc="float32 (plain, an approximation), compensated (float32 arithmetic with "
+        "compensated accumulation: the default) or float64",
+    )  # fmt: skip
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:
