@@ -9,12 +9,12 @@ from ._errors import AraError as AraError
 from ._errors import ConfigError as ConfigError
 from ._errors import ParameterError as ParameterError
 from ._version import __version__ as __version__
+from .app.run import run as run
 from .app.sweep import run_sweep as run_sweep
 from .config import build_scenario as build_scenario
 from .config import params_from_config as params_from_config
 from .config.gains import load_gains as load_gains
 from .config.load import load_config as load_config
-from .config.load import run as run
 from .config.sweep import parse_sweep as parse_sweep
 from .control import AdaptiveRBFController as AdaptiveRBFController
 from .control import ComputedTorqueController as ComputedTorqueController

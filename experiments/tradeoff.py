@@ -116,10 +116,11 @@ def float64_check(a):
     default precision and at float64, side by side."""
     import copy
 
+    from ara_jax.app.tuning import evaluate
     from ara_jax.config.gains import apply_gains, load_gains
     from ara_jax.config.load import load_raw
     from ara_jax.config.schema import resolve
-    from ara_jax.config.tune import evaluate, parse_tune
+    from ara_jax.config.tune import parse_tune
 
     raw = shorten(load_raw(a.config, SHORT))
     holdout = parse_tune(raw, resolve(raw)).holdout

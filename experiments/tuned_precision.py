@@ -20,9 +20,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
 
+from ara_jax.app.tuning import evaluate  # noqa: E402
 from ara_jax.config.gains import apply_gains, load_gains  # noqa: E402
 from ara_jax.config.schema import load_toml, resolve  # noqa: E402
-from ara_jax.config.tune import evaluate, parse_tune  # noqa: E402
+from ara_jax.config.tune import parse_tune  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # a program of its own: float64 as the command runs
 

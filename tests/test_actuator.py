@@ -9,8 +9,8 @@ import pytest
 from helpers import SIM, make, nested
 
 from ara_jax._errors import ConfigError
+from ara_jax.app.run import feasibility
 from ara_jax.config import resolve
-from ara_jax.config.load import feasibility
 from ara_jax.control import ControllerState, ExactSign
 from ara_jax.control.base import AbstractController
 from ara_jax.sim import Actuator

@@ -11,9 +11,10 @@ import pytest
 from helpers import nested
 
 from ara_jax._errors import AraNotice, ConfigError
+from ara_jax.app.run import run
 from ara_jax.config.build import params_from_config
 from ara_jax.config.gains import gains_from_config, validate_gains
-from ara_jax.config.load import load_raw, run
+from ara_jax.config.load import load_raw
 from ara_jax.config.schema import resolve
 from ara_jax.config.tune import parse_tune
 from ara_jax.control import PIDController, PIDParams, Reference

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from ara_jax.app.main import main
+from ara_jax.app.run import run
 from ara_jax.app.sweep import run_sweep
 from ara_jax.batch import run as sweep_run
-from ara_jax.config.load import load_config, run
+from ara_jax.config.load import load_config
 from ara_jax.config.schema import resolve
 from ara_jax.config.sweep import parse_sweep
 

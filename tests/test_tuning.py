@@ -10,9 +10,10 @@ import pytest
 
 from ara_jax.app.main import main
 from ara_jax.app.tune import tune
+from ara_jax.app.tuning import evaluate
 from ara_jax.config.gains import apply_gains, gains_from_config, load_gains, write_gains
 from ara_jax.config.schema import resolve
-from ara_jax.config.tune import evaluate, make_problem, method_of, parse_tune, tuned_raw
+from ara_jax.config.tune import make_problem, method_of, parse_tune, tuned_raw
 from ara_jax.tune import tune as tune_mod
 from ara_jax.tune.tune import _compiled, optimise
 

@@ -74,8 +74,9 @@ def cmd_validate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from ..config.load import load_config, run
+    from ..config.load import load_config
     from .outputs import write_run
+    from .run import run
 
     cfg = load_config(args.config, args.set or (), args.gains)
     out = prepare_out_dir(args.out, force=args.force)

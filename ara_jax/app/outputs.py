@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from .._version import __version__
-from ..config.load import RunResult, config_jsonable, trajectory_table
 from ..io.files import mark_out_dir, save_figure, write_csv, write_json
 from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
+from .run import RunResult, config_jsonable, trajectory_table
 
 __all__ = ["write_run"]
 

@@ -11,10 +11,11 @@ import warnings
 from pathlib import Path
 
 from .._errors import AraNotice
-from ..config.load import load_config, run
+from ..config.load import load_config
 from ..io.files import atomic_write_text, mark_out_dir, save_figure, write_json
 from . import figures as figs
 from .outputs import write_run
+from .run import run
 
 __all__ = ["reproduce", "CLAIM", "claim_check"]
 

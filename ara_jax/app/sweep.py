@@ -13,12 +13,20 @@ import numpy as np
 
 from .._errors import AraNotice, ConfigError
 from .._version import __version__
-from ..batch.run import GROUP_LANES, STATUS, SweepResult
-from ..config.load import config_jsonable, load_raw
+from ..batch.run import GROUP_LANES, STATUS, ChunkStore, SweepResult, run_batch
+from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve, sim_settings
-from ..config.sweep import SweepSpec, config_hash, parse_sweep, sweep_config
+from ..config.sweep import (
+    SweepSpec,
+    check_p_axes,
+    config_hash,
+    parse_sweep,
+    sweep_axes,
+    sweep_base,
+)
 from ..io.files import mark_out_dir, prepare_out_dir, save_figure, write_csv, write_json, write_npz
 from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
+from .run import config_jsonable
 
 __all__ = [
     "run_sweep",
@@ -296,7 +304,7 @@ def run_sweep_command(args, progress=print) -> int:
             f"{len(jax.devices())} device(s), {jax.process_count()} process(es) -> {out}/"
         )
     if jax.process_index() == 0 and cfg.get("actuator.tau_max") is not None:
-        from ..config.load import feasibility
+        from .run import feasibility
 
         _, message = feasibility(cfg)
         if message:  # checked on the config's own values; the sweep's scenarios vary them
@@ -307,3 +315,37 @@ def run_sweep_command(args, progress=print) -> int:
             sweep_plots(out, spec, res, metric)
         progress(sweep_summary(res, out))
     return 0
+
+
+def sweep_config(
+    cfg: dict,
+    spec: SweepSpec,
+    out_dir=None,
+    progress: bool = True,
+    mesh_devices=None,
+    on_chunk=None,
+    threads: int | None = None,
+    table: str = "sweep",
+) -> SweepResult:
+    """The numeric sweep ``spec`` of a resolved config, run by :func:`~ara_jax.batch.run_batch`;
+    with ``out_dir`` resumable from its chunk files (results.csv is the app's:
+    ``ara_jax.app.sweep.run_sweep``)."""
+    values = spec.values()
+    check_p_axes(cfg, spec, values)
+    store = None
+    if out_dir is not None:
+        out_dir = mark_out_dir(out_dir) if jax.process_index() == 0 else Path(out_dir)
+        store = ChunkStore(out_dir, config_hash(cfg, spec))
+    return run_batch(
+        sweep_base(cfg, spec),
+        sweep_axes(cfg, spec, table),
+        values,
+        sim_settings(cfg),
+        chunk_size=spec.chunk_size,
+        store=store,
+        progress=progress,
+        mesh_devices=mesh_devices,
+        on_chunk=on_chunk,
+        threads=threads,
+        save_trajectories=spec.save_trajectories,
+    )

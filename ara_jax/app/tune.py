@@ -5,11 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..config.gains import write_gains
-from ..config.load import load_raw, run
+from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve
-from ..config.tune import TuneResult, TuneSpec, parse_tune, tune_config
+from ..config.tune import TuneSpec, parse_tune
 from ..io.files import prepare_out_dir, save_figure, write_csv
 from .figures import plot_errors
+from .run import run
+from .tuning import TuneResult, tune_config
 
 __all__ = ["tune", "run_tune_command"]
 

@@ -10,7 +10,6 @@ from .build import params_from_config as params_from_config
 from .gains import load_gains as load_gains
 from .load import load_config as load_config
 from .load import load_raw as load_raw
-from .load import run as run
 from .schema import DEFAULT_CONFIG as DEFAULT_CONFIG
 from .schema import SCHEMA as SCHEMA
 from .schema import apply_override as apply_override

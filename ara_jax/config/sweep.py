@@ -31,20 +31,16 @@ import dataclasses
 import hashlib
 import json
 import math
-from pathlib import Path
 from typing import Any
 
 import equinox as eqx
-import jax
 import numpy as np
 
 from .._errors import ConfigError
-from ..batch.run import ChunkStore, SweepResult, run_batch
-from ..io.files import mark_out_dir
 from ..model.plants import LUMPED_P_RULE, lumped_p_ok
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
-from .schema import SCHEMA, key_spec, sim_settings, suggest
+from .schema import SCHEMA, key_spec, suggest
 
 __all__ = [
     "Axis",
@@ -55,7 +51,7 @@ __all__ = [
     "config_hash",
     "sweep_axes",
     "sweep_base",
-    "sweep_config",
+    "check_p_axes",
 ]
 
 #: Structural keys a sweep may vary: each combination of their values is compiled once.
@@ -381,7 +377,7 @@ def sweep_base(cfg: dict, spec: SweepSpec) -> ScenarioParams:
     return params
 
 
-def _check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
+def check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
     ps = [i for i, a in enumerate(spec.axes) if a.base_key == "plant.p"]
     if not ps:
         return
@@ -395,37 +391,3 @@ def _check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
     if not np.all(lumped_p_ok(p)):
         names = ", ".join(f"sweep.axes.{spec.axes[i].key}" for i in ps)
         raise ConfigError(f"{names}: values break {LUMPED_P_RULE}")
-
-
-def sweep_config(
-    cfg: dict,
-    spec: SweepSpec,
-    out_dir=None,
-    progress: bool = True,
-    mesh_devices=None,
-    on_chunk=None,
-    threads: int | None = None,
-    table: str = "sweep",
-) -> SweepResult:
-    """The numeric sweep ``spec`` of a resolved config, run by :func:`~ara_jax.batch.run_batch`;
-    with ``out_dir`` resumable from its chunk files (results.csv is the app's:
-    ``ara_jax.app.sweep.run_sweep``)."""
-    values = spec.values()
-    _check_p_axes(cfg, spec, values)
-    store = None
-    if out_dir is not None:
-        out_dir = mark_out_dir(out_dir) if jax.process_index() == 0 else Path(out_dir)
-        store = ChunkStore(out_dir, config_hash(cfg, spec))
-    return run_batch(
-        sweep_base(cfg, spec),
-        sweep_axes(cfg, spec, table),
-        values,
-        sim_settings(cfg),
-        chunk_size=spec.chunk_size,
-        store=store,
-        progress=progress,
-        mesh_devices=mesh_devices,
-        on_chunk=on_chunk,
-        threads=threads,
-        save_trajectories=spec.save_trajectories,
-    )

@@ -1,0 +1,166 @@
+"""Running a tuning study: ``[tune]`` made into problems (config), optimised (tune), the result
+evaluated before and after on every scenario set and made into the tuned.json document. The
+files are ``app/tune.py``'s."""
+
+from __future__ import annotations
+
+import copy
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from .._version import __version__
+from ..config.gains import gains_from_config
+from ..config.schema import resolve
+from ..config.sweep import SweepSpec, config_hash
+from ..config.tune import TuneSpec, config_values, make_problem, method_of, tuned_raw
+from ..tune.tune import Programs, optimise
+from .sweep import sweep_config
+
+__all__ = ["TuneResult", "tune_config", "evaluate"]
+
+
+def evaluate(raw: dict, sspec: SweepSpec) -> dict:
+    """Metrics of a config over a scenario set, with its own sign and ``sim.t_final``."""
+    cfg = resolve(raw)
+    res = sweep_config(cfg, sspec, None, progress=False)
+    ok = np.asarray([s == "ok" for s in res.status])
+    e = res.metrics["rms_error_settled"]
+
+    def per_joint(x, fn):
+        return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
+
+    return {
+        "scenarios": int(len(ok)),
+        "diverged": int((~ok).sum()),
+        "rms_error_settled_median": per_joint(e, np.median),
+        "rms_error_settled_p95": per_joint(e, lambda x, axis: np.percentile(x, 95, axis=axis)),
+        "rms_error_settled_worst": per_joint(e, np.max),
+        "max_abs_error_median": per_joint(res.metrics["max_abs_error"], np.median),
+        "max_abs_error_worst": per_joint(res.metrics["max_abs_error"], np.max),
+        "torque_variation_median": per_joint(res.metrics["torque_variation"], np.median),
+        "max_abs_torque_worst": per_joint(res.metrics["max_abs_torque"], np.max),
+        "saturation_fraction_mean": per_joint(res.metrics["saturation_fraction"], np.mean),
+        "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
+        "rms_error_settled_max": float(np.max(e[ok])) if ok.any() else None,
+        "rms_torque_mean": float(np.mean(res.metrics["rms_torque"][ok])) if ok.any() else None,
+        "torque_variation_mean": float(np.mean(res.metrics["torque_variation"][ok]))
+        if ok.any()
+        else None,
+    }
+
+
+class TuneResult(NamedTuple):
+    params: dict[str, np.ndarray]  # resolved key -> tuned value
+    raw: dict  # the raw config with the tuned gains applied
+    gains: dict  # the tuned.json document
+    history: list[dict]
+    best_val: float
+    nodes: int | None
+    structure: list[dict] | None = None  # a structure search: each node count's result
+    before_raw: dict | None = None  # the raw config evaluated before tuning
+
+
+def tune_config(
+    raw: dict,
+    spec: TuneSpec,
+    out: Path | None = None,
+    resume: bool = False,
+    progress=print,
+    on_step=None,
+) -> TuneResult:
+    """Tune what ``[tune]`` says (checkpoints in ``out``), evaluate before and after on the
+    scenario sets, and build the tuned.json document; the files are the app's
+    (``ara_jax.app.tune.tune``).
+
+    ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
+    one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
+    the checkpoint on disk for ``resume``."""
+    t0 = time.perf_counter()
+    method, run = method_of(spec)
+    structure = []
+    programs = Programs()  # shared by this run's problems, dropped with it
+    if spec.nodes:
+        setups = [make_problem(raw, spec, nodes=n) for n in spec.nodes]
+        probs = [su.problem for su in setups]
+        if spec.structure_batched:
+            progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
+            labels = [f"n={n}" for n in spec.nodes]
+            runs, timing = optimise(
+                probs, method, run, out, resume, progress, labels=labels, on_step=on_step,
+                programs=programs,
+            )  # fmt: skip
+        else:
+            runs = []
+            for n, prob in zip(spec.nodes, probs):
+                progress(f"structure: {n} nodes")
+                (run_n,), timing = optimise(
+                    [prob], method, run, out, resume, progress, tag=f"_n{n}", on_step=on_step,
+                    programs=programs,
+                )  # fmt: skip
+                runs.append(run_n)
+        for n, (_, hist, bv) in zip(spec.nodes, runs):
+            structure.append(
+                {
+                    "nodes": n,
+                    "best_val_loss": bv,
+                    "train_loss": hist[-1]["train_loss"],
+                    "steps": len(hist),
+                }
+            )
+        i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
+        setup, (theta, history, best_val) = setups[i], runs[i]
+    else:
+        setup = make_problem(raw, spec)
+        ((theta, history, best_val),), timing = optimise(
+            [setup.problem], method, run, out, resume, progress, on_step=on_step,
+            programs=programs,
+        )  # fmt: skip
+    timing["programs_built"] = programs.built
+    wall = time.perf_counter() - t0
+
+    tuned = tuned_raw(setup, theta)
+    before_raw = copy.deepcopy(raw)
+    before_raw.pop("sweep", None)
+    before_raw.pop("tune", None)
+    sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
+    progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
+    metrics = {
+        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in sets},
+        "after": {s: evaluate(tuned, getattr(spec, s)) for s in sets},
+        "loss": {
+            "best_validation": best_val,
+            "first_train": history[0]["train_loss"],
+            "last_train": history[-1]["train_loss"],
+        },
+    }
+    cfg_t = resolve(tuned)
+    prov = {
+        "ara_jax_version": __version__,
+        "jax_version": jax.__version__,
+        "config_sha256": config_hash(resolve(before_raw), spec.train),
+        "method": spec.method,
+        "precision": cfg_t["sim.precision"],
+        "params": list(spec.params),
+        "steps": len(history),
+        "wall_s": wall,
+        "train": spec.train.to_json(),
+        "validate": spec.validate.to_json(),
+        "holdout": spec.holdout.to_json() if spec.holdout is not None else None,
+        "timing": timing,
+        "structure": structure or None,
+    }
+    gains = gains_from_config(cfg_t, prov, metrics)
+    return TuneResult(
+        config_values(setup, theta),
+        tuned,
+        gains,
+        history,
+        best_val,
+        int(cfg_t["controller.rbf.nodes"]) if cfg_t.get("controller.rbf.nodes") else None,
+        structure=structure or None,
+        before_raw=before_raw,
+    )
