@@ -22,6 +22,7 @@ from .._errors import AraNotice
 from ..config.build import build_scenario
 from ..config.load import config_dtype
 from ..config.schema import sim_settings
+from ..sim.params import build
 from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
@@ -107,11 +108,12 @@ def feasibility(cfg: dict, scenario=None) -> tuple[list[float], str | None]:
 _SIMULATE = jax.jit(simulate, static_argnums=(1, 2))
 
 
-def run(cfg: dict, save_trajectory: bool = True) -> RunResult:
-    """Simulate one resolved config. Warns (``AraNotice``) before the run when the reference
-    needs more torque than ``actuator.tau_max``; metrics include ``reference_peak_torque``."""
+def run(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
+    """Simulate one resolved config (or the tree ``params`` of its structure, with other values:
+    tuned gains). Warns (``AraNotice``) before the run when the reference needs more torque
+    than ``actuator.tau_max``; metrics include ``reference_peak_torque``."""
     dtype = config_dtype(cfg)
-    scenario = build_scenario(cfg, dtype)
+    scenario = build_scenario(cfg, dtype) if params is None else build(params, dtype)
     settings = sim_settings(cfg)
     peak, message = feasibility(cfg, scenario)
     if message:

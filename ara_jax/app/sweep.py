@@ -326,10 +326,11 @@ def sweep_config(
     on_chunk=None,
     threads: int | None = None,
     table: str = "sweep",
+    params=None,
 ) -> SweepResult:
     """The numeric sweep ``spec`` of a resolved config, run by :func:`~ara_jax.batch.run_batch`;
-    with ``out_dir`` resumable from its chunk files (results.csv is the app's:
-    ``ara_jax.app.sweep.run_sweep``)."""
+    with ``out_dir`` resumable from its chunk files (results.csv is :func:`run_sweep`'s).
+    ``params``: the tree the scenarios start from, if not the config's (tuned values)."""
     values = spec.values()
     check_p_axes(cfg, spec, values)
     store = None
@@ -337,7 +338,7 @@ def sweep_config(
         out_dir = mark_out_dir(out_dir) if jax.process_index() == 0 else Path(out_dir)
         store = ChunkStore(out_dir, config_hash(cfg, spec))
     return run_batch(
-        sweep_base(cfg, spec),
+        sweep_base(cfg, spec, params),
         sweep_axes(cfg, spec, table),
         values,
         sim_settings(cfg),

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ..config.gains import write_gains
 from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve
+from ..config.sweep import sweep_axes
 from ..config.tune import TuneSpec, parse_tune
 from ..io.files import prepare_out_dir, save_figure, write_csv
+from ..sim.params import apply_axes
 from .figures import plot_errors
 from .run import run
 from .tuning import TuneResult, tune_config
@@ -29,7 +33,7 @@ def tune(
     plot and, for a structure search, structure.csv and structure.png."""
     res = tune_config(raw, spec, out, resume, progress, on_step)
     if out is not None:
-        _write_outputs(Path(out), res, spec, res.structure, res.before_raw, res.raw)
+        _write_outputs(Path(out), res, spec, res.structure, res.before_raw)
     return res
 
 
@@ -85,7 +89,7 @@ def holdout_table(before: dict, after: dict) -> list[str]:
     return lines
 
 
-def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw, tuned_raw):
+def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw):
     import matplotlib.pyplot as plt
 
     write_gains(out / "tuned.json", res.gains)
@@ -116,10 +120,12 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     # Before/after tracking on the first validation scenario.
     v0 = spec.validate.values()[0]
     trs = {}
-    for label, r in (("paper settings", before_raw), ("tuned", tuned_raw)):
-        for a, x in zip(spec.validate.axes, v0):
-            r = apply_override(r, a.key, float(x))
-        trs[label] = run(resolve(r)).trajectory
+    r = before_raw
+    for a, x in zip(spec.validate.axes, v0):
+        r = apply_override(r, a.key, float(x))
+    trs["paper settings"] = run(resolve(r)).trajectory
+    axes = sweep_axes(res.cfg, spec.validate, "tune.validate")
+    trs["tuned"] = run(res.cfg, params=apply_axes(res.tree, axes, np.asarray(v0))).trajectory
     where = ", ".join(
         f"{a.key} = {x:.4g}{' ' + key_unit(a.key) if key_unit(a.key) else ''}"
         for a, x in zip(spec.validate.axes, v0)

@@ -10,10 +10,12 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .._version import __version__
-from ..config.gains import gains_from_config
+from ..config.build import params_from_config
+from ..config.gains import gains_from_params
 from ..config.schema import resolve
 from ..config.sweep import SweepSpec, config_hash
 from ..config.tune import TuneSpec, config_values, make_problem, method_of, tuned_raw
@@ -23,10 +25,13 @@ from .sweep import sweep_config
 __all__ = ["TuneResult", "tune_config", "evaluate"]
 
 
-def evaluate(raw: dict, sspec: SweepSpec) -> dict:
-    """Metrics of a config over a scenario set, with its own sign and ``sim.t_final``."""
-    cfg = resolve(raw)
-    res = sweep_config(cfg, sspec, None, progress=False)
+def evaluate(cfg: dict, sspec: SweepSpec, params=None) -> dict:
+    """Metrics of a resolved config over a scenario set, with its own sign and ``sim.t_final``
+    (``params``: its tree with other values, tuned gains; default the config's own). A raw
+    config is resolved first."""
+    if "sim.t_final" not in cfg:
+        cfg = resolve(cfg)
+    res = sweep_config(cfg, sspec, None, progress=False, params=params)
     ok = np.asarray([s == "ok" for s in res.status])
     e = res.metrics["rms_error_settled"]
 
@@ -54,6 +59,13 @@ def evaluate(raw: dict, sspec: SweepSpec) -> dict:
 
 
 class TuneResult(NamedTuple):
+    """A tuning run's outcome: ``tree`` the evaluation config's parameter tree with the tuned
+    values written in (what was evaluated and exported) and ``cfg`` that config (resolved);
+    ``params`` the tuned keys' values; ``raw`` the raw config with them written in (a config
+    file's worth, for the user); the tuned.json document, the history, the best validation
+    loss, the node count, a structure search's per-count results and the raw config evaluated
+    before tuning."""
+
     params: dict[str, np.ndarray]  # resolved key -> tuned value
     raw: dict  # the raw config with the tuned gains applied
     gains: dict  # the tuned.json document
@@ -62,6 +74,8 @@ class TuneResult(NamedTuple):
     nodes: int | None
     structure: list[dict] | None = None  # a structure search: each node count's result
     before_raw: dict | None = None  # the raw config evaluated before tuning
+    tree: object = None  # ScenarioParams: the evaluation config's tree, tuned
+    cfg: dict | None = None  # the evaluation config (resolved) the tree is of
 
 
 def tune_config(
@@ -122,26 +136,31 @@ def tune_config(
     timing["programs_built"] = programs.built
     wall = time.perf_counter() - t0
 
-    tuned = tuned_raw(setup, theta)
+    # The tuned values are written into the evaluation config's tree (its sign, horizon and
+    # node count): what is evaluated and exported. No raw dict is resolved again.
+    cfg_t = setup.cfg_eval
+    tree = setup.problem.decode(
+        {k: jnp.asarray(v) for k, v in theta.items()}, params_from_config(cfg_t)
+    )
     before_raw = copy.deepcopy(raw)
     before_raw.pop("sweep", None)
     before_raw.pop("tune", None)
+    cfg_before = resolve(before_raw)
     sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
     progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
     metrics = {
-        "before": {s: evaluate(before_raw, getattr(spec, s)) for s in sets},
-        "after": {s: evaluate(tuned, getattr(spec, s)) for s in sets},
+        "before": {s: evaluate(cfg_before, getattr(spec, s)) for s in sets},
+        "after": {s: evaluate(cfg_t, getattr(spec, s), tree) for s in sets},
         "loss": {
             "best_validation": best_val,
             "first_train": history[0]["train_loss"],
             "last_train": history[-1]["train_loss"],
         },
     }
-    cfg_t = resolve(tuned)
     prov = {
         "ara_jax_version": __version__,
         "jax_version": jax.__version__,
-        "config_sha256": config_hash(resolve(before_raw), spec.train),
+        "config_sha256": config_hash(cfg_before, spec.train),
         "method": spec.method,
         "precision": cfg_t["sim.precision"],
         "params": list(spec.params),
@@ -153,14 +172,17 @@ def tune_config(
         "timing": timing,
         "structure": structure or None,
     }
-    gains = gains_from_config(cfg_t, prov, metrics)
+    gains = gains_from_params(tree.controller, prov, metrics)
+    nodes = getattr(getattr(tree.controller, "rbf", None), "nodes", None)
     return TuneResult(
         config_values(setup, theta),
-        tuned,
+        tuned_raw(setup, theta),
         gains,
         history,
         best_val,
-        int(cfg_t["controller.rbf.nodes"]) if cfg_t.get("controller.rbf.nodes") else None,
+        int(round(float(nodes))) if nodes is not None else None,
         structure=structure or None,
         before_raw=before_raw,
+        tree=tree,
+        cfg=cfg_t,
     )

@@ -38,11 +38,13 @@ from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
 from ..control.sign import SIGN_KINDS
 from ..sim.params import CONTROLLER_KINDS, RBF_INPUTS
+from .build import params_from_config
 
 __all__ = [
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
     "gains_from_config",
+    "gains_from_params",
     "load_gains",
     "validate_gains",
     "apply_gains",
@@ -79,34 +81,36 @@ def _has_rbf(kind) -> bool:
     return kind in CONTROLLER_KINDS and "rbf" in subtables(CONTROLLER_KINDS[kind])
 
 
-def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
-    """The gains of a resolved config as a tuned.json document."""
-    kind = cfg["controller.kind"]
+def gains_from_params(ctrl, provenance: dict | None = None, metrics: dict | None = None):
+    """The tuned.json document of a controller's parameters (a kind's parameter module of the
+    tree, its values concrete): the kind's gains, its sign, anti-windup and networks."""
+    kind = type(ctrl).kind
+    own = specs(type(ctrl))
+    vec = lambda x: [float(v) for v in np.asarray(x, float).reshape(-1)]  # noqa: E731
     c: dict[str, Any] = {"kind": kind}
     for g in kind_gains(kind):
-        c[g] = [float(x) for x in np.asarray(cfg[f"controller.{g}"], float)]
-    if "controller.sign" in cfg:  # the kinds with a switching term
-        c["sign"] = "exact" if cfg["controller.sign"] == "sign" else cfg["controller.sign"]
-        c["sign_width"] = float(cfg["controller.sign_width"])
-    if cfg.get("controller.anti_windup", "none") != "none":
-        c["anti_windup"] = cfg["controller.anti_windup"]
-        c["anti_windup_gain"] = float(cfg["controller.anti_windup_gain"])
+        c[g] = vec(getattr(ctrl, g))
+    if "sign" in own:  # the kinds with a switching term
+        c["sign"] = "exact" if ctrl.sign == "sign" else ctrl.sign
+        c["sign_width"] = float(ctrl.sign_width)
+    if getattr(ctrl, "anti_windup", "none") != "none":
+        c["anti_windup"] = ctrl.anti_windup
+        c["anti_windup_gain"] = float(ctrl.anti_windup_gain)
     if _has_rbf(kind):
-        nmax = min(np.asarray(cfg[f"controller.rbf.centres_{n}"]).shape[1] for n in NETS)
-        nodes = cfg.get("controller.rbf.nodes")
-        n = int(round(float(nodes))) if nodes is not None else nmax
+        r = ctrl.rbf
+        nmax = min(np.shape(getattr(r, f"centres_{n}"))[1] for n in NETS)
+        n = int(round(float(r.nodes))) if r.nodes is not None else nmax
         rbf: dict[str, Any] = {"nodes": n}
         for net in NETS:
-            cen = np.asarray(cfg[f"controller.rbf.centres_{net}"], float)
+            cen = np.asarray(getattr(r, f"centres_{net}"), float)
             # One width per configured node (a number broadcasts); the active ones are exported.
-            wid = np.broadcast_to(
-                np.asarray(cfg[f"controller.rbf.width_{net}"], float), (cen.shape[1],)
-            )
-            cen = cen[:, :n]
-            gam = np.broadcast_to(np.asarray(cfg[f"controller.rbf.gamma_{net}"], float), (2,))
-            rbf[net] = {"centres": cen.tolist(), "widths": wid[:n].tolist(), "gamma": gam.tolist()}
-        if cfg.get("controller.rbf.leakage") is not None:
-            rbf["leakage"] = float(cfg["controller.rbf.leakage"])
+            wid = np.broadcast_to(np.asarray(getattr(r, f"width_{net}"), float), (cen.shape[1],))
+            gam = np.broadcast_to(np.asarray(getattr(r, f"gamma_{net}"), float), (2,))
+            rbf[net] = {
+                "centres": cen[:, :n].tolist(), "widths": wid[:n].tolist(), "gamma": gam.tolist()
+            }  # fmt: skip
+        if r.leakage is not None:
+            rbf["leakage"] = float(r.leakage)
         c["rbf"] = rbf
     return {
         "schema": SCHEMA_NAME,
@@ -115,6 +119,11 @@ def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict |
         "provenance": provenance or {},
         "metrics": metrics or {},
     }
+
+
+def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
+    """The gains of a resolved config as a tuned.json document (its tree's controller)."""
+    return gains_from_params(params_from_config(cfg).controller, provenance, metrics)
 
 
 def _fail(problems):

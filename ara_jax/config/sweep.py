@@ -362,10 +362,11 @@ def sweep_axes(cfg: dict, spec: SweepSpec, table: str = "sweep"):
     return tuple(out)
 
 
-def sweep_base(cfg: dict, spec: SweepSpec) -> ScenarioParams:
-    """The parameter tree every scenario of the sweep starts from: the config's own, with the
-    node count made a value (all nodes on) when an axis sets it and the config does not."""
-    params = params_from_config(cfg)
+def sweep_base(cfg: dict, spec: SweepSpec, params: ScenarioParams | None = None) -> ScenarioParams:
+    """The parameter tree every scenario of the sweep starts from: ``params`` (a tree of the
+    config's structure with other values: tuned gains) or the config's own, with the node count
+    made a value (all nodes on) when an axis sets it and the config does not."""
+    params = params_from_config(cfg) if params is None else params
     sets_nodes = any(ax.base_key == "controller.rbf.nodes" for ax in spec.axes)
     if sets_nodes and params.controller.rbf.nodes is None:
         r = params.controller.rbf
