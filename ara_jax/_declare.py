@@ -24,6 +24,7 @@ import equinox as eqx
 __all__ = [
     "Spec",
     "Derived",
+    "KindRegistry",
     "param",
     "choice",
     "setting",
@@ -144,6 +145,27 @@ def setting(kind: str, default, **spec) -> Any:
     :class:`Spec` (never traced: ``numeric=False``)."""
     s = Spec(kind=kind, numeric=False, default=default, **spec)
     return dataclasses.field(default=default, metadata={"spec": s})
+
+
+class KindRegistry(dict):
+    """The kinds of a table whose kind key picks a parameter module of its own: ``[controller]``
+    by ``kind``, ``[base]`` by ``motion``. Name -> module (its ``kind``), in registration order;
+    ``table``, ``key`` and the ``default`` kind say where it lives in the configuration."""
+
+    def __init__(self, table: str, key: str, default: str):
+        super().__init__()
+        self.table, self.key, self.default = table, key, default
+
+    def register(self, cls):
+        """Register a kind (a class decorator, once per kind) under ``cls.kind``."""
+        if cls.kind in self:
+            raise ValueError(f"{self.table}.{self.key} {cls.kind!r} is registered twice")
+        self[cls.kind] = cls
+        return cls
+
+    def reads(self, kind: str, name: str) -> bool:
+        """Whether kind ``kind`` has the field (or table) ``name``."""
+        return name in specs(self[kind]) or name in subtables(self[kind])
 
 
 def specs(cls) -> dict[str, Spec]:

@@ -85,6 +85,7 @@ def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, st
     """``(file, line, kind)`` for a kind's name spelled as a string outside its own module and
     the registries (``kinds``: name -> the file of its module, relative to ``root``)."""
     allowed = {"control/kinds.py"}  # the controller registry (its default kind)
+    allowed |= {"model/base.py"}  # the base kinds' module holds the registry and its default
     out = []
     for path in sorted(root.rglob("*.py")):
         rel = path.relative_to(root).as_posix()
@@ -94,23 +95,28 @@ def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, st
     return out
 
 
-def _controller_kind_files() -> dict[str, str]:
+def _kind_files() -> dict[str, str]:
+    """Each kind's name (controllers, bases) -> the file of its module."""
     import inspect
 
-    from ara_jax.control import CONTROLLER_KINDS
+    from ara_jax.config.schema import KIND_TABLES
 
     root = Path(graph_mod.ROOT)
     return {
         name: Path(inspect.getsourcefile(cls)).relative_to(root).as_posix()
-        for name, cls in CONTROLLER_KINDS.items()
+        for reg in KIND_TABLES.values()
+        for name, cls in reg.items()
     }
 
 
 @pytest.mark.check
 def test_a_kind_name_is_spelled_in_its_own_module_only():
     """Adding a kind is its module and one registration line: no other module of the package
-    spells a kind's name (a new kind needs no if-branch elsewhere)."""
-    assert _kind_literals(Path(graph_mod.ROOT), _controller_kind_files()) == []
+    spells a kind's name, a controller's or a base's (a new kind needs no if-branch
+    elsewhere)."""
+    kinds = _kind_files()
+    assert {"pid", "robust", "fixed", "hover"} <= set(kinds)
+    assert _kind_literals(Path(graph_mod.ROOT), kinds) == []
 
 
 @pytest.mark.check

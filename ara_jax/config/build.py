@@ -19,9 +19,9 @@ from .._declare import subtables
 from ..control.reference import SineReference
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import (
+    BASE_KINDS,
     CONTROLLER_KINDS,
     Accessor,
-    BaseParams,
     DisturbanceParams,
     InitialParams,
     PlantParams,
@@ -74,7 +74,7 @@ def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
         "plant": _table(PlantParams, cfg, "plant"),
         "controller": _table(kind, cfg, "controller", **sub),
         "disturbance": _table(DisturbanceParams, cfg, "disturbance"),
-        "base": _table(BaseParams, cfg, "base"),
+        "base": _table(BASE_KINDS[cfg["base.motion"]], cfg, "base"),
         "reference": _table(SineReference, cfg, "reference"),
         "initial": _table(InitialParams, cfg, "initial"),
         "actuator": _table(Actuator, cfg, "actuator") if cfg.get("actuator.present") else None,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .._declare import MISSING, specs, subtables
 from .._errors import AraNotice, ConfigError
-from ..control.kinds import CONTROLLER_KINDS, DEFAULT_KIND
+from ..control.kinds import DEFAULT_KIND
 from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     precision_dtype,
@@ -18,6 +18,7 @@ from ..sim.simulate import (
 from .gains import apply_gains, load_gains
 from .schema import (
     DEFAULT_CONFIG,
+    KIND_TABLES,
     SCHEMA,
     SENSOR_DEFAULTS,
     apply_override,
@@ -44,8 +45,8 @@ def _run_values(raw: dict, key: str) -> set:
     """The values of a structural key that a config runs: its own (or the default) and, where a
     sweep makes it a structural axis, every value of the axis."""
     section, name = key.split(".")
-    if section == "controller":
-        f = key_spec(key, raw_kind(raw))
+    if section in KIND_TABLES:
+        f = key_spec(key, {section: raw_kind(raw, section)})
         default = None if f is None or f.default is MISSING else f.default
     else:
         default = DEFAULT_CONFIG[section].get(name, SENSOR_DEFAULTS.get(name))
@@ -59,21 +60,23 @@ def _run_values(raw: dict, key: str) -> set:
     return values
 
 
-def _kind_keys() -> dict[str, tuple[str, ...]]:
-    """``[controller]`` keys (or tables) that not every controller kind reads: ``prefix -> the
-    kinds that read it``, from the kinds' declarations."""
-    names: dict[str, list[str]] = {}
-    for kind, cls in CONTROLLER_KINDS.items():
-        for name in (*specs(cls), *subtables(cls)):
-            names.setdefault(name, []).append(kind)
-    return {
-        f"controller.{n}": tuple(kinds)
-        for n, kinds in names.items()
-        if len(kinds) < len(CONTROLLER_KINDS)
-    }
+def _kind_keys() -> dict[str, tuple[str, str, tuple[str, ...]]]:
+    """The keys (or tables) of a kind table that not every kind reads: ``prefix -> (the kind
+    key, the kinds that read it)``, from the kinds' declarations."""
+    out = {}
+    for table, reg in KIND_TABLES.items():
+        names: dict[str, list[str]] = {}
+        for kind, cls in reg.items():
+            for name in (*specs(cls), *subtables(cls)):
+                names.setdefault(name, []).append(kind)
+        for n, kinds in names.items():
+            if len(kinds) < len(reg):
+                out[f"{table}.{n}"] = (f"{table}.{reg.key}", tuple(kinds))
+    return out
 
 
-#: Keys (or tables) that only some controller kinds read: ``prefix -> the kinds that read it``.
+#: Keys (or tables) that only some kinds read: ``prefix -> (the kind key, the kinds that read
+#: it)``.
 KIND_KEYS = _kind_keys()
 
 
@@ -81,15 +84,18 @@ def _belongs(key: str, prefix: str) -> bool:
     return key == prefix or key.startswith(prefix + ".")
 
 
-def _unused(raw: dict, key: str) -> tuple[str, bool] | None:
-    """Why the options of ``raw`` leave ``key`` unread (and whether it belongs to another
-    controller kind), or None when some run of the config reads it."""
-    kinds = _run_values(raw, "controller.kind")
-    said = " or ".join(repr(k) for k in sorted(kinds))
-    for prefix, readers in KIND_KEYS.items():
-        if _belongs(key, prefix) and not kinds & set(readers):
+def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
+    """Why the options of ``raw`` leave ``key`` unread, and the kind key (``controller.kind``,
+    ``base.motion``) when the key belongs to another kind (else False); None when some run of
+    the config reads it."""
+    for prefix, (kind_key, readers) in KIND_KEYS.items():
+        if not _belongs(key, prefix):
+            continue
+        kinds = _run_values(raw, kind_key)
+        if not kinds & set(readers):
+            said = " or ".join(repr(k) for k in sorted(kinds))
             who = " or ".join(repr(k) for k in readers)
-            return f"only controller.kind = {who} reads it, and controller.kind is {said}", True
+            return f"only {kind_key} = {who} reads it, and {kind_key} is {said}", kind_key
     for section in ("controller", "disturbance"):
         if key == f"{section}.sign_width":
             signs = _run_values(raw, f"{section}.sign")
@@ -106,9 +112,6 @@ def _unused(raw: dict, key: str) -> tuple[str, bool] | None:
         wanted = "measured" if key == "sensor.dq_noise_std" else "difference"
         if wanted not in _run_values(raw, "sensor.dq_estimate"):
             return f"only sensor.dq_estimate = {wanted!r} reads it", False
-    if key.startswith("base.") and key != "base.motion":
-        if raw.get("base", {}).get("motion", DEFAULT_CONFIG["base"]["motion"]) != "hover":
-            return "only base.motion = 'hover' reads it", False
     return None
 
 
@@ -161,7 +164,7 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
     for key in config_keys:
         why = _unused(raw, key)
         if why and why[1]:
-            problems.append(f"{key}: {why[0]} (set controller.kind too, or drop this --set)")
+            problems.append(f"{key}: {why[0]} (set {why[1]} too, or drop this --set)")
     if problems:
         raise ConfigError(problems)
     kind = _kind(raw)

@@ -22,12 +22,13 @@ import numpy as np
 from .._declare import MISSING, NONNEG, Derived, Spec, specs, subtables
 from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
-from ..control.kinds import CONTROLLER_KINDS, DEFAULT_KIND
+from ..control.kinds import CONTROLLER_KINDS
 from ..control.reference import SineReference
+from ..model.base import BASE_KINDS
 from ..model.params import PLANT_CONFIG_KEYS, PlantParams
 from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
 from ..sim.hardware import Actuator, Sensor
-from ..sim.params import BaseParams, DisturbanceParams, InitialParams
+from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
 
 __all__ = [
@@ -48,6 +49,9 @@ __all__ = [
     "raw_kind",
     "kind_defaults",
     "CONTROLLER_COMMON",
+    "KIND_TABLES",
+    "KIND_COMMON",
+    "cfg_kinds",
     "TABLES",
     "table_specs",
 ]
@@ -59,7 +63,6 @@ MIN_LAG_STEPS = 5
 TABLES = {
     "plant": PlantParams,
     "disturbance": DisturbanceParams,
-    "base": BaseParams,
     "reference": SineReference,
     "initial": InitialParams,
     "actuator": Actuator,
@@ -102,20 +105,39 @@ DEFAULT_CONFIG: dict[str, Any] = {
 #: kinds declared their own).
 Field = Spec
 
-#: ``[controller]`` keys every kind has beside its own: the kind, and the control rate (the
-#: simulation's, :class:`~ara_jax.sim.SimSettings`).
-CONTROLLER_COMMON = {
-    "kind": Spec("str", choices=tuple(CONTROLLER_KINDS), numeric=False, default=DEFAULT_KIND,
-                 doc="the controller (each kind's keys below name it)"),
-    "control_rate_hz": Spec("float", numeric=False, unit="Hz", default=0.0,
-                            doc="0: continuous control; else sampled, zero-order hold", **NONNEG),
+#: The tables whose kind key picks a parameter module of its own (``controller.kind``,
+#: ``base.motion``): each table's registry.
+KIND_TABLES = {"controller": CONTROLLER_KINDS, "base": BASE_KINDS}
+
+
+def _kind_key(reg, doc: str) -> Spec:
+    return Spec("str", choices=tuple(reg), numeric=False, default=reg.default, doc=doc)
+
+
+#: The keys every kind of a kind table has beside its own: the kind key first; the controller's
+#: control rate (the simulation's, :class:`~ara_jax.sim.SimSettings`).
+KIND_COMMON = {
+    "controller": {
+        "kind": _kind_key(CONTROLLER_KINDS, "the controller (each kind's keys below name it)"),
+        "control_rate_hz": Spec("float", numeric=False, unit="Hz", default=0.0,
+                                doc="0: continuous control; else sampled, zero-order hold",
+                                **NONNEG),
+    },
+    "base": {"motion": _kind_key(BASE_KINDS, "the body: fixed, or a prescribed hover")},
 }  # fmt: skip
+CONTROLLER_COMMON = KIND_COMMON["controller"]
 
 
-def kind_specs(kind: str) -> dict[str, Spec]:
-    """The ``controller.*`` keys of a controller kind (its subtables' aside), by full key."""
-    own = specs(CONTROLLER_KINDS[kind])
-    return {f"controller.{k}": f for k, f in {**CONTROLLER_COMMON, **own}.items()}
+def kind_specs(kind: str, table: str = "controller") -> dict[str, Spec]:
+    """The keys of kind ``kind`` of a kind table (the controller's by default; its subtables'
+    aside), by full key: the table's common keys, then the kind's own."""
+    own = specs(KIND_TABLES[table][kind])
+    return {f"{table}.{k}": f for k, f in {**KIND_COMMON[table], **own}.items()}
+
+
+def cfg_kinds(cfg: dict) -> dict[str, str]:
+    """The kind of every kind table of a resolved config (``{"controller": "pid", ...}``)."""
+    return {t: cfg[f"{t}.{reg.key}"] for t, reg in KIND_TABLES.items() if f"{t}.{reg.key}" in cfg}
 
 
 def _rbf_specs() -> dict[str, Spec]:
@@ -123,14 +145,14 @@ def _rbf_specs() -> dict[str, Spec]:
     return {f"controller.rbf.{k}": f for k, f in both.items()}
 
 
-def kind_defaults(kind: str) -> dict[str, Any]:
-    """A kind's ``[controller]`` table as the embedded defaults give it (TOML values; the
-    derived defaults and the keys without a value left out)."""
+def kind_defaults(kind: str, table: str = "controller") -> dict[str, Any]:
+    """A kind's table as the embedded defaults give it (TOML values; the derived defaults and
+    the keys without a value left out)."""
     out = {}
-    for key, f in kind_specs(kind).items():
+    for key, f in kind_specs(kind, table).items():
         if f.default is not MISSING and not isinstance(f.default, Derived):
             out[key.split(".", 1)[1]] = copy.deepcopy(f.default)
-    if "rbf" in subtables(CONTROLLER_KINDS[kind]):
+    if "rbf" in subtables(KIND_TABLES[table][kind]):
         out["rbf"] = {
             k.rsplit(".", 1)[1]: copy.deepcopy(f.default)
             for k, f in _rbf_specs().items()
@@ -139,17 +161,19 @@ def kind_defaults(kind: str) -> dict[str, Any]:
     return out
 
 
-DEFAULT_CONFIG["controller"] = kind_defaults(DEFAULT_KIND)
+for _t, _reg in KIND_TABLES.items():
+    DEFAULT_CONFIG[_t] = kind_defaults(_reg.default, _t)
 
 
 _PLANT_FIELDS = table_specs("plant")
 
 SCHEMA: dict[str, Field] = {f"plant.{k}": f for k, f in _PLANT_FIELDS.items()}
-#: Every kind's ``[controller]`` keys (a key of several kinds: its first declaration; what a
+#: Every kind's keys of each kind table (a key of several kinds: its first declaration; what a
 #: key accepts under a given kind is :func:`key_spec`'s), the networks' and the model's.
-for _kind in CONTROLLER_KINDS:
-    for _k, _f in kind_specs(_kind).items():
-        SCHEMA.setdefault(_k, _f)
+for _t, _reg in KIND_TABLES.items():
+    for _kind in _reg:
+        for _k, _f in kind_specs(_kind, _t).items():
+            SCHEMA.setdefault(_k, _f)
 SCHEMA.update(_rbf_specs())
 SCHEMA.update({f"controller.model.{k}": f for k, f in _PLANT_FIELDS.items()})
 for _t in TABLES:
@@ -161,21 +185,24 @@ for _t in TABLES:
 UNITS: dict[str, str] = {
     k: f.unit
     for k, f in SCHEMA.items()
-    if f.unit and not (k.startswith("controller.") and not k.startswith("controller.model."))
+    if f.unit and not (k.split(".")[0] in KIND_TABLES and not k.startswith("controller.model."))
 }
 
 
-def key_spec(key: str, kind: str | None = None) -> Spec | None:
-    """The declaration of a key (``controller.Kp`` as controller kind ``kind`` declares it, if
-    it does; else the first kind's), or None for an unknown key."""
-    if kind in CONTROLLER_KINDS and key.startswith("controller."):
-        own = kind_specs(kind).get(key)
+def key_spec(key: str, kind: str | dict | None = None) -> Spec | None:
+    """The declaration of a key (``controller.Kp`` as the kind in use declares it, if it does;
+    else the first kind's), or None for an unknown key. ``kind``: the controller's kind, or the
+    kind of each kind table (``{"controller": "pid", "base": "hover"}``)."""
+    kinds = {"controller": kind} if isinstance(kind, str) else (kind or {})
+    table = key.split(".", 1)[0]
+    if kinds.get(table) in KIND_TABLES.get(table, ()):
+        own = kind_specs(kinds[table], table).get(key)
         if own is not None:
             return own
     return SCHEMA.get(key)
 
 
-def key_unit(key: str, kind: str | None = None) -> str:
+def key_unit(key: str, kind: str | dict | None = None) -> str:
     """The unit of a config key (``plant.payload_mass`` -> ``kg``; an indexed key such as
     ``disturbance.coulomb[1]`` has its vector's unit; a controller key its kind's, ``kind``
     given); "" where it has none or none is known."""
@@ -223,7 +250,7 @@ def reference_markdown() -> str:
         if f.doc:
             accepts += f"; {f.doc}"
         if kinds is not None:
-            accepts += "; controller.kind = " + ", ".join(repr(k) for k in kinds)
+            accepts += f"; {kinds[0]} = " + ", ".join(repr(k) for k in kinds[1])
         default = _default_text(key, f).replace("|", "\\|")
         row = [f"`{key}`", default, f.unit or key_unit(key), accepts]
         row.append("yes" if f.numeric else "no (structural)")
@@ -232,17 +259,15 @@ def reference_markdown() -> str:
 
 
 def _reference_rows():
-    """``(key, spec, kinds)`` for docs/config.md: every key once, but a [controller] key once
+    """``(key, spec, kinds)`` for docs/config.md: every key once, but a kind table's key once
     per distinct declaration, with the kinds that read it (None: not a kind's own key)."""
     for key, f in SCHEMA.items():
-        if (
-            key.startswith("controller.")
-            and key.count(".") == 1
-            and key not in (f"controller.{k}" for k in CONTROLLER_COMMON)
-        ):
+        table, _, name = key.partition(".")
+        reg = KIND_TABLES.get(table)
+        if reg is not None and "." not in name and name not in KIND_COMMON[table]:
             groups: list[tuple[Spec, list[str]]] = []  # specs hold lists: grouped by equality
-            for kind in CONTROLLER_KINDS:
-                own = kind_specs(kind).get(key)
+            for kind in reg:
+                own = kind_specs(kind, table).get(key)
                 if own is None:
                     continue
                 same = next((g for g in groups if g[0] == own), None)
@@ -250,11 +275,11 @@ def _reference_rows():
                     groups.append((own, [kind]))
                 else:
                     same[1].append(kind)
-            yield from ((key, own, kinds) for own, kinds in groups)
+            yield from ((key, own, (f"{table}.{reg.key}", kinds)) for own, kinds in groups)
         elif key.startswith(("controller.rbf.", "controller.model.")):
             sub = key.split(".")[1]
             kinds = [k for k, cls in CONTROLLER_KINDS.items() if sub in subtables(cls)]
-            yield key, f, kinds
+            yield key, f, ("controller.kind", kinds)
         else:
             yield key, f, None
 
@@ -437,11 +462,11 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
             problems.append(f"{top}: unknown table{suggest(top)}")
             continue
     flat = _flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
-    kind = raw_kind(raw)
+    kinds = {t: raw_kind(raw, t) for t in KIND_TABLES}
     for key, v in flat.items():
         if key.split(".")[0] not in DEFAULT_CONFIG:
             continue
-        f = key_spec(key, kind)
+        f = key_spec(key, kinds)
         if f is None:
             if isinstance(v, dict):
                 problems.append(f"{key}: unknown table{suggest(key)}")
@@ -459,21 +484,23 @@ def numeric_keys() -> list[str]:
     return [k for k, f in SCHEMA.items() if f.numeric]
 
 
-def raw_kind(raw: dict) -> str:
-    """The controller kind a raw config runs (its own, if it names a known one, else the
-    default's)."""
-    c = raw.get("controller") if isinstance(raw, dict) else None
-    kind = c.get("kind", DEFAULT_KIND) if isinstance(c, dict) else DEFAULT_KIND
-    return kind if kind in CONTROLLER_KINDS else DEFAULT_KIND
+def raw_kind(raw: dict, table: str = "controller") -> str:
+    """The kind of a kind table (the controller's by default) a raw config runs: its own, if it
+    names a known one, else the default."""
+    reg = KIND_TABLES[table]
+    c = raw.get(table) if isinstance(raw, dict) else None
+    kind = c.get(reg.key, reg.default) if isinstance(c, dict) else reg.default
+    return kind if kind in reg else reg.default
 
 
-def _resolve_controller(values: dict, out: dict, problems: list[str]) -> None:
-    """``[controller]`` of the kind the config names: each declared key as given or its
-    default (a derived one from the others), the model and the networks where the kind has
-    them. Keys of other kinds are checked (``validate_raw``) but not resolved."""
-    kind = values.get("controller.kind", DEFAULT_KIND)
-    cls = CONTROLLER_KINDS[kind]
-    own = kind_specs(kind)
+def _resolve_kind(table: str, values: dict, out: dict, problems: list[str]):
+    """A kind table of the kind the config names: each declared key as given or its default (a
+    derived one from the others), then the kind's own check. Keys of other kinds are checked
+    (``validate_raw``) but not resolved. Returns the kind's module."""
+    reg = KIND_TABLES[table]
+    kind = values.get(f"{table}.{reg.key}", reg.default)
+    cls = reg[kind]
+    own = kind_specs(kind, table)
     derived = {}
     for key, f in own.items():
         if key in values:
@@ -484,11 +511,18 @@ def _resolve_controller(values: dict, out: dict, problems: list[str]) -> None:
         else:
             v = None if f.default is MISSING else copy.deepcopy(f.default)
         out[key] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
-    table = {k.split(".", 1)[1]: v for k, v in out.items() if k.startswith("controller.")}
+    fields = {k.split(".", 1)[1]: v for k, v in out.items() if k.startswith(f"{table}.")}
     for key, d in derived.items():
-        out[key] = table[key.split(".", 1)[1]] = d.fn(table)
+        out[key] = fields[key.split(".", 1)[1]] = d.fn(fields)
     if not problems:
-        problems += cls.problems(table, float(out["controller.control_rate_hz"]))
+        problems += cls.problems(fields, out)
+    return cls
+
+
+def _resolve_controller(values: dict, out: dict, problems: list[str]) -> None:
+    """``[controller]`` of the kind the config names (:func:`_resolve_kind`), and the model
+    and the networks where the kind has them."""
+    cls = _resolve_kind("controller", values, out, problems)
     has = subtables(cls)
     given_model = any(k.startswith("controller.model.") for k in values)
     if given_model:  # checked whoever reads it; kept where the kind has a model
@@ -610,9 +644,8 @@ def resolve(raw: dict) -> dict[str, Any]:
     d = DEFAULT_CONFIG
     out: dict[str, Any] = {}
     out.update(_resolve_plant(values, "plant", problems, d["plant"]["model"]))
-    _resolve_controller(values, out, problems)
     _resolve_hardware(raw, values, out)
-    for table in ("disturbance", "base", "reference", "initial", "sim"):
+    for table in ("disturbance", "reference", "initial", "sim"):
         for k, default in d[table].items():
             if isinstance(default, dict):
                 continue
@@ -622,6 +655,8 @@ def resolve(raw: dict) -> dict[str, Any]:
                 v = np.asarray(v, dtype=np.float64)
             out[key] = v
     _resolve_precision(values, out, problems)
+    _resolve_controller(values, out, problems)
+    _resolve_kind("base", values, out, problems)
     # Cross-field checks on the simulation settings.
     if not problems:
         _check_hardware(out, problems)
@@ -632,10 +667,6 @@ def resolve(raw: dict) -> dict[str, Any]:
             sim_settings(out, SimSettings)
         except ValueError as e:
             problems.append(str(e))
-        if out["base.motion"] == "hover" and out["plant.model"] != "physical":
-            problems.append(
-                "base.motion: 'hover' needs plant.model = 'physical' (floating-base dynamics)"
-            )
     if problems:
         raise ConfigError(problems)
     return out

@@ -40,7 +40,7 @@ from .._errors import ConfigError
 from ..model.plants import LUMPED_P_RULE, lumped_p_ok
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
-from .schema import SCHEMA, key_spec, suggest
+from .schema import SCHEMA, cfg_kinds, key_spec, suggest
 
 __all__ = [
     "Axis",
@@ -183,7 +183,7 @@ def axis_targets(axis_key: str, cfg: dict, table: str = "sweep") -> list[tuple[s
                 raise ConfigError(f"{name}: index out of range (0..{n - 1})")
             targets.append((k, None if idx is None else ("node", idx)))
         return targets
-    f = key_spec(base, cfg.get("controller.kind"))
+    f = key_spec(base, cfg_kinds(cfg))
     if f is None:
         raise ConfigError(f"{name}: unknown key{suggest(base)}")
     if not f.numeric:
@@ -210,8 +210,8 @@ def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict, table: str = "swee
     if not np.all(np.isfinite(vals)):
         raise ConfigError(f"{name}: expected finite values")
     base = ax.base_key
-    kind = cfg.get("controller.kind")
-    f = key_spec(base, kind) or key_spec(base + "_M", kind)
+    kinds = cfg_kinds(cfg)
+    f = key_spec(base, kinds) or key_spec(base + "_M", kinds)
     if f is not None and f.lo is not None:
         ok = vals > f.lo if f.lo_open else vals >= f.lo
         if not np.all(ok):

@@ -17,7 +17,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._declare import NONNEG, POS, choice, param, specs, subtable, subtables
+from .._declare import NONNEG, POS, KindRegistry, choice, param, subtable
 from ..model.params import PlantParams, build_plant
 from ..model.plants import AbstractPlant
 from .antiwindup import ANTI_WINDUP_KINDS, make_anti_windup
@@ -57,30 +57,23 @@ class AbstractControllerParams(eqx.Module):
         """The controller these parameters describe."""
 
     @classmethod
-    def problems(cls, table: dict, control_rate_hz: float) -> list[str]:
+    def problems(cls, table: dict, cfg: dict) -> list[str]:
         """What is wrong with a resolved table (field name -> value) beyond each field's own
-        bounds, at the control rate (0: continuous): one line per problem, naming the key."""
+        bounds, given the resolved config so far (``cfg``, flat keys): one line per problem,
+        naming the key."""
         return []
 
 
-#: The controller kinds by ``controller.kind`` name, in registration order: the one list.
-CONTROLLER_KINDS: dict[str, type[AbstractControllerParams]] = {}
-#: The kind of the embedded defaults (the paper's section 7.2).
-DEFAULT_KIND = "adaptive_rbf"
-
-
-def register(cls: type[AbstractControllerParams]) -> type[AbstractControllerParams]:
-    """Register a controller kind under ``cls.kind`` (a class decorator, once per kind)."""
-    if cls.kind in CONTROLLER_KINDS:
-        raise ValueError(f"controller kind {cls.kind!r} is registered twice")
-    CONTROLLER_KINDS[cls.kind] = cls
-    return cls
+#: The controller kinds by ``controller.kind`` name, in registration order: the one list; the
+#: embedded defaults' kind (the paper's section 7.2) is its default.
+CONTROLLER_KINDS = KindRegistry("controller", "kind", "adaptive_rbf")
+DEFAULT_KIND = CONTROLLER_KINDS.default
+register = CONTROLLER_KINDS.register
 
 
 def kind_reads(kind: str, name: str) -> bool:
     """Whether controller kind ``kind`` has the field (or table) ``name``."""
-    cls = CONTROLLER_KINDS[kind]
-    return name in specs(cls) or name in subtables(cls)
+    return CONTROLLER_KINDS.reads(kind, name)
 
 
 # --------------------------------------------------------------------------- shared fields

@@ -104,7 +104,8 @@ class PIDParams(AbstractControllerParams):
         )
 
     @classmethod
-    def problems(cls, table: dict, control_rate_hz: float) -> list[str]:
+    def problems(cls, table: dict, cfg: dict) -> list[str]:
+        control_rate_hz = float(cfg["controller.control_rate_hz"])
         f = table["derivative_filter_hz"]
         if control_rate_hz > 0 and any(2 * math.pi * x / control_rate_hz >= 2 for x in f):
             return [

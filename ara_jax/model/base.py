@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import abc
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["BaseMotion", "HoverMotion", "fixed_base", "hover_base"]
+from .._declare import NONNEG, KindRegistry, param
+
+__all__ = [
+    "BaseMotion",
+    "HoverMotion",
+    "fixed_base",
+    "hover_base",
+    "AbstractBaseParams",
+    "FixedBaseParams",
+    "HoverParams",
+    "BASE_KINDS",
+]
 
 
 class BaseMotion(NamedTuple):
@@ -68,3 +80,68 @@ class HoverMotion(eqx.Module):
             self.position_amplitude,
             self.position_frequency_hz,
         )
+
+
+class AbstractBaseParams(eqx.Module):
+    """The ``[base]`` table of one kind (``base.motion``), a field a key: ``build(dtype)`` makes
+    the body's motion (None: a fixed base); ``problems(table, cfg)`` checks it against the
+    resolved config so far (one line per problem, naming the key)."""
+
+    kind: ClassVar[str]
+
+    @abc.abstractmethod
+    def build(self, dtype):
+        """The base's motion module, every array in ``dtype`` (None for a fixed base)."""
+
+    @classmethod
+    def problems(cls, table: dict, cfg: dict) -> list[str]:
+        return []
+
+
+#: The base kinds by ``base.motion`` name; a fixed base by default (the paper's).
+BASE_KINDS = KindRegistry("base", "motion", "fixed")
+
+
+@BASE_KINDS.register
+class FixedBaseParams(AbstractBaseParams):
+    """``base.motion = "fixed"``: the arm's mount at rest, level (the paper's)."""
+
+    kind = "fixed"
+
+    def build(self, dtype):
+        return None
+
+
+@BASE_KINDS.register
+class HoverParams(AbstractBaseParams):
+    """``base.motion = "hover"``: a prescribed gusting hover, each body coordinate
+    ``A sin(2 pi f t)``; it needs the physical plant (the floating-base dynamics)."""
+
+    kind = "hover"
+    euler_amplitude: Float[Array, 3] = param(
+        "vec", 3, unit="rad", default=[0.05, 0.05, 0.0], doc="roll, pitch, yaw amplitude"
+    )
+    euler_frequency_hz: Float[Array, 3] = param(
+        "vec", 3, unit="Hz", default=[0.5, 0.4, 0.3], doc="their frequencies", **NONNEG
+    )
+    position_amplitude: Float[Array, 3] = param(
+        "vec", 3, unit="m", default=[0.05, 0.05, 0.1], doc="x, y, z amplitude"
+    )
+    position_frequency_hz: Float[Array, 3] = param(
+        "vec", 3, unit="Hz", default=[0.3, 0.3, 0.5], doc="their frequencies", **NONNEG
+    )
+
+    def build(self, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        return HoverMotion(
+            euler_amplitude=a(self.euler_amplitude),
+            euler_frequency_hz=a(self.euler_frequency_hz),
+            position_amplitude=a(self.position_amplitude),
+            position_frequency_hz=a(self.position_frequency_hz),
+        )
+
+    @classmethod
+    def problems(cls, table: dict, cfg: dict) -> list[str]:
+        if cfg.get("plant.model") != "physical":
+            return ["base.motion: 'hover' needs plant.model = 'physical' (floating-base dynamics)"]
+        return []

@@ -32,7 +32,7 @@ from ..control.adaptive_rbf import RBF_INPUTS, RBF_NETS, RBFParams
 from ..control.kinds import CONTROLLER_KINDS, AbstractControllerParams
 from ..control.reference import SineReference
 from ..control.sign import SIGN_KINDS, make_sign
-from ..model.base import HoverMotion
+from ..model.base import BASE_KINDS, AbstractBaseParams
 from ..model.disturbance import Disturbance
 from ..model.params import PlantParams, build_plant
 from .hardware import Actuator, Sensor
@@ -43,7 +43,7 @@ __all__ = [
     "RBFParams",
     "AbstractControllerParams",
     "DisturbanceParams",
-    "BaseParams",
+    "AbstractBaseParams",
     "InitialParams",
     "ScenarioParams",
     "Accessor",
@@ -53,6 +53,7 @@ __all__ = [
     "cast",
     # the control layer's registries, named here for the layers above
     "CONTROLLER_KINDS",
+    "BASE_KINDS",
     "RBF_INPUTS",
     "RBF_NETS",
 ]
@@ -76,25 +77,6 @@ class DisturbanceParams(eqx.Module):
     sign: str = choice(SIGN_KINDS, "exact", doc="the friction's sign function")
 
 
-class BaseParams(eqx.Module):
-    """``[base]``: ``motion`` (static) "fixed" or "hover", with the hover's amplitudes (3,) rad
-    and m and frequencies (3,) Hz (kept, unused, under a fixed base)."""
-
-    euler_amplitude: Leaf = param(
-        "vec", 3, unit="rad", default=[0.05, 0.05, 0.0], doc="hover: roll, pitch, yaw amplitude"
-    )
-    euler_frequency_hz: Leaf = param(
-        "vec", 3, unit="Hz", default=[0.5, 0.4, 0.3], doc="hover: their frequencies", **NONNEG
-    )
-    position_amplitude: Leaf = param(
-        "vec", 3, unit="m", default=[0.05, 0.05, 0.1], doc="hover: x, y, z amplitude"
-    )
-    position_frequency_hz: Leaf = param(
-        "vec", 3, unit="Hz", default=[0.3, 0.3, 0.5], doc="hover: their frequencies", **NONNEG
-    )
-    motion: str = choice(("fixed", "hover"), "fixed", doc="the body: fixed, or a prescribed hover")
-
-
 class InitialParams(eqx.Module):
     """``[initial]``: ``q`` (2,) rad and ``dq`` (2,) rad/s at t = 0."""
 
@@ -112,7 +94,7 @@ class ScenarioParams(eqx.Module):
     plant: PlantParams
     controller: AbstractControllerParams
     disturbance: DisturbanceParams
-    base: BaseParams
+    base: AbstractBaseParams
     reference: SineReference
     initial: InitialParams
     actuator: Actuator | None = None
@@ -185,15 +167,7 @@ def build(params: ScenarioParams, dtype=jnp.float32) -> Scenario:
         wrench=a(d.wrench),
         sign=make_sign(d.sign, a(d.sign_width)),
     )
-    b = params.base
-    base = None
-    if b.motion == "hover":
-        base = HoverMotion(
-            euler_amplitude=a(b.euler_amplitude),
-            euler_frequency_hz=a(b.euler_frequency_hz),
-            position_amplitude=a(b.position_amplitude),
-            position_frequency_hz=a(b.position_frequency_hz),
-        )
+    base = params.base.build(dtype)
     # The tables that are sim modules themselves: their leaves in the run's dtype.
     ref = jax.tree_util.tree_map(a, params.reference)
     act = None if params.actuator is None else jax.tree_util.tree_map(a, params.actuator)
