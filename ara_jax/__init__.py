@@ -20,6 +20,7 @@ from .control import AdaptiveRBFController as AdaptiveRBFController
 from .control import ComputedTorqueController as ComputedTorqueController
 from .control import ExactSign as ExactSign
 from .control import PDGravityController as PDGravityController
+from .control import PIDController as PIDController
 from .control import RobustController as RobustController
 from .control import SatSign as SatSign
 from .control import TanhSign as TanhSign
@@ -43,3 +44,46 @@ from .sim import simulate_trajectory as simulate_trajectory
 from .sim.params import Accessor as Accessor
 from .sim.params import ScenarioParams as ScenarioParams
 from .sim.params import build as build
+
+#: The package face: what `help(ara_jax)` and editors list.
+__all__ = [
+    "AraError",
+    "ConfigError",
+    "ParameterError",
+    "__version__",
+    "run",
+    "run_sweep",
+    "build_scenario",
+    "params_from_config",
+    "load_gains",
+    "load_config",
+    "parse_sweep",
+    "AdaptiveRBFController",
+    "ComputedTorqueController",
+    "ExactSign",
+    "PDGravityController",
+    "PIDController",
+    "RobustController",
+    "SatSign",
+    "TanhSign",
+    "AbstractPlant",
+    "BaseMotion",
+    "LumpedArm",
+    "PhysicalArm",
+    "dynamics",
+    "kinematics",
+    "lumped_arm",
+    "physical_arm",
+    "presets",
+    "AbstractAdjoint",
+    "CheckpointAdjoint",
+    "DiscreteAdjoint",
+    "Scenario",
+    "SimSettings",
+    "simulate",
+    "simulate_batch",
+    "simulate_trajectory",
+    "Accessor",
+    "ScenarioParams",
+    "build",
+]
