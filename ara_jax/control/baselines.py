@@ -81,6 +81,13 @@ class ComputedTorqueController(AbstractController):
         return mcg(self.model, q, dq)
 
 
+def _baseline(cls, p, plant, dtype):
+    """A baseline controller ``cls`` of parameters ``p`` (``Kp``, ``Kd``, its model, its sign)."""
+    a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    model = controller_model(p, plant, dtype)
+    return cls(Kp=a(p.Kp), Kd=a(p.Kd), model=model, sign=controller_sign(p, dtype))
+
+
 @register
 class PDParams(AbstractControllerParams):
     """``controller.kind = "pd"``: PD plus the calculated model's gravity."""
@@ -94,10 +101,7 @@ class PDParams(AbstractControllerParams):
     model: object = model_field()
 
     def build(self, plant, dtype):
-        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-        model = controller_model(self, plant, dtype)
-        sign = controller_sign(self, dtype)
-        return PDGravityController(Kp=a(self.Kp), Kd=a(self.Kd), model=model, sign=sign)
+        return _baseline(PDGravityController, self, plant, dtype)
 
 
 @register
@@ -114,7 +118,4 @@ class ComputedTorqueParams(AbstractControllerParams):
     model: object = model_field()
 
     def build(self, plant, dtype):
-        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-        model = controller_model(self, plant, dtype)
-        sign = controller_sign(self, dtype)
-        return ComputedTorqueController(Kp=a(self.Kp), Kd=a(self.Kd), model=model, sign=sign)
+        return _baseline(ComputedTorqueController, self, plant, dtype)
