@@ -10,7 +10,6 @@ from pathlib import Path
 
 from .._declare import MISSING, specs, subtables
 from .._errors import AraNotice, ConfigError
-from ..control.kinds import DEFAULT_KIND
 from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     precision_dtype,
@@ -35,10 +34,6 @@ __all__ = [
     "load_raw",
     "config_dtype",
 ]
-
-
-def _kind(raw: dict) -> str:
-    return raw.get("controller", {}).get("kind", DEFAULT_KIND)
 
 
 def _run_values(raw: dict, key: str) -> set:
@@ -167,7 +162,7 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
             problems.append(f"{key}: {why[0]} (set {why[1]} too, or drop this --set)")
     if problems:
         raise ConfigError(problems)
-    kind = _kind(raw)
+    kind = raw_kind(raw)
     if gains is not None:
         doc = load_gains(gains) if not isinstance(gains, dict) else gains
         new_kind = doc["controller"]["kind"]

@@ -48,7 +48,6 @@ __all__ = [
     "reference_markdown",
     "raw_kind",
     "kind_defaults",
-    "CONTROLLER_COMMON",
     "KIND_TABLES",
     "KIND_COMMON",
     "cfg_kinds",
@@ -101,10 +100,6 @@ DEFAULT_CONFIG: dict[str, Any] = {
 }
 
 
-#: A key's declaration (``ara_jax._declare.Spec``; the name the configuration used before the
-#: kinds declared their own).
-Field = Spec
-
 #: The tables whose kind key picks a parameter module of its own (``controller.kind``,
 #: ``base.motion``): each table's registry.
 KIND_TABLES = {"controller": CONTROLLER_KINDS, "base": BASE_KINDS}
@@ -125,7 +120,6 @@ KIND_COMMON = {
     },
     "base": {"motion": _kind_key(BASE_KINDS, "the body: fixed, or a prescribed hover")},
 }  # fmt: skip
-CONTROLLER_COMMON = KIND_COMMON["controller"]
 
 
 def kind_specs(kind: str, table: str = "controller") -> dict[str, Spec]:
@@ -167,7 +161,7 @@ for _t, _reg in KIND_TABLES.items():
 
 _PLANT_FIELDS = table_specs("plant")
 
-SCHEMA: dict[str, Field] = {f"plant.{k}": f for k, f in _PLANT_FIELDS.items()}
+SCHEMA: dict[str, Spec] = {f"plant.{k}": f for k, f in _PLANT_FIELDS.items()}
 #: Every kind's keys of each kind table (a key of several kinds: its first declaration; what a
 #: key accepts under a given kind is :func:`key_spec`'s), the networks' and the model's.
 for _t, _reg in KIND_TABLES.items():
@@ -370,7 +364,7 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _check_value(key: str, f: Field, v: Any, problems: list[str]) -> Any:
+def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
     """Check one value; return its normalised form (or None after recording a problem)."""
 
     def bad(extra: str = ""):

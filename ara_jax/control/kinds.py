@@ -29,7 +29,6 @@ __all__ = [
     "CONTROLLER_KINDS",
     "DEFAULT_KIND",
     "register",
-    "kind_reads",
     "sign_field",
     "sign_width_field",
     "model_scale_field",
@@ -69,11 +68,6 @@ class AbstractControllerParams(eqx.Module):
 CONTROLLER_KINDS = KindRegistry("controller", "kind", "adaptive_rbf")
 DEFAULT_KIND = CONTROLLER_KINDS.default
 register = CONTROLLER_KINDS.register
-
-
-def kind_reads(kind: str, name: str) -> bool:
-    """Whether controller kind ``kind`` has the field (or table) ``name``."""
-    return CONTROLLER_KINDS.reads(kind, name)
 
 
 # --------------------------------------------------------------------------- shared fields
