@@ -238,6 +238,22 @@ def test_export_then_gains_roundtrip(tmp_path):
     assert list(cfg["controller.Kp"]) == [50.0, 60.0]
 
 
+def test_export_then_gains_says_nothing_the_user_did_not_cause(tmp_path, capsys):
+    """A round trip export -> --gains prints no notice: tuned.json holds the sign's width even
+    for an exact sign (which reads none), and it is not written into the config then; a smooth
+    sign's width is applied."""
+    out = tmp_path / "g.json"
+    assert main(["export", "experiments/configs/paper_7_2.toml", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["export", "--gains", str(out)]) == 0
+    assert "notice" not in capsys.readouterr().err
+    doc = load_gains(out)
+    assert "sign_width" in doc["controller"] and doc["controller"]["sign"] == "exact"
+    assert "sign_width" not in apply_gains({}, doc)["controller"]
+    doc["controller"].update(sign="tanh", sign_width=0.2)
+    assert resolve(apply_gains({}, doc))["controller.sign_width"] == 0.2
+
+
 def _good(tmp_path):
     out = tmp_path / "g.json"
     assert main(["export", "--out", str(out)]) == 0

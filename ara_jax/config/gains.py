@@ -36,7 +36,7 @@ import numpy as np
 from .._declare import specs, subtables
 from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
-from ..control.sign import SIGN_KINDS
+from ..control.sign import SIGN_KINDS, SMOOTH_SIGNS
 from ..sim.params import CONTROLLER_KINDS, RBF_INPUTS
 from .build import params_from_config
 
@@ -273,9 +273,13 @@ def apply_gains(raw: dict, doc: dict) -> dict:
     ctrl["kind"] = kind
     for g in kind_gains(kind):
         ctrl[g] = list(c[g])
-    for k in ("sign", "sign_width", "anti_windup", "anti_windup_gain"):
+    for k in ("sign", "anti_windup", "anti_windup_gain"):
         if k in c:
             ctrl[k] = c[k]
+    # tuned.json always holds the sign's width; only a smooth sign reads it, so only then is it
+    # written into the config (an exact sign's would be a notice the user never caused).
+    if "sign_width" in c and c.get("sign") in SMOOTH_SIGNS:
+        ctrl["sign_width"] = c["sign_width"]
     if _has_rbf(kind):
         rbf = {}
         for net in NETS:
