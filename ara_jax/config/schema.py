@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import difflib
 import json
-import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -142,16 +141,9 @@ def _rbf_specs() -> dict[str, Spec]:
 def kind_defaults(kind: str, table: str = "controller") -> dict[str, Any]:
     """A kind's table as the embedded defaults give it (TOML values; the derived defaults and
     the keys without a value left out)."""
-    out = {}
-    for key, f in kind_specs(kind, table).items():
-        if f.default is not MISSING and not isinstance(f.default, Derived):
-            out[key.split(".", 1)[1]] = copy.deepcopy(f.default)
+    out = _plain_defaults({k.split(".", 1)[1]: f for k, f in kind_specs(kind, table).items()})
     if "rbf" in subtables(KIND_TABLES[table][kind]):
-        out["rbf"] = {
-            k.rsplit(".", 1)[1]: copy.deepcopy(f.default)
-            for k, f in _rbf_specs().items()
-            if f.default is not MISSING and not isinstance(f.default, Derived)
-        }
+        out["rbf"] = _plain_defaults({k.rsplit(".", 1)[1]: f for k, f in _rbf_specs().items()})
     return out
 
 
@@ -371,12 +363,7 @@ def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
         problems.append(f"{key}: expected {f.expected()}, got {v!r}{extra}")
         return None
 
-    def in_range(x: float) -> bool:
-        if not math.isfinite(x):
-            return False
-        if f.lo is None:
-            return True
-        return x > f.lo if f.lo_open else x >= f.lo
+    in_range = f.in_range
 
     if f.kind == "str":
         if not isinstance(v, str) or v not in (f.choices or ()):
