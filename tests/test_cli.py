@@ -149,6 +149,61 @@ def test_validate_reports_every_problem(tmp_path, capsys):
     assert "controller.Kp" in err and "controller.Ki" in err and "sim.dtt" in err
 
 
+SWEEP_MISTAKES = [
+    ('"plant.payload_mas" = { values = [0.0, 1.0] }', "plant.payload_mas", "unknown key"),
+    ('"plant.payload_mass" = { start = -1.0, stop = 1.0, num = 3 }', "plant.payload_mass", ">="),
+    ('"plant.m" = { values = [1.0, 2.0] }', "plant.m", "not a field of this scenario"),
+    ('"plant.p[0]" = { values = [0.1, 90.0] }', "plant.p[0]", "values break"),
+]
+TUNE_BASE = (
+    "[tune]\nparams = ['controller.rbf.gamma_M']\nsteps = 1\n"
+    "[tune.validate.axes]\n'plant.payload_mass' = {{ values = [0.0] }}\n"
+    "[tune.train.axes]\n{axis}\n"
+)
+
+
+def _problems(capsys, path: str = "") -> list[str]:
+    """The error lines printed, without "ara-jax: error: " and validate's "PATH: "."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and all(line.startswith("ara-jax: error: ") for line in err), err
+    lines = [line.removeprefix("ara-jax: error: ") for line in err]
+    return [line.removeprefix(f"{path}: ") for line in lines]
+
+
+@pytest.mark.check
+@pytest.mark.parametrize("axis,key,expect", SWEEP_MISTAKES)
+def test_validate_finds_what_sweep_and_tune_reject(tmp_path, capsys, axis, key, expect):
+    """validate runs the checks of the command that reads the file: each sweep mistake (under
+    [sweep.axes] and under [tune.train.axes]) fails validate with the line the command prints,
+    and the command stops before writing anything."""
+    for table, text in (
+        ("sweep", f"[sweep.axes]\n{axis}\n"),
+        ("tune", TUNE_BASE.format(axis=axis)),
+    ):
+        path = write(tmp_path, text)
+        assert main(["validate", path]) == 2
+        said = _problems(capsys, path)
+        assert any(key in line and expect in line for line in said), said
+        out = tmp_path / f"o_{table}"
+        assert main([table, path, "--out", str(out)]) == 2
+        assert _problems(capsys) == said  # the same problems, each once
+        assert not out.exists()
+
+
+@pytest.mark.check
+def test_validate_lists_every_sweep_problem(tmp_path, capsys):
+    text = "[sweep]\nmode = 'grd'\nseeds = 1\n[sweep.axes]\n" + "\n".join(
+        a for a, _, _ in SWEEP_MISTAKES
+    )
+    path = write(tmp_path, text)
+    assert main(["validate", path]) == 2
+    said = _problems(capsys, path)
+    assert main(["sweep", path, "--out", str(tmp_path / "o")]) == 2
+    assert _problems(capsys) == said
+    for what in ("sweep.mode", "sweep.seeds", "plant.payload_mas", "plant.m", "payload_mass"):
+        assert any(what in line for line in said), (what, said)
+
+
 @pytest.mark.check
 def test_validate_ok(tmp_path, capsys):
     from ara_jax.app.main import find_configs_dir

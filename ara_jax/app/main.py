@@ -45,27 +45,29 @@ def find_configs_dir(explicit: str | None = None) -> Path:
 
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
-    from .._errors import ConfigError
+    """The checks of the command that would read each file (``sweep`` for a ``[sweep]``, ``tune``
+    for a ``[tune]``, ``simulate`` otherwise), every problem listed."""
     from ..config.load import load_raw
     from ..config.schema import resolve
+    from ..config.sweep import check_sweep
+    from ..config.tune import check_tune
 
     problems = []
     for path in args.files:
         try:
             raw = load_raw(path)  # notices (a key the options leave unused) are shown too
-            resolve(raw)
-            if "sweep" in raw:
-                from ..config.sweep import parse_sweep
-
-                parse_sweep(raw)
-            if "tune" in raw:
-                from ..config.tune import parse_tune
-
-                parse_tune(raw)
-        except ConfigError as e:
-            problems += [f"{path}: {p}" for p in e.problems]
+            found = []
+            for table, check in (("sweep", check_sweep), ("tune", check_tune)):
+                if table in raw:
+                    try:
+                        check(raw)
+                    except AraError as e:
+                        found += [p for p in getattr(e, "problems", [str(e)]) if p not in found]
+            if not found and "sweep" not in raw and "tune" not in raw:
+                resolve(raw)
+            problems += [f"{path}: {p}" for p in found]
         except AraError as e:
-            problems.append(f"{path}: {e}")
+            problems += [f"{path}: {p}" for p in getattr(e, "problems", None) or [str(e)]]
     if problems:
         return _err(problems)
     for path in args.files:
@@ -294,7 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     _config_arguments(s, optional=False)
     _out_argument(s, "out/tune", "output folder (tuned.json, history.csv, checkpoints, figures)")
     s.add_argument(
-        "--resume", action="store_true", help="continue from the checkpoint in --out, if any"
+        "--resume",
+        action="store_true",
+        help="continue from the checkpoint in --out (a run interrupted by Ctrl-C writes one); a "
+        "finished run of the same config is left as it is",
     )
     s.set_defaults(func=cmd_tune)
 

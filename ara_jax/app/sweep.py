@@ -19,8 +19,8 @@ from ..config.schema import apply_override, key_unit, resolve, sim_settings
 from ..config.sweep import (
     SweepSpec,
     check_p_axes,
+    check_sweep,
     config_hash,
-    parse_sweep,
     sweep_axes,
     sweep_base,
 )
@@ -293,8 +293,7 @@ def run_sweep_command(args, progress=print) -> int:
     if threads is not None and threads < 1:
         raise ConfigError(f"--threads: expected an integer >= 1, got {threads}")
     raw = load_raw(args.config, args.set or (), args.gains)
-    cfg = resolve(raw)
-    spec = parse_sweep(raw, cfg)
+    cfg, spec = check_sweep(raw)  # every problem, before anything is computed or written
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     if jax.process_index() == 0:
         progress(

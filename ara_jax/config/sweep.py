@@ -40,7 +40,7 @@ from .._errors import ConfigError
 from ..model.plants import LUMPED_P_RULE, lumped_p_ok
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
-from .schema import SCHEMA, cfg_kinds, key_spec, suggest
+from .schema import SCHEMA, apply_override, cfg_kinds, key_spec, resolve, suggest
 
 __all__ = [
     "Axis",
@@ -52,6 +52,7 @@ __all__ = [
     "sweep_axes",
     "sweep_base",
     "check_p_axes",
+    "check_sweep",
 ]
 
 #: Structural keys a sweep may vary: each combination of their values is compiled once.
@@ -378,7 +379,9 @@ def sweep_base(cfg: dict, spec: SweepSpec, params: ScenarioParams | None = None)
     return params
 
 
-def check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
+def check_p_axes(cfg, spec: SweepSpec, values: np.ndarray, table: str = "sweep"):
+    """Every scenario's lumped ``plant.p`` (the config's with the ``plant.p`` axes' values)
+    meets :data:`LUMPED_P_RULE`; ConfigError naming the axes otherwise."""
     ps = [i for i, a in enumerate(spec.axes) if a.base_key == "plant.p"]
     if not ps:
         return
@@ -390,5 +393,41 @@ def check_p_axes(cfg, spec: SweepSpec, values: np.ndarray):
         else:
             p[:, ax.index] = values[:, i]
     if not np.all(lumped_p_ok(p)):
-        names = ", ".join(f"sweep.axes.{spec.axes[i].key}" for i in ps)
+        names = ", ".join(f"{table}.axes.{spec.axes[i].key}" for i in ps)
         raise ConfigError(f"{names}: values break {LUMPED_P_RULE}")
+
+
+def check_sweep(raw: dict, table: str = "sweep") -> tuple[dict, SweepSpec]:
+    """Every check ``ara-jax sweep`` makes of a raw config before it computes anything (and
+    ``ara-jax validate`` of a file with a ``[sweep]``): the config resolves, the axes exist in
+    the scenario of every structural combination, their values are in range there and keep the
+    lumped ``plant.p`` physical. Returns ``(resolved config, spec)``; raises one ConfigError
+    listing every problem found (a config that does not resolve: its problems and those the
+    sweep table has on its own)."""
+    problems: list[str] = []
+
+    def collect(fn, *args):
+        try:
+            return fn(*args)
+        except ConfigError as e:
+            problems.extend(p for p in e.problems if p not in problems)
+            return None
+
+    cfg = collect(resolve, raw)
+    spec = collect(parse_sweep, raw, cfg, table)
+    if cfg is not None and spec is not None:
+        numeric = spec.numeric()
+        values = numeric.values()
+        for combo in spec.combinations():
+            r = raw
+            for ax, v in zip(spec.structure, combo):
+                r = apply_override(r, ax.key, v)
+            cfg_k = collect(resolve, r) if combo else cfg
+            if cfg_k is None:
+                continue
+            if combo:
+                collect(parse_sweep, r, cfg_k, table)
+            collect(check_p_axes, cfg_k, numeric, values, table)
+    if problems:
+        raise ConfigError(problems)
+    return cfg, spec

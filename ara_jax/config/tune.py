@@ -84,12 +84,21 @@ from ..tune.tune import (
 )
 from .build import accessor, params_from_config
 from .schema import resolve, sim_settings, suggest
-from .sweep import SweepSpec, config_hash, parse_sweep, sweep_axes, sweep_base
+from .sweep import (
+    SweepSpec,
+    check_p_axes,
+    config_hash,
+    parse_sweep,
+    sweep_axes,
+    sweep_base,
+)
 
 __all__ = [
     "TuneSpec",
     "TuneSetup",
     "parse_tune",
+    "check_tune",
+    "tune_hash",
     "make_problem",
     "tuned_params",
     "method_of",
@@ -377,6 +386,45 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         holdout=holdout,
         **vals,
     )
+
+
+def tune_hash(raw: dict) -> str:
+    """sha256 of a raw config as a whole (its ``[tune]`` included): a finished run in a folder is
+    this run when its tuned.json carries the same (``provenance.tune_sha256``)."""
+    import hashlib
+    import json
+
+    from ..io.files import to_jsonable
+
+    return hashlib.sha256(json.dumps(to_jsonable(raw), sort_keys=True).encode()).hexdigest()
+
+
+def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
+    """Every check ``ara-jax tune`` makes of a raw config before it computes anything (and
+    ``ara-jax validate`` of a file with a ``[tune]``): the config resolves; ``[tune]`` and its
+    scenario sets parse against it (axes that exist, values in range, a lumped ``plant.p``
+    kept physical); the tuned keys can be parametrised from their values. Returns
+    ``(resolved config, spec)``; raises one ConfigError listing every problem found."""
+    problems: list[str] = []
+
+    def collect(fn, *args):
+        try:
+            return fn(*args)
+        except ConfigError as e:
+            problems.extend(p for p in e.problems if p not in problems)
+            return None
+
+    cfg = collect(resolve, raw)
+    spec = collect(parse_tune, raw, cfg)
+    if cfg is not None and spec is not None:
+        for name in ("train", "validate", "holdout"):
+            sset = getattr(spec, name)
+            if sset is not None:
+                collect(check_p_axes, cfg, sset, sset.values(), f"tune.{name}")
+        collect(tuned_params, spec, cfg)
+    if problems:
+        raise ConfigError(problems)
+    return cfg, spec
 
 
 # --------------------------------------------------------------------------- to the typed problem
