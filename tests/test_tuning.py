@@ -130,30 +130,50 @@ class Interrupted(Exception):
 
 
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
+    """Interrupted after step 3 of 4 with a checkpoint due every 2 steps: the interrupt writes
+    the checkpoint of step 3 (the state is in memory), --resume continues from it and ends where
+    the uninterrupted run does; --resume with no checkpoint says it starts from step 1; --resume
+    on the finished run says so and leaves its files as they are."""
     text = TUNE.replace("steps = 4", "steps = 4\nseed = 3")
     p = tmp_path / "t.toml"
     p.write_text(text)
     full, part = tmp_path / "full", tmp_path / "part"
     assert main(["tune", str(p), "--out", str(full)]) == 0
 
-    def stop_after_2(step):
-        if step == 2:
+    def stop_after_3(step):
+        if step == 3:
             raise Interrupted(step)
 
     raw = tomllib.loads(text)
     spec = parse_tune(raw, resolve(raw))
+    said = []
     with pytest.raises(Interrupted):
-        tune(raw, spec, part, progress=lambda s: None, on_step=stop_after_2)
+        tune(raw, spec, part, progress=said.append, on_step=stop_after_3)
     assert (part / "checkpoint.npz").exists() and not (part / "tuned.json").exists()
+    assert any("interrupted after step 3" in s and "from step 4" in s for s in said), said
     capsys.readouterr()
     assert main(["tune", str(p), "--out", str(part), "--resume"]) == 0
-    assert "resumed from step 2" in capsys.readouterr().err
+    assert "resumed from step 3" in capsys.readouterr().err
     a = json.loads((full / "tuned.json").read_text())
     b = json.loads((part / "tuned.json").read_text())
     assert a["controller"] == b["controller"]
     ha = [r.split(",")[:4] for r in (full / "history.csv").read_text().splitlines()]
     hb = [r.split(",")[:4] for r in (part / "history.csv").read_text().splitlines()]
     assert ha == hb
+
+    def files(d):  # the run's files (not the folder's .ara-jax mark)
+        return {f.name: f.stat().st_mtime_ns for f in d.iterdir() if not f.name.startswith(".")}
+
+    before = files(full)
+    assert main(["tune", str(p), "--out", str(full), "--resume"]) == 0
+    assert "already finished" in capsys.readouterr().err
+    assert files(full) == before
+
+    fresh = tmp_path / "fresh"
+    said = []
+    with pytest.raises(Interrupted):
+        tune(raw, spec, fresh, resume=True, progress=said.append, on_step=stop_after_3)
+    assert any("no checkpoint.npz" in s and "starting from step 1" in s for s in said), said
 
 
 def test_cmaes_and_structure_search(tmp_path):

@@ -10,7 +10,7 @@ from ..config.gains import write_gains
 from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve
 from ..config.sweep import sweep_axes
-from ..config.tune import TuneSpec, parse_tune
+from ..config.tune import TuneSpec, check_tune, tune_hash
 from ..io.files import prepare_out_dir, save_figure, write_csv
 from ..sim.params import apply_axes
 from .figures import plot_errors
@@ -39,9 +39,14 @@ def tune(
 
 def run_tune_command(args, progress=print) -> int:
     raw = load_raw(args.config, args.set or (), args.gains)
-    cfg = resolve(raw)
-    spec = parse_tune(raw, cfg)
+    cfg, spec = check_tune(raw)  # every problem, before anything is computed or written
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
+    if args.resume and finished(out, raw):
+        progress(
+            f"already finished: {out}/tuned.json is this config's tuned result; it and the "
+            "other files are left as they are (run without --resume to tune again)"
+        )
+        return 0
     progress(
         f"tune ({spec.method}): {len(spec.params)} parameter keys, {spec.train.size} train / "
         f"{spec.validate.size} validation scenarios, {spec.steps} steps -> {out}/"
@@ -68,6 +73,18 @@ def run_tune_command(args, progress=print) -> int:
         f"tuned gains in {out}/tuned.json"
     )
     return 0
+
+
+def finished(out: Path, raw: dict) -> bool:
+    """Whether ``out`` holds the finished run of ``raw`` (its tuned.json names the same config and
+    ``[tune]``): what ``--resume`` leaves alone."""
+    import json
+
+    try:
+        doc = json.loads((Path(out) / "tuned.json").read_text())
+        return doc["provenance"]["tune_sha256"] == tune_hash(raw)
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def holdout_table(before: dict, after: dict) -> list[str]:

@@ -18,7 +18,14 @@ from ..config.build import params_from_config
 from ..config.gains import gains_from_params
 from ..config.schema import resolve
 from ..config.sweep import SweepSpec, config_hash
-from ..config.tune import TuneSpec, config_values, make_problem, method_of, tuned_raw
+from ..config.tune import (
+    TuneSpec,
+    config_values,
+    make_problem,
+    method_of,
+    tune_hash,
+    tuned_raw,
+)
 from ..tune.tune import Programs, optimise
 from .sweep import sweep_config
 
@@ -161,6 +168,7 @@ def tune_config(
         "ara_jax_version": __version__,
         "jax_version": jax.__version__,
         "config_sha256": config_hash(cfg_before, spec.train),
+        "tune_sha256": tune_hash(raw),  # what --resume compares to call a run finished
         "method": spec.method,
         "precision": cfg_t["sim.precision"],
         "params": list(spec.params),

@@ -480,8 +480,10 @@ class CMAESMethod(AbstractMethod):
 class TrainState(NamedTuple):
     """Where a run of :func:`optimise` stands, for each of its K problems: the steps done, each
     problem's history (a dict a step), its best validation loss and parameters (ravelled), the
-    steps since it last improved, and whether it is still running (not early-stopped). The
-    arrays and histories are the run's own: :meth:`record` updates them in place."""
+    steps since it last improved, and whether it is still running (not early-stopped). A state
+    is never changed once made (:meth:`record` and :meth:`stop` return new ones, copying what
+    they change), so the last finished step's state stays whole whatever interrupts the next:
+    what the checkpoint at an interrupt writes."""
 
     step: int
     histories: list
@@ -502,12 +504,14 @@ class TrainState(NamedTuple):
         improved. Returns the state and the problems whose patience ran out (still active: the
         caller reports, then stops them)."""
         stopped = []
+        best_val, best_flat, bad = self.best_val.copy(), self.best_flat.copy(), self.bad.copy()
+        histories = [list(h) for h in self.histories]
         for k in np.flatnonzero(self.active):
-            if val_loss[k] < self.best_val[k]:
-                self.best_val[k], self.best_flat[k], self.bad[k] = val_loss[k], flat[k], 0
+            if val_loss[k] < best_val[k]:
+                best_val[k], best_flat[k], bad[k] = val_loss[k], flat[k], 0
             else:
-                self.bad[k] += 1
-            self.histories[k].append(
+                bad[k] += 1
+            histories[k].append(
                 {
                     "step": step,
                     "train_loss": float(train_loss[k]),
@@ -516,9 +520,18 @@ class TrainState(NamedTuple):
                     "wall_s": wall,
                 }
             )
-            if patience > 0 and self.bad[k] >= patience:
+            if patience > 0 and bad[k] >= patience:
                 stopped.append(k)
-        return self._replace(step=step), stopped
+        new = self._replace(
+            step=step, histories=histories, best_val=best_val, best_flat=best_flat, bad=bad
+        )
+        return new, stopped
+
+    def stop(self, ks) -> TrainState:
+        """The state with problems ``ks`` no longer active."""
+        active = self.active.copy()
+        active[list(ks)] = False
+        return self._replace(active=active)
 
     def meta(self, fingerprint: str) -> dict:
         return {
@@ -625,43 +638,64 @@ def optimise(
         ts, arrays = _restore(ckpt_path, h)
         mstate = method.load(aux, mstate, arrays, stack)
         progress(f"resumed from step {ts.step}")
+    elif resume:
+        which = f"checkpoint{tag}.npz"
+        progress(f"no {which} in {out}: starting from step 1")
+
+    def save(ts: TrainState, mstate) -> None:
+        arrays = method.save(mstate, stack)
+        arrays["best_flat"] = ts.best_flat
+        write_npz(ckpt_path, arrays, ts.meta(h))
 
     last = [hist[-1]["wall_s"] for hist in ts.histories if hist]
     t_start = time.perf_counter() - (max(last) if last else 0.0)
-    for step in range(ts.step, run.steps):
-        if not ts.active.any():
-            break
-        mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
-        loss = np.asarray(loss, float)
-        vloss = np.asarray(loss_j(cand, val), float)
-        wall = time.perf_counter() - t_start
-        ts, stopped = ts.record(step + 1, loss, vloss, np.asarray(ravel_k(cand)), gnorm, wall,
-                                run.patience)  # fmt: skip
-        if K == 1:
+    done, saved = (ts, mstate), ts.step  # the last finished step; the one on disk
+    try:
+        for step in range(ts.step, run.steps):
+            if not ts.active.any():
+                break
+            mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
+            loss = np.asarray(loss, float)
+            vloss = np.asarray(loss_j(cand, val), float)
+            wall = time.perf_counter() - t_start
+            flat = np.asarray(ravel_k(cand))
+            ts, stopped = ts.record(step + 1, loss, vloss, flat, gnorm, wall, run.patience)
+            if K == 1:
+                progress(
+                    f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
+                    f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
+                    + (f"  |grad| {gnorm[0]:.3g}" if method.uses_gradient else "")
+                )
+            else:
+                progress(
+                    f"step {step + 1}/{run.steps}  val "
+                    + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(ts.active))
+                )
+            for k in stopped:
+                progress(
+                    f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did "
+                    f"not improve for {run.patience} steps"
+                )
+            ts = ts.stop(stopped)
+            done = (ts, mstate)  # one assignment: an interrupt sees this step whole or not at all
+            if ckpt_path is not None and (
+                (step + 1) % run.checkpoint_every == 0 or stopped or step + 1 == run.steps
+            ):
+                save(ts, mstate)
+                saved = ts.step
+            if on_step is not None:
+                on_step(step + 1)
+    except BaseException:
+        # Ctrl-C, or an exception from on_step: the steps finished since the last checkpoint are
+        # in memory; write them, then let the exception go on.
+        if ckpt_path is not None and done[0].step > saved:
+            save(*done)
             progress(
-                f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
-                f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
-                + (f"  |grad| {gnorm[0]:.3g}" if method.uses_gradient else "")
+                f"interrupted after step {done[0].step}: checkpoint {ckpt_path.name} written; "
+                f"--resume continues from step {done[0].step + 1}"
             )
-        else:
-            progress(
-                f"step {step + 1}/{run.steps}  val "
-                + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(ts.active))
-            )
-        for k in stopped:
-            ts.active[k] = False
-            progress(
-                f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did not "
-                f"improve for {run.patience} steps"
-            )
-        if ckpt_path is not None and (
-            (step + 1) % run.checkpoint_every == 0 or stopped or step + 1 == run.steps
-        ):
-            arrays = method.save(mstate, stack)
-            arrays["best_flat"] = ts.best_flat
-            write_npz(ckpt_path, arrays, ts.meta(h))
-        if on_step is not None:
-            on_step(step + 1)
+        raise
+    ts = done[0]
     results = [
         (
             {k: np.asarray(v) for k, v in unravel(jnp.asarray(ts.best_flat[i])).items()},
