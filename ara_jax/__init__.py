@@ -3,47 +3,98 @@
 Importing ara_jax changes no process-wide setting. Every array is built with an explicit dtype
 (``sim.precision`` chooses which); a float64 run turns JAX's 64-bit mode on where it starts
 (``ara_jax._x64``), and the ``ara-jax`` command turns it on at its start.
+
+The names below are loaded when first used (PEP 562): ``import ara_jax`` imports neither JAX
+nor NumPy, so the ``ara-jax`` command takes Ctrl-C its own way from its first instant
+(``app/_interrupt.py``); ``from ara_jax import run`` and ``ara_jax.run`` work as ever, and
+``help(ara_jax)`` lists them.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 from ._errors import AraError as AraError
 from ._errors import ConfigError as ConfigError
 from ._errors import ParameterError as ParameterError
 from ._version import __version__ as __version__
-from .app.run import run as run
-from .app.sweep import run_sweep as run_sweep
-from .config import build_scenario as build_scenario
-from .config import params_from_config as params_from_config
-from .config.gains import load_gains as load_gains
-from .config.load import load_config as load_config
-from .config.sweep import parse_sweep as parse_sweep
-from .control import AdaptiveRBFController as AdaptiveRBFController
-from .control import ComputedTorqueController as ComputedTorqueController
-from .control import ExactSign as ExactSign
-from .control import PDGravityController as PDGravityController
-from .control import PIDController as PIDController
-from .control import RobustController as RobustController
-from .control import SatSign as SatSign
-from .control import TanhSign as TanhSign
-from .model import AbstractPlant as AbstractPlant
-from .model import BaseMotion as BaseMotion
-from .model import LumpedArm as LumpedArm
-from .model import PhysicalArm as PhysicalArm
-from .model import dynamics as dynamics
-from .model import kinematics as kinematics
-from .model import lumped_arm as lumped_arm
-from .model import physical_arm as physical_arm
-from .model import presets as presets
-from .sim import AbstractAdjoint as AbstractAdjoint
-from .sim import CheckpointAdjoint as CheckpointAdjoint
-from .sim import DiscreteAdjoint as DiscreteAdjoint
-from .sim import Scenario as Scenario
-from .sim import SimSettings as SimSettings
-from .sim import simulate as simulate
-from .sim import simulate_batch as simulate_batch
-from .sim import simulate_trajectory as simulate_trajectory
-from .sim.params import Accessor as Accessor
-from .sim.params import ScenarioParams as ScenarioParams
-from .sim.params import build as build
+
+if TYPE_CHECKING:  # what editors and type checkers read
+    from .app.run import run as run
+    from .app.sweep import run_sweep as run_sweep
+    from .config import build_scenario as build_scenario
+    from .config import params_from_config as params_from_config
+    from .config.gains import load_gains as load_gains
+    from .config.load import load_config as load_config
+    from .config.sweep import parse_sweep as parse_sweep
+    from .control import AdaptiveRBFController as AdaptiveRBFController
+    from .control import ComputedTorqueController as ComputedTorqueController
+    from .control import ExactSign as ExactSign
+    from .control import PDGravityController as PDGravityController
+    from .control import PIDController as PIDController
+    from .control import RobustController as RobustController
+    from .control import SatSign as SatSign
+    from .control import TanhSign as TanhSign
+    from .model import AbstractPlant as AbstractPlant
+    from .model import BaseMotion as BaseMotion
+    from .model import LumpedArm as LumpedArm
+    from .model import PhysicalArm as PhysicalArm
+    from .model import dynamics as dynamics
+    from .model import kinematics as kinematics
+    from .model import lumped_arm as lumped_arm
+    from .model import physical_arm as physical_arm
+    from .model import presets as presets
+    from .sim import AbstractAdjoint as AbstractAdjoint
+    from .sim import CheckpointAdjoint as CheckpointAdjoint
+    from .sim import DiscreteAdjoint as DiscreteAdjoint
+    from .sim import Scenario as Scenario
+    from .sim import SimSettings as SimSettings
+    from .sim import simulate as simulate
+    from .sim import simulate_batch as simulate_batch
+    from .sim import simulate_trajectory as simulate_trajectory
+    from .sim.params import Accessor as Accessor
+    from .sim.params import ScenarioParams as ScenarioParams
+    from .sim.params import build as build
+
+#: Each lazily loaded name: (module under ara_jax, attribute).
+_LAZY = {
+    "run": ("app.run", "run"),
+    "run_sweep": ("app.sweep", "run_sweep"),
+    "build_scenario": ("config", "build_scenario"),
+    "params_from_config": ("config", "params_from_config"),
+    "load_gains": ("config.gains", "load_gains"),
+    "load_config": ("config.load", "load_config"),
+    "parse_sweep": ("config.sweep", "parse_sweep"),
+    "AdaptiveRBFController": ("control", "AdaptiveRBFController"),
+    "ComputedTorqueController": ("control", "ComputedTorqueController"),
+    "ExactSign": ("control", "ExactSign"),
+    "PDGravityController": ("control", "PDGravityController"),
+    "PIDController": ("control", "PIDController"),
+    "RobustController": ("control", "RobustController"),
+    "SatSign": ("control", "SatSign"),
+    "TanhSign": ("control", "TanhSign"),
+    "AbstractPlant": ("model", "AbstractPlant"),
+    "BaseMotion": ("model", "BaseMotion"),
+    "LumpedArm": ("model", "LumpedArm"),
+    "PhysicalArm": ("model", "PhysicalArm"),
+    "dynamics": ("model", "dynamics"),
+    "kinematics": ("model", "kinematics"),
+    "lumped_arm": ("model", "lumped_arm"),
+    "physical_arm": ("model", "physical_arm"),
+    "presets": ("model", "presets"),
+    "AbstractAdjoint": ("sim", "AbstractAdjoint"),
+    "CheckpointAdjoint": ("sim", "CheckpointAdjoint"),
+    "DiscreteAdjoint": ("sim", "DiscreteAdjoint"),
+    "Scenario": ("sim", "Scenario"),
+    "SimSettings": ("sim", "SimSettings"),
+    "simulate": ("sim", "simulate"),
+    "simulate_batch": ("sim", "simulate_batch"),
+    "simulate_trajectory": ("sim", "simulate_trajectory"),
+    "Accessor": ("sim.params", "Accessor"),
+    "ScenarioParams": ("sim.params", "ScenarioParams"),
+    "build": ("sim.params", "build"),
+}
 
 #: The package face: what `help(ara_jax)` and editors list.
 __all__ = [
@@ -87,3 +138,16 @@ __all__ = [
     "ScenarioParams",
     "build",
 ]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        value = getattr(importlib.import_module(f".{module}", __name__), attr)
+        globals()[name] = value  # the next lookup is a plain one
+        return value
+    raise AttributeError(f"module 'ara_jax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -9,8 +9,11 @@ program compiles afresh; it is capped at 2 GB (least recently used entries go fi
 ``JAX_COMPILATION_CACHE_DIR`` to use another folder, or delete the folder for a cold run.
 """
 
+import gc
 import os
 from pathlib import Path
+
+import pytest
 
 os.environ.setdefault("XLA_FLAGS", "")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -34,3 +37,15 @@ if _WORKER.startswith("gw") and hasattr(os, "sched_setaffinity"):
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session, exitstatus):
+    """A pytest-xdist worker frees its compiled programs before it tells the controller it is
+    done. Left to the interpreter's shutdown, that took over 5 s in a garbage-collector callback
+    of JAX's (``_xla_gc_callback``); execnet then sends the worker a SIGINT, which lands in the
+    callback, is dropped, and pytest printed it as a PytestUnraisableExceptionWarning with a
+    KeyboardInterrupt traceback after every test had passed."""
+    if _WORKER:
+        jax.clear_caches()
+        gc.collect()

@@ -13,7 +13,7 @@ import warnings
 from pathlib import Path
 
 from .._errors import AraError, AraNotice
-from ..io.files import os_error_text, prepare_out_dir
+from ._interrupt import EXIT_INTERRUPTED, MESSAGE, Interrupts
 
 __all__ = ["entry", "main", "build_parser", "EXIT_BAD_INPUT"]
 
@@ -77,6 +77,7 @@ def cmd_validate(args) -> int:
 
 def cmd_simulate(args) -> int:
     from ..config.load import load_config
+    from ..io.files import prepare_out_dir
     from .outputs import write_run
     from .run import run
 
@@ -107,6 +108,7 @@ def _print_metrics(m: dict) -> None:
 
 
 def cmd_reproduce(args) -> int:
+    from ..io.files import prepare_out_dir
     from .reproduce import reproduce
 
     configs = find_configs_dir(args.configs)
@@ -116,6 +118,7 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    from ..io.files import prepare_out_dir
     from .demo import demo
 
     out = prepare_out_dir(args.out, force=args.force)
@@ -323,10 +326,15 @@ def _show_notice(message, category, filename, lineno, file=None, line=None):
 _default_showwarning = warnings.showwarning
 
 
-def main(argv=None) -> int:
+def main(argv=None, interrupts=None) -> int:
+    """The command with arguments ``argv``; returns its exit status. ``interrupts``: the
+    process's :class:`~ara_jax.app._interrupt.Interrupts` where :func:`entry` installed one."""
+    from ..io.files import os_error_text
+
     os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.interrupts = interrupts
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", AraNotice)
@@ -340,20 +348,33 @@ def main(argv=None) -> int:
         # folder removed under us): one line, and what was finished stays on disk.
         return _err(os_error_text(e))
     except KeyboardInterrupt:
-        print("ara-jax: interrupted; finished files are kept", file=sys.stderr)
-        return 130
+        if interrupts is not None:
+            interrupts.say_once()
+        else:
+            print(MESSAGE, file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def entry() -> int:
-    """The ``ara-jax`` command (and ``python -m ara_jax``): :func:`main` in a process started
-    with the command's XLA options (``app/_xla.py``), set before JAX starts its backend, and
-    JAX's 64-bit mode on (what a float64 run needs; the float32 programs are the same with it)."""
-    from .._x64 import ensure_x64
-    from ._xla import configure_process
+    """The ``ara-jax`` command (and ``python -m ara_jax``): :func:`main` in a process that takes
+    Ctrl-C as ``app/_interrupt.py`` says (installed first, before JAX is imported: exit 130 at
+    any moment), started with the command's XLA options (``app/_xla.py``), set before JAX starts
+    its backend, and JAX's 64-bit mode on (what a float64 run needs; the float32 programs are the
+    same with it)."""
+    interrupts = Interrupts()
+    interrupts.install()
+    try:
+        from .._x64 import ensure_x64
+        from ._xla import configure_process
 
-    configure_process(os.environ)
-    ensure_x64()
-    return main()
+        configure_process(os.environ)
+        ensure_x64()
+        code = main(interrupts=interrupts)
+    except KeyboardInterrupt:  # while JAX was being imported
+        code = EXIT_INTERRUPTED
+    if code == EXIT_INTERRUPTED:
+        interrupts.exit_now()  # no interpreter shutdown while XLA's threads may still work
+    return code
 
 
 if __name__ == "__main__":

@@ -27,11 +27,12 @@ def tune(
     resume: bool = False,
     progress=print,
     on_step=None,
+    keep=None,
 ) -> TuneResult:
     """Tune (:func:`~ara_jax.config.tune.tune_config`, which says what ``resume`` and
     ``on_step`` do); with ``out`` write tuned.json, history.csv, tuning.png, the before/after
     plot and, for a structure search, structure.csv and structure.png."""
-    res = tune_config(raw, spec, out, resume, progress, on_step)
+    res = tune_config(raw, spec, out, resume, progress, on_step, keep)
     if out is not None:
         _write_outputs(Path(out), res, spec, res.structure, res.before_raw)
     return res
@@ -51,7 +52,9 @@ def run_tune_command(args, progress=print) -> int:
         f"tune ({spec.method}): {len(spec.params)} parameter keys, {spec.train.size} train / "
         f"{spec.validate.size} validation scenarios, {spec.steps} steps -> {out}/"
     )
-    res = tune(raw, spec, out, resume=args.resume, progress=progress)
+    interrupts = getattr(args, "interrupts", None)
+    keep = interrupts.keep if interrupts is not None else None
+    res = tune(raw, spec, out, resume=args.resume, progress=progress, keep=keep)
     m = res.gains["metrics"]
     b, a = m["before"]["validate"], m["after"]["validate"]
     t = res.gains["provenance"]["timing"]

@@ -92,6 +92,7 @@ def tune_config(
     resume: bool = False,
     progress=print,
     on_step=None,
+    keep=None,
 ) -> TuneResult:
     """Tune what ``[tune]`` says (checkpoints in ``out``), evaluate before and after on the
     scenario sets, and build the tuned.json document; the files are the app's
@@ -99,7 +100,8 @@ def tune_config(
 
     ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
     one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
-    the checkpoint on disk for ``resume``."""
+    the checkpoint on disk for ``resume``. ``keep``: :func:`~ara_jax.tune.tune.optimise`'s (an
+    interrupt handler's way to the checkpoint of the last finished step)."""
     t0 = time.perf_counter()
     method, run = method_of(spec)
     structure = []
@@ -112,7 +114,7 @@ def tune_config(
             labels = [f"n={n}" for n in spec.nodes]
             runs, timing = optimise(
                 probs, method, run, out, resume, progress, labels=labels, on_step=on_step,
-                programs=programs,
+                programs=programs, keep=keep,
             )  # fmt: skip
         else:
             runs = []
@@ -120,7 +122,7 @@ def tune_config(
                 progress(f"structure: {n} nodes")
                 (run_n,), timing = optimise(
                     [prob], method, run, out, resume, progress, tag=f"_n{n}", on_step=on_step,
-                    programs=programs,
+                    programs=programs, keep=keep,
                 )  # fmt: skip
                 runs.append(run_n)
         for n, (_, hist, bv) in zip(spec.nodes, runs):
@@ -138,7 +140,7 @@ def tune_config(
         setup = make_problem(raw, spec)
         ((theta, history, best_val),), timing = optimise(
             [setup.problem], method, run, out, resume, progress, on_step=on_step,
-            programs=programs,
+            programs=programs, keep=keep,
         )  # fmt: skip
     timing["programs_built"] = programs.built
     wall = time.perf_counter() - t0

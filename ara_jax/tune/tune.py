@@ -576,6 +576,7 @@ def optimise(
     labels: list[str] | None = None,
     on_step=None,
     programs: Programs | None = None,
+    keep=None,
 ):
     """Optimise ``K = len(problems)`` problems of one structure as one batch: K = 1 for a plain
     run, one per node count for a structure search. Each problem keeps its own parameters,
@@ -589,7 +590,11 @@ def optimise(
     With ``out``, a checkpoint ``out/checkpoint{tag}.npz`` every ``run.checkpoint_every`` steps,
     at an early stop and at the end; ``resume`` continues from it. ``on_step(step)``, if given,
     is called after each step (and its checkpoint), as brax's ``progress_fn``: an exception it
-    raises stops the run there.
+    raises stops the run there, after the checkpoint of the last finished step (Ctrl-C too).
+    ``keep(fn)``, if given, is called with a function that writes that checkpoint from any
+    thread (and returns a line to say, or None when there is nothing newer than the one on disk)
+    when the loop starts, and with None when it ends: for an interrupt handler that cannot wait
+    for the step in progress to come back.
 
     Returns ``([(best theta, history, best validation loss)] per problem, timing dict)``.
     """
@@ -650,6 +655,21 @@ def optimise(
     last = [hist[-1]["wall_s"] for hist in ts.histories if hist]
     t_start = time.perf_counter() - (max(last) if last else 0.0)
     done, saved = (ts, mstate), ts.step  # the last finished step; the one on disk
+
+    def keeper() -> str | None:
+        nonlocal saved
+        ts_d, mstate_d = done
+        if ckpt_path is None or ts_d.step <= saved:
+            return None
+        save(ts_d, mstate_d)
+        saved = ts_d.step
+        return (
+            f"interrupted after step {ts_d.step}: checkpoint {ckpt_path.name} written; "
+            f"--resume continues from step {ts_d.step + 1}"
+        )
+
+    if keep is not None:
+        keep(keeper)
     try:
         for step in range(ts.step, run.steps):
             if not ts.active.any():
@@ -688,13 +708,13 @@ def optimise(
     except BaseException:
         # Ctrl-C, or an exception from on_step: the steps finished since the last checkpoint are
         # in memory; write them, then let the exception go on.
-        if ckpt_path is not None and done[0].step > saved:
-            save(*done)
-            progress(
-                f"interrupted after step {done[0].step}: checkpoint {ckpt_path.name} written; "
-                f"--resume continues from step {done[0].step + 1}"
-            )
+        line = keeper()
+        if line:
+            progress(line)
         raise
+    finally:
+        if keep is not None:
+            keep(None)
     ts = done[0]
     results = [
         (
