@@ -116,3 +116,14 @@ def test_a_stuck_main_thread_is_ended_after_the_grace_with_the_keeper_run():
         assert within[0] <= time.monotonic() - t0 < within[1]
         assert said == ["checkpoint written", MESSAGE]
         os.close(w)
+
+
+def test_the_command_module_imports_no_jax():
+    """What the ``ara-jax`` script imports before :func:`entry` takes SIGINT: neither JAX nor
+    NumPy (the package's names load when first used), and they still load on use."""
+    code = (
+        "import sys, ara_jax.app.main as m; print('jax' in sys.modules, 'numpy' in sys.modules);"
+        " import ara_jax; ara_jax.run; print('jax' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.split() == ["False", "False", "True"], r.stdout
