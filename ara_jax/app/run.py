@@ -67,7 +67,8 @@ def trajectory_dict(traj) -> dict[str, np.ndarray]:
 
 def trajectory_table(traj: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
     """trajectory.csv: t, q_1, q_2, dq_1, dq_2, qd_1, qd_2, e_1, e_2, tau_1, tau_2, the first
-    seven diagnostics, dqd_1, dqd_2, then weight_norm (columns added later go last)."""
+    seven diagnostics, dqd_1, dqd_2, then weight_norm (columns added later go last). The table
+    keeps the run's dtype: a float32 run's values are written with float32's digits."""
     e = traj["qd"] - traj["q"]
     cols = [traj["t"][:, None], traj["q"], traj["dq"], traj["qd"], e, traj["tau"]]
     header = ["t", "q_1", "q_2", "dq_1", "dq_2", "qd_1", "qd_2", "e_1", "e_2", "tau_1", "tau_2"]
@@ -78,7 +79,10 @@ def trajectory_table(traj: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray
     header += ["dqd_1", "dqd_2"]
     cols.append(diag[:, 7:])
     header += list(DIAGNOSTIC_NAMES[7:])
-    return header, np.concatenate([np.asarray(c, dtype=float) for c in cols], axis=1)
+    cols = [np.asarray(c) for c in cols]
+    dtype = np.result_type(*cols)
+    dtype = dtype if dtype in (np.float32, np.float64) else np.float64
+    return header, np.concatenate([c.astype(dtype) for c in cols], axis=1)
 
 
 _PEAK = jax.jit(reference_peak_torque, static_argnums=(1,))

@@ -335,8 +335,13 @@ def apply_override(raw: dict, key: str, value: Any) -> dict:
         current = node.get(parts[-1])
         if current is None:
             current = _default_value(key)
-        if not isinstance(current, list) or not (0 <= index < len(current)):
-            raise ConfigError(f"--set {key}[{index}]: index out of range")
+        if not isinstance(current, list):
+            raise ConfigError(f"--set {key}[{index}]: {key} is not a list")
+        if not 0 <= index < len(current):
+            raise ConfigError(
+                f"--set {key}[{index}]: index out of range ({key} has {len(current)} "
+                f"elements, indices 0..{len(current) - 1})"
+            )
         current = list(current)
         current[index] = value
         node[parts[-1]] = current
@@ -440,7 +445,10 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
         if top in EXTERNAL_TABLES:
             continue
         if top not in DEFAULT_CONFIG:
-            problems.append(f"{top}: unknown table{suggest(top)}")
+            tables = sorted({*DEFAULT_CONFIG, *EXTERNAL_TABLES})
+            close = difflib.get_close_matches(top, tables, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]}?" if close else f"; the tables: {', '.join(tables)}"
+            problems.append(f"{top}: unknown table{hint}")
             continue
     flat = _flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
     kinds = {t: raw_kind(raw, t) for t in KIND_TABLES}

@@ -231,6 +231,8 @@ def write_csv(path: str | Path, header: list[str], rows) -> Path:
 
 
 def _fmt(v) -> str:
+    if isinstance(v, np.float32) and math.isfinite(v):
+        return str(v)  # the shortest digits that read back as this float32: 0.01, not 0.0100000007
     if isinstance(v, (float, np.floating)):
         return repr(float(v)) if math.isfinite(v) else ("nan" if math.isnan(v) else str(float(v)))
     if isinstance(v, (np.integer,)):
