@@ -65,14 +65,19 @@ def cmd_validate(args) -> int:
                         found += [p for p in getattr(e, "problems", [str(e)]) if p not in found]
             if not found and "sweep" not in raw and "tune" not in raw:
                 resolve(raw)
-            problems += [f"{path}: {p}" for p in found]
+            problems += [_at(path, p) for p in found]
         except AraError as e:
-            problems += [f"{path}: {p}" for p in getattr(e, "problems", None) or [str(e)]]
+            problems += [_at(path, p) for p in getattr(e, "problems", None) or [str(e)]]
     if problems:
         return _err(problems)
     for path in args.files:
         print(f"{path}: ok")
     return 0
+
+
+def _at(path, problem: str) -> str:
+    """A problem of file ``path``, named once (a file error already names it)."""
+    return problem if str(problem).startswith(f"{path}:") else f"{path}: {problem}"
 
 
 def cmd_simulate(args) -> int:
@@ -98,13 +103,14 @@ def cmd_simulate(args) -> int:
 def _print_metrics(m: dict) -> None:
     from ..sim.simulate import METRIC_UNITS
 
+    units = {**METRIC_UNITS, "reference_peak_torque": "N m"}
     if m["diverged"]:
         print(f"DIVERGED at t = {m['t_diverged']} s: no metrics are reported")
         return
     print(f"  {'metric':24s} {'joint 1':>12s} {'joint 2':>12s}  unit")
     for k, v in m.items():
         if isinstance(v, list):
-            print(f"  {k:24s} {v[0]:12.6g} {v[1]:12.6g}  {METRIC_UNITS.get(k, '')}")
+            print(f"  {k:24s} {v[0]:12.6g} {v[1]:12.6g}  {units.get(k, '')}")
 
 
 def cmd_reproduce(args) -> int:
@@ -151,7 +157,8 @@ def cmd_bench(args) -> int:
             "bench: benchmarks/run.py not found (the benchmark's NumPy and Numba baselines "
             "live in the source checkout, outside the package); run `make bench` there"
         )
-    argv = ["--batch", str(args.batch), "--repeat", str(args.repeat), "--out", str(args.out)]
+    argv = ["--batch", str(args.batch), "--repeat", str(args.repeat)]
+    argv += ["--seconds", str(args.seconds), "--out", str(args.out)]
     if args.force:
         argv.append("--force")
     return int(runpy.run_path(str(script), run_name="ara_jax_bench")["main"](argv) or 0)
@@ -265,7 +272,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = command("sweep", "run a batched sweep over scenarios")
     _config_arguments(s, optional=False)
-    _out_argument(s, "out/sweep", "output folder (results.csv, manifest.json, chunks/, plots)")
+    _out_argument(
+        s,
+        "out/sweep",
+        "output folder (results.csv, manifest.json, chunks/, plots; a sweep with structural "
+        "axes, e.g. controller.kind, keeps each combination's chunks in parts/NN/, NN its index "
+        "in the order given, and draws its figures side by side)",
+    )
     s.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address (multi-process)")
     s.add_argument(
         "--num-processes", type=int, metavar="N", help="processes in a multi-process run"
@@ -291,7 +304,12 @@ def build_parser() -> argparse.ArgumentParser:
         "bench", "throughput of the sweep against NumPy (batch last) and Numba (benchmarks/)"
     )
     s.add_argument("--batch", type=int, default=8192, metavar="B", help="scenarios")
-    s.add_argument("--repeat", type=int, default=2, metavar="N", help="runs per horizon, best")
+    s.add_argument(
+        "--repeat", type=int, default=3, metavar="N", help="interleaved runs of each path, median"
+    )
+    s.add_argument(
+        "--seconds", type=float, default=4.0, metavar="S", help="about how long one run takes"
+    )
     _out_argument(s, "out/bench", "output folder (bench.json, bench.md)")
     s.set_defaults(func=cmd_bench)
 
@@ -333,7 +351,10 @@ def main(argv=None, interrupts=None) -> int:
 
     os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the command's own usage, not the top level's
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        sub.choices[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     args.interrupts = interrupts
     try:
         with warnings.catch_warnings():
