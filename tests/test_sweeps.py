@@ -519,6 +519,8 @@ def test_structural_axis_is_one_results_csv(tmp_path, capsys):
     # The two controllers do differ, and the plots are per kind.
     assert rows[0]["rms_error_1"] != rows[4]["rms_error_1"]
     assert (out / "rms_error_settled_1_heatmap_controller.kind_robust.png").exists()
+    for j in (1, 2):  # and both kinds in one figure
+        assert (out / f"rms_error_settled_{j}_side_by_side.png").stat().st_size > 1000
     man = json.loads((out / "manifest.json").read_text())
     assert man["sweep"]["structure"][0]["choices"] == ["robust", "adaptive_rbf"]
     assert man["units"]["controller.kind"] == ""

@@ -213,13 +213,33 @@ def sweep_plots(out_dir: Path, spec, res, metric="rms_error_settled") -> list[Pa
     against its first axis (a line per value of the second) and, with two axes or more, a
     heatmap of the first two; a random one a scatter over its first two axes. A structural sweep
     gets these for each combination of its structural values, the combination in the title and
-    the file name."""
+    the file name, and ``METRIC_J_side_by_side.png``: every combination in one figure."""
     if spec.structure and res.parts:
-        written = []
+        written, panels = [], {0: [], 1: []}
         for combo, part in zip(spec.combinations(), res.parts):
             said = ", ".join(f"{a.key} = {v}" for a, v in zip(spec.structure, combo))
             tag = "_" + _safe("_".join(f"{a.key}={v}" for a, v in zip(spec.structure, combo)))
             written += _plots(out_dir, spec.numeric(), part, metric, said, tag)
+            ok = np.asarray([s == "ok" for s in part.status])
+            for j in range(2):
+                y = np.where(ok, part.metrics[metric][:, j], np.nan)
+                panels[j].append((said, part.values, y, ok))
+        if spec.axes:
+            from ..config.schema import key_unit
+            from ..sim.simulate import METRIC_UNITS
+            from .sweep_plots import plot_side_by_side
+
+            names = [a.key for a in spec.axes]
+            for j in range(2):
+                fig = plot_side_by_side(
+                    panels[j],
+                    names,
+                    metric=f"{metric}_{j + 1}",
+                    units=[key_unit(k) for k in names],
+                    metric_unit=METRIC_UNITS[metric],
+                    grid=spec.mode == "grid",
+                )
+                written.append(save_figure(fig, out_dir / f"{metric}_{j + 1}_side_by_side.png"))
         return written
     return _plots(out_dir, spec, res, metric)
 

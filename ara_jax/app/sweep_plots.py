@@ -15,7 +15,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_metric_lines", "plot_heatmap", "plot_scatter", "grid_view", "label"]
+__all__ = [
+    "plot_metric_lines",
+    "plot_heatmap",
+    "plot_scatter",
+    "plot_side_by_side",
+    "grid_view",
+    "label",
+]
 
 #: Lines drawn with a legend; beyond this the lines are coloured by value with a colour bar.
 MAX_LEGEND = 8
@@ -161,4 +168,58 @@ def plot_scatter(values, y, ok, names, metric="metric", title="", units=None, me
     ax.set_title(title or f"{metric}, {int(len(y))} random scenarios{rest}")
     ax.grid(alpha=0.3)
     _note(fig, bool((~ok).any()), diverged="red x: a scenario that diverged (it has no metric)")
+    return fig
+
+
+def plot_side_by_side(
+    panels, names, metric="metric", units=None, metric_unit="", title="", grid=True
+):
+    """A structural sweep's combinations side by side, one panel each on a shared metric axis:
+    ``panels`` is ``[(said, values, y, ok)]`` (the combination in words, then its scenarios'
+    axis values, metric and ok flags). A grid sweep (``grid``) shows the metric against its
+    first axis, one line per value of the second (median over the others), as
+    :func:`plot_metric_lines`; a random one the scenarios against the first axis."""
+    units = units or [""] * len(names)
+    fig, axs = plt.subplots(
+        1, len(panels), figsize=(4.6 * len(panels) + 1.6, 4.4), sharey=True, squeeze=False
+    )
+    axs = axs[0]
+    bad_any, handles = False, None
+    for ax, (said, values, y, ok) in zip(axs, panels):
+        if values.shape[1] == 0:
+            continue
+        grid = (
+            len(np.unique(values[:, 0]))
+            * max(1, len(np.unique(values[:, 1])) if values.shape[1] > 1 else 1)
+            <= values.shape[0]
+        )
+        if grid:
+            xs, ys, Z, bad = grid_view(values, y, ok, 0, 1 if values.shape[1] > 1 else None)
+            top = np.nanmax(Z) if np.isfinite(Z).any() else 1.0
+            for b in range(Z.shape[0]):
+                lab = f"{ys[b]:g}" if ys is not None else None
+                ax.plot(xs, Z[b], marker="o", ms=3, lw=1.2, label=lab)
+                if bad[b].any():
+                    ax.plot(xs[bad[b]], np.full(bad[b].sum(), top), "x", color="red", ms=8, mew=2)
+            bad_any |= bool(bad.any())
+        else:
+            ax.scatter(values[ok, 0], y[ok], s=8)
+            bad_any |= bool((~ok).any())
+        ax.set_title(said, fontsize=10)
+        ax.set_xlabel(label(names[0], units[0]))
+        ax.grid(alpha=0.3)
+        handles = ax.get_legend_handles_labels()
+    axs[0].set_ylabel(label(metric, metric_unit))
+    if handles and handles[0] and len(names) > 1 and len(handles[0]) <= MAX_LEGEND:
+        fig.legend(
+            *handles,
+            title=label(names[1], units[1]),
+            fontsize=8,
+            title_fontsize=8,
+            loc="center left",
+            bbox_to_anchor=(1.0, 0.5),
+        )
+    fig.suptitle(title or f"{metric} against {names[0]}, each combination")
+    fig.tight_layout()
+    _note(fig, bad_any)
     return fig
