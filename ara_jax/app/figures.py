@@ -77,8 +77,20 @@ def plot_torques(traj, title="Control inputs"):
     return _per_joint(traj, "tau", None, "torque (N m)", title)
 
 
-def plot_estimates(traj, title="Estimated dynamic terms against the true ones"):
-    """Fig. 10: Frobenius norms of M_hat, C_hat, G_hat beside those of M, C, G."""
+ADAPTIVE_NOTE = (
+    "The adaptation only has to drive the tracking error to zero;\nthe estimates need not "
+    "converge to the true terms (Fig. 10 of the paper shows the same)."
+)
+MODEL_NOTE = (
+    "The estimates are the controller's calculated model at the measured state: fixed, never "
+    "adapted\n(controller.model_scale x the plant without its payload, or [controller.model])."
+)
+
+
+def plot_estimates(traj, title="Estimated dynamic terms against the true ones", note=ADAPTIVE_NOTE):
+    """Fig. 10: Frobenius norms of M_hat, C_hat, G_hat beside those of M, C, G; ``note`` says
+    what the estimates are (adapted weights, :data:`ADAPTIVE_NOTE`, or a fixed model,
+    :data:`MODEL_NOTE`)."""
     d = traj["diagnostics"]
     fig, ax = _axes(3, 1, title, size=(9, 7.5))
     t = traj["t"]
@@ -94,9 +106,7 @@ def plot_estimates(traj, title="Estimated dynamic terms against the true ones"):
     fig.text(
         0.01,
         -0.02,
-        "|A|: Frobenius norm, sqrt(sum of squared elements), at each instant. The adaptation "
-        "only has to drive the tracking error to zero;\nthe estimates need not converge to "
-        "the true terms (Fig. 10 of the paper shows the same).",
+        "|A|: Frobenius norm, sqrt(sum of squared elements), at each instant. " + note,
         fontsize=8,
         color="0.3",
         ha="left",
@@ -124,7 +134,8 @@ def plot_errors(trajs: dict, title="Tracking error", settle_time=None):
                 label=f"settle time ({settle_time:g} s)" if j == 0 else None,
             )
     ax[-1, 0].set_xlabel("t (s)")
-    ax[0, 0].legend(loc="upper right")
+    # Beside the axes, so that the legend never hides a curve.
+    ax[0, 0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return fig
 
 

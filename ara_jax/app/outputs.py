@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .._version import __version__
+from ..control.kinds import CONTROLLER_KINDS
 from ..io.files import mark_out_dir, save_figure, write_csv, write_json
 from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
 from .run import RunResult, config_jsonable, trajectory_table
@@ -48,9 +49,12 @@ def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = ""
         written.append(
             save_figure(figs.plot_torques(tr, f"Torques: {label}"), out_dir / "torques.png")
         )
-        written.append(
-            save_figure(figs.plot_estimates(tr, f"Estimates: {label}"), out_dir / "estimates.png")
-        )
+        # What the estimates are depends on the kind; a kind without a model has none to show.
+        estimates = CONTROLLER_KINDS[cfg["controller.kind"]].estimates
+        if estimates is not None:
+            note = figs.ADAPTIVE_NOTE if estimates == "adapted" else figs.MODEL_NOTE
+            fig = figs.plot_estimates(tr, f"Estimates: {label}", note)
+            written.append(save_figure(fig, out_dir / "estimates.png"))
         written.append(
             save_figure(figs.plot_errors({label: tr}, settle_time=st), out_dir / "errors.png")
         )

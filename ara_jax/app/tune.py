@@ -111,6 +111,7 @@ def holdout_table(before: dict, after: dict) -> list[str]:
 
 def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw):
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     write_gains(out / "tuned.json", res.gains)
     keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]
@@ -120,6 +121,7 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     ax.semilogy(steps, [h["train_loss"] for h in res.history], label="train")
     ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
     ax.set_xlabel("step" if spec.method == "gradient" else "generation")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
     ax.set_ylabel("loss (rad^2 s, plus the weighted torque terms)")
     ax.set_title(f"Tuning ({spec.method}): loss")
     ax.grid(alpha=0.3)

@@ -265,6 +265,7 @@ class AdaptiveRBFParams(AbstractControllerParams):
     the sign, the anti-windup of the integral of r and the three networks (``rbf``)."""
 
     kind = "adaptive_rbf"
+    estimates = "adapted"
     Kp: Float[Array, 2] = sliding_gains()["Kp"]
     Ki: Float[Array, 2] = sliding_gains()["Ki"]
     K: Float[Array, 2] = sliding_gains()["K"]

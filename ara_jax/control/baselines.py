@@ -110,6 +110,7 @@ class ComputedTorqueParams(AbstractControllerParams):
     the error obeying ``dde + Kd de + Kp e = 0`` when the model is exact."""
 
     kind = "computed_torque"
+    estimates = "model"
     Kp: Float[Array, 2] = gain_field("1/s^2", "dde + Kd de + Kp e = 0", [90.0, 90.0])
     Kd: Float[Array, 2] = gain_field("1/s", "error damping", CRITICAL)
     sign: str = sign_field()

@@ -50,6 +50,9 @@ class AbstractControllerParams(eqx.Module):
     its ``model`` table is given). ``problems`` checks the resolved table across its fields."""
 
     kind: ClassVar[str]
+    #: What the controller's estimates of M, C, G are (estimates.png): "adapted" (learned
+    #: online), "model" (its fixed calculated model), or None (it has none to show).
+    estimates: ClassVar[str | None] = None
 
     @abc.abstractmethod
     def build(self, plant: AbstractPlant, dtype) -> AbstractController:

@@ -89,6 +89,7 @@ class RobustParams(AbstractControllerParams):
     and the anti-windup of the integral of r."""
 
     kind = "robust"
+    estimates = "model"
     Kp: Float[Array, 2] = sliding_gains()["Kp"]
     Ki: Float[Array, 2] = sliding_gains()["Ki"]
     K: Float[Array, 2] = sliding_gains()["K"]
