@@ -138,7 +138,9 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     p = tmp_path / "t.toml"
     p.write_text(text)
     full, part = tmp_path / "full", tmp_path / "part"
-    assert main(["tune", str(p), "--out", str(full)]) == 0
+    capsys.readouterr()
+    assert main(["tune", str(p), "--out", str(full), "--resume"]) == 0  # nothing to resume
+    assert "no checkpoint.npz in" in capsys.readouterr().err
 
     def stop_after_3(step):
         if step == 3:
@@ -168,12 +170,6 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     assert main(["tune", str(p), "--out", str(full), "--resume"]) == 0
     assert "already finished" in capsys.readouterr().err
     assert files(full) == before
-
-    fresh = tmp_path / "fresh"
-    said = []
-    with pytest.raises(Interrupted):
-        tune(raw, spec, fresh, resume=True, progress=said.append, on_step=stop_after_3)
-    assert any("no checkpoint.npz" in s and "starting from step 1" in s for s in said), said
 
 
 def test_cmaes_and_structure_search(tmp_path):
