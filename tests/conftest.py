@@ -15,7 +15,10 @@ from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("XLA_FLAGS", "")
+# XLA's newer fusion emitters cost a third of each compile here (one closed-loop program: 8.0 s
+# with them, 5.3-6.2 s without, 2-core AMD EPYC) and the suite is mostly compiling; the
+# command's own programs keep XLA's default, and the tests that run the command run it.
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
 os.environ.setdefault("MPLBACKEND", "Agg")
 _CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ara-jax" / "jax"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
