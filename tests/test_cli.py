@@ -57,6 +57,8 @@ def test_simulate_writes_outputs(tmp_path):
     assert "lyapunov" in rows[0] and "M_hat_norm" in rows[0]
     assert float(rows[1][0]) == 0.0 and float(rows[1][1]) == pytest.approx(0.1)
     assert len(rows) == 1 + 21
+    # The save times in float32's own digits (0.01, not 0.010000000707805157).
+    assert all(len(r[0]) <= 10 for r in rows[1:]), [r[0] for r in rows[1:]]
     for png in ("states.png", "torques.png", "estimates.png", "errors.png"):
         assert (out / png).stat().st_size > 1000
     assert not list(out.glob(".*tmp"))
@@ -282,3 +284,29 @@ def test_command_process_compiles_loops_into_one_function(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+@pytest.mark.check
+def test_small_messages_a_new_user_meets(tmp_path, capsys):
+    """An unknown option gets its command's usage; an unknown table the list of tables; an index
+    out of range the length; a TOML error names its file once; float32 values are written with
+    float32's digits."""
+    import numpy as np
+
+    from ara_jax.io.files import _fmt
+
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--bogus"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "usage: ara-jax simulate" in err and "--bogus" in err
+    path = write(tmp_path, "[tabel]\nx = 1\n")
+    assert main(["validate", path]) == 2
+    assert "tabel: unknown table; the tables: actuator, base" in capsys.readouterr().err
+    assert main(["simulate", "--set", "controller.Kp[5]=3", "--out", str(tmp_path / "o")]) == 2
+    assert "controller.Kp has 2 elements, indices 0..1" in capsys.readouterr().err
+    path = write(tmp_path, "[sim\nt_final = 1\n")
+    assert main(["validate", path]) == 2
+    assert capsys.readouterr().err.count(path) == 1
+    assert _fmt(np.float32(0.01)) == "0.01" and _fmt(np.float64(0.1)) == "0.1"
+    assert float(_fmt(np.float32(1 / 3))) == float(np.float32(1 / 3))
