@@ -309,4 +309,4 @@ def test_small_messages_a_new_user_meets(tmp_path, capsys):
     assert main(["validate", path]) == 2
     assert capsys.readouterr().err.count(path) == 1
     assert _fmt(np.float32(0.01)) == "0.01" and _fmt(np.float64(0.1)) == "0.1"
-    assert float(_fmt(np.float32(1 / 3))) == float(np.float32(1 / 3))
+    assert np.float32(_fmt(np.float32(1 / 3))) == np.float32(1 / 3)  # read back: the same float32

@@ -38,7 +38,7 @@ def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = ""
     written.append(write_json(out_dir / "metrics.json", doc))
     written.append(write_json(out_dir / "config.json", config_jsonable(cfg)))
     if result.trajectory is not None:
-        header, table = trajectory_table(result.trajectory)
+        header, table = trajectory_table(result.trajectory, float(cfg["sim.save_dt"]))
         written.append(write_csv(out_dir / "trajectory.csv", header, table))
         tr = result.trajectory
         st = float(cfg["sim.settle_time"])

@@ -65,12 +65,21 @@ def trajectory_dict(traj) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in traj._asdict().items()}
 
 
-def trajectory_table(traj: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
+def trajectory_table(
+    traj: dict[str, np.ndarray], save_dt: float | None = None
+) -> tuple[list[str], np.ndarray]:
     """trajectory.csv: t, q_1, q_2, dq_1, dq_2, qd_1, qd_2, e_1, e_2, tau_1, tau_2, the first
     seven diagnostics, dqd_1, dqd_2, then weight_norm (columns added later go last). The table
-    keeps the run's dtype: a float32 run's values are written with float32's digits."""
+    keeps the run's dtype: a float32 run's values are written with float32's digits. With
+    ``save_dt`` (s) the time column is the nominal save time ``k save_dt`` where the solver's own
+    clock is within rounding of it (float32's reads 0.030000001 at 0.03 s)."""
     e = traj["qd"] - traj["q"]
-    cols = [traj["t"][:, None], traj["q"], traj["dq"], traj["qd"], e, traj["tau"]]
+    t = np.asarray(traj["t"])
+    if save_dt:
+        t64 = t.astype(np.float64)
+        nominal = np.round(np.round(t64 / save_dt) * save_dt, 12)
+        t = np.where(np.abs(t64 - nominal) <= 1e-3 * save_dt, nominal, t64).astype(t.dtype)
+    cols = [t[:, None], traj["q"], traj["dq"], traj["qd"], e, traj["tau"]]
     header = ["t", "q_1", "q_2", "dq_1", "dq_2", "qd_1", "qd_2", "e_1", "e_2", "tau_1", "tau_2"]
     diag = traj["diagnostics"]
     cols.append(diag[:, :7])
