@@ -33,6 +33,26 @@ class ConfigError(AraError, ValueError):
         super().__init__("\n".join(self.problems))
 
 
+class Problems:
+    """Every problem of several checks, each once: ``problems(fn, *args)`` runs ``fn`` and keeps
+    what a ConfigError from it names (returning None then, else what ``fn`` returns);
+    :meth:`raise_any` raises them together."""
+
+    def __init__(self):
+        self.problems: list[str] = []
+
+    def __call__(self, fn, *args):
+        try:
+            return fn(*args)
+        except ConfigError as e:
+            self.problems.extend(p for p in e.problems if p not in self.problems)
+            return None
+
+    def raise_any(self) -> None:
+        if self.problems:
+            raise ConfigError(self.problems)
+
+
 class AraNotice(UserWarning):
     """Input changed or left unused what the config said (gains switching the controller kind,
     a table the chosen controller does not read). Issued with :func:`warnings.warn`; the CLI

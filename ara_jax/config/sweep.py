@@ -36,7 +36,7 @@ from typing import Any
 import equinox as eqx
 import numpy as np
 
-from .._errors import ConfigError
+from .._errors import ConfigError, Problems
 from ..model.plants import LUMPED_P_RULE, lumped_p_ok
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
@@ -404,15 +404,7 @@ def check_sweep(raw: dict, table: str = "sweep") -> tuple[dict, SweepSpec]:
     lumped ``plant.p`` physical. Returns ``(resolved config, spec)``; raises one ConfigError
     listing every problem found (a config that does not resolve: its problems and those the
     sweep table has on its own)."""
-    problems: list[str] = []
-
-    def collect(fn, *args):
-        try:
-            return fn(*args)
-        except ConfigError as e:
-            problems.extend(p for p in e.problems if p not in problems)
-            return None
-
+    collect = Problems()
     cfg = collect(resolve, raw)
     spec = collect(parse_sweep, raw, cfg, table)
     if cfg is not None and spec is not None:
@@ -428,6 +420,5 @@ def check_sweep(raw: dict, table: str = "sweep") -> tuple[dict, SweepSpec]:
             if combo:
                 collect(parse_sweep, r, cfg_k, table)
             collect(check_p_axes, cfg_k, numeric, values, table)
-    if problems:
-        raise ConfigError(problems)
+    collect.raise_any()
     return cfg, spec

@@ -60,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._declare import specs, subtables
-from .._errors import ConfigError
+from .._errors import ConfigError, Problems
 from ..control.adaptive_rbf import RBF_ALIASES
 from ..control.sign import SIGN_KINDS
 from ..sim.params import CONTROLLER_KINDS, RBF_NETS, RBFParams, ScenarioParams, apply_axes
@@ -405,15 +405,7 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
     scenario sets parse against it (axes that exist, values in range, a lumped ``plant.p``
     kept physical); the tuned keys can be parametrised from their values. Returns
     ``(resolved config, spec)``; raises one ConfigError listing every problem found."""
-    problems: list[str] = []
-
-    def collect(fn, *args):
-        try:
-            return fn(*args)
-        except ConfigError as e:
-            problems.extend(p for p in e.problems if p not in problems)
-            return None
-
+    collect = Problems()
     cfg = collect(resolve, raw)
     spec = collect(parse_tune, raw, cfg)
     if cfg is not None and spec is not None:
@@ -422,8 +414,7 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
             if sset is not None:
                 collect(check_p_axes, cfg, sset, sset.values(), f"tune.{name}")
         collect(tuned_params, spec, cfg)
-    if problems:
-        raise ConfigError(problems)
+    collect.raise_any()
     return cfg, spec
 
 
