@@ -140,12 +140,19 @@ __all__ = [
 ]
 
 
+#: The subpackages, reachable as attributes (``ara_jax.sim.simulate``) as when they were imported
+#: eagerly.
+_SUBPACKAGES = ("app", "batch", "config", "control", "io", "model", "sim", "tune")
+
+
 def __getattr__(name: str):
     if name in _LAZY:
         module, attr = _LAZY[name]
         value = getattr(importlib.import_module(f".{module}", __name__), attr)
         globals()[name] = value  # the next lookup is a plain one
         return value
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'ara_jax' has no attribute {name!r}")
 
 

@@ -120,10 +120,12 @@ def test_a_stuck_main_thread_is_ended_after_the_grace_with_the_keeper_run():
 
 def test_the_command_module_imports_no_jax():
     """What the ``ara-jax`` script imports before :func:`entry` takes SIGINT: neither JAX nor
-    NumPy (the package's names load when first used), and they still load on use."""
+    NumPy (the package's names load when first used), and they still load on use, the
+    subpackages as attributes too."""
     code = (
         "import sys, ara_jax.app.main as m; print('jax' in sys.modules, 'numpy' in sys.modules);"
-        " import ara_jax; ara_jax.run; print('jax' in sys.modules)"
+        " import ara_jax; print(ara_jax.model.__name__);"  # a subpackage not imported yet
+        " ara_jax.run; print('jax' in sys.modules, ara_jax.sim.simulate is ara_jax.simulate)"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert r.stdout.split() == ["False", "False", "True"], r.stdout
+    assert r.stdout.split() == ["False", "False", "ara_jax.model", "True", "True"], r.stdout
