@@ -1,6 +1,6 @@
 """``make bench``: case 7.2 over the same batch, three ways, side by side in one process.
 
-    python benchmarks/run.py [--batch 8192] [--repeat 3] [--seconds 4] [--out out/bench] [--force]
+    python benchmarks/run.py [--batch 8192] [--repeat 5] [--seconds 4] [--out out/bench] [--force]
 
 1. ara-jax's sweep, as ``ara-jax sweep`` runs it: ``run_sweep`` of a grid over
    ``plant.payload_mass`` with every other setting at its default (``sim.precision``, the chunk
@@ -135,7 +135,7 @@ def summarise(name: str, B: int, T: float, runs: list[dict], cal: dict) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=8192, help="scenarios (default 8192)")
-    ap.add_argument("--repeat", type=int, default=3, help="interleaved runs of each path, median")
+    ap.add_argument("--repeat", type=int, default=5, help="interleaved runs of each path, median")
     ap.add_argument("--seconds", type=float, default=4.0, help="about how long one run takes")
     ap.add_argument("--out", default="out/bench", help="folder for bench.json and bench.md")
     ap.add_argument("--force", action="store_true", help="reuse --out even if not ours")

@@ -305,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--batch", type=int, default=8192, metavar="B", help="scenarios")
     s.add_argument(
-        "--repeat", type=int, default=3, metavar="N", help="interleaved runs of each path, median"
+        "--repeat", type=int, default=5, metavar="N", help="interleaved runs of each path, median"
     )
     s.add_argument(
         "--seconds", type=float, default=4.0, metavar="S", help="about how long one run takes"
