@@ -47,6 +47,7 @@ def find_configs_dir(explicit: str | None = None) -> Path:
 def cmd_validate(args) -> int:
     """The checks of the command that would read each file (``sweep`` for a ``[sweep]``, ``tune``
     for a ``[tune]``, ``simulate`` otherwise), every problem listed."""
+    from .._errors import Problems
     from ..config.load import load_raw
     from ..config.schema import resolve
     from ..config.sweep import check_sweep
@@ -56,16 +57,13 @@ def cmd_validate(args) -> int:
     for path in args.files:
         try:
             raw = load_raw(path)  # notices (a key the options leave unused) are shown too
-            found = []
+            found = Problems()  # a problem both checks find (the config's own) listed once
             for table, check in (("sweep", check_sweep), ("tune", check_tune)):
                 if table in raw:
-                    try:
-                        check(raw)
-                    except AraError as e:
-                        found += [p for p in getattr(e, "problems", [str(e)]) if p not in found]
-            if not found and "sweep" not in raw and "tune" not in raw:
+                    found(check, raw)
+            if "sweep" not in raw and "tune" not in raw:
                 resolve(raw)
-            problems += [_at(path, p) for p in found]
+            problems += [_at(path, p) for p in found.problems]
         except AraError as e:
             problems += [_at(path, p) for p in getattr(e, "problems", None) or [str(e)]]
     if problems:
@@ -101,9 +99,8 @@ def cmd_simulate(args) -> int:
 
 
 def _print_metrics(m: dict) -> None:
-    from ..sim.simulate import METRIC_UNITS
+    from .run import RUN_METRIC_UNITS as units
 
-    units = {**METRIC_UNITS, "reference_peak_torque": "N m"}
     if m["diverged"]:
         print(f"DIVERGED at t = {m['t_diverged']} s: no metrics are reported")
         return

@@ -8,8 +8,8 @@ from pathlib import Path
 from .._version import __version__
 from ..control.kinds import CONTROLLER_KINDS
 from ..io.files import mark_out_dir, save_figure, write_csv, write_json
-from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
-from .run import RunResult, config_jsonable, trajectory_table
+from ..sim.simulate import METRIC_NAMES
+from .run import RUN_METRIC_UNITS, RunResult, config_jsonable, trajectory_table
 
 __all__ = ["write_run"]
 
@@ -31,9 +31,9 @@ def write_run(out_dir: str | Path, cfg: dict, result: RunResult, title: str = ""
         "settle_time": cfg["sim.settle_time"],
         "wall_s": result.wall_s,
     }
-    units = {k: METRIC_UNITS[k] for k in (*METRIC_NAMES, "t_diverged")}
+    units = {k: RUN_METRIC_UNITS[k] for k in (*METRIC_NAMES, "t_diverged")}
     if "reference_peak_torque" in result.metrics:
-        units["reference_peak_torque"] = "N m"
+        units["reference_peak_torque"] = RUN_METRIC_UNITS["reference_peak_torque"]
     doc = {**result.metrics, "units": units, "run": meta}
     written.append(write_json(out_dir / "metrics.json", doc))
     written.append(write_json(out_dir / "config.json", config_jsonable(cfg)))

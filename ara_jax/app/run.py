@@ -26,6 +26,7 @@ from ..sim.params import build
 from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
+    METRIC_UNITS,
     SimOutput,
     reference_peak_torque,
     simulate,
@@ -39,7 +40,12 @@ __all__ = [
     "trajectory_dict",
     "trajectory_table",
     "config_jsonable",
+    "RUN_METRIC_UNITS",
 ]
+
+#: The unit of every entry of a run's metrics (metrics.json, what ``simulate`` prints): the
+#: loop's metrics and ``reference_peak_torque``, which :func:`run` adds.
+RUN_METRIC_UNITS = {**METRIC_UNITS, "reference_peak_torque": "N m"}
 
 
 class RunResult(NamedTuple):
