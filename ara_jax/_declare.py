@@ -61,7 +61,8 @@ class Derived:
 class Spec:
     """What a key accepts and means.
 
-    ``kind``: str | bool | int | float | vec | scalar_or_vec | centres (the TOML form);
+    ``kind``: str | bool | int | float | vec | scalar_or_vec | centres | inertia | points |
+    per_rotor (the TOML form);
     ``n`` a vec's length; ``choices`` a str's; ``lo`` a bound (exclusive with ``lo_open``);
     ``numeric``: a traced value (a sweep may vary it without recompiling); ``unit``; ``doc``;
     ``default`` (TOML terms, a :class:`Derived`, or MISSING: the key has no default value, said
@@ -105,6 +106,12 @@ class Spec:
             return f"a finite number{rng} or one per node"
         if self.kind == "centres":
             return "a list of finite numbers (one per node) or a list of lists [inputs][nodes]"
+        if self.kind == "inertia":
+            return f"3 principal values{rng} or a symmetric 3x3 list of lists"
+        if self.kind == "points":
+            return "a list of [x, y, z] points (finite numbers), one per rotor"
+        if self.kind == "per_rotor":
+            return f"a finite number{rng} or one per rotor"
         return self.kind
 
     def in_range(self, x: float) -> bool:

@@ -86,17 +86,22 @@ def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, st
     the registries (``kinds``: name -> the file of its module, relative to ``root``)."""
     allowed = {"control/kinds.py"}  # the controller registry (its default kind)
     allowed |= {"model/base.py"}  # the base kinds' module holds the registry and its default
+    allowed |= {"control/flight.py"}  # the flight kinds' module holds theirs
+    # The same word with another meaning: tune.centres = "free" (unordered RBF centres).
+    other_meaning = {("config/tune.py", "free")}
     out = []
     for path in sorted(root.rglob("*.py")):
         rel = path.relative_to(root).as_posix()
         for line, value in _string_constants(path):
+            if (rel, value) in other_meaning:
+                continue
             if value in kinds and rel != kinds[value] and rel not in allowed:
                 out.append((rel, line, value))
     return out
 
 
 def _kind_files() -> dict[str, str]:
-    """Each kind's name (controllers, bases) -> the file of its module."""
+    """Each kind's name (controllers, bases, flight controllers) -> the file of its module."""
     import inspect
 
     from ara_jax.config.schema import KIND_TABLES

@@ -7,13 +7,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import make
+from helpers import make, nested
 
-from ara_jax.control.flight import Allocation, GeometricFlight, allocation_matrix, allocation_rank
+from ara_jax.config.build import build_free_scenario
+from ara_jax.config.schema import resolve
+from ara_jax.control.flight import Allocation, allocation_matrix, allocation_rank
 from ara_jax.model import floating as fl
 from ara_jax.model import kinematics as kin
 from ara_jax.model.kinematics import R_B0, rotation_zyx
 from ara_jax.model.mjcf import to_mjcf
+from ara_jax.model.plants import TABLE2
 from ara_jax.model.rotation import (
     euler_from_quat,
     quat_exp,
@@ -23,8 +26,6 @@ from ara_jax.model.rotation import (
     quat_to_rotation,
 )
 from ara_jax.sim.free_flight import (
-    FreeFlightScenario,
-    Wind,
     free_flyer,
     free_metrics,
     hover_wrench,
@@ -295,62 +296,41 @@ def test_rotor_layouts_rank_and_allocation():
 def flying(compensation, amplitude=0.0, lag=0.02):
     """The paper's Table 2 arm 0.15 m under an 8 kg quad (rotors 0.5 m out, 80 N each), held at
     a pose by a PD controller (amplitude 0) or following a sine about it, with a geometric
-    flight controller at the set point [0, 0, 1]. Joint friction off: the paper's 25 N m
-    Coulomb friction with the exact sign chatters at rest, which no fixed step resolves."""
-    cfg, sc, _ = make(
-        {
-            "plant.model": "physical",
-            "plant.mount": [0.0, 0.0, -0.15],
-            "controller.kind": "pd",
-            "reference.offset": [-0.5, 0.3],
-            "reference.amplitude": [amplitude, 1.5 * amplitude],
-            "initial.q": [-0.5, 0.3],
-            "disturbance.coulomb": [0.0, 0.0],
-        }
-    )
-    body = fl.FreeBody(jnp.asarray(8.0), jnp.diag(jnp.asarray([0.3, 0.3, 0.5])), jnp.zeros(3))
-    robot = free_flyer(sc.plant, body)
+    flight controller at the set point [0, 0, 1], built from its configuration (the path
+    ``ara-jax simulate`` takes). Joint friction off: the paper's 25 N m Coulomb friction with
+    the exact sign chatters at rest, which no fixed step resolves."""
     a = 0.5 / np.sqrt(2.0)
-    rotors = fl.Rotors(
-        positions=jnp.asarray([[a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0], [a, -a, 0.0]]),
-        spin=jnp.asarray([1.0, -1.0, 1.0, -1.0]),
-        yaw_coefficient=jnp.asarray(0.016),
+    mass = 8.0 + TABLE2_LINKS
+    cfg = resolve(
+        nested(
+            {
+                "plant.model": "physical",
+                "plant.mount": [0.0, 0.0, -0.15],
+                "controller.kind": "pd",
+                "reference.offset": [-0.5, 0.3],
+                "reference.amplitude": [amplitude, 1.5 * amplitude],
+                "initial.q": [-0.5, 0.3],
+                "disturbance.coulomb": [0.0, 0.0],
+                "base.motion": "free",
+                "base.mass": 8.0,
+                "base.inertia": [0.3, 0.3, 0.5],
+                "rotors.positions": [[a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0], [a, -a, 0.0]],
+                "rotors.thrust_max": 80.0,
+                "rotors.time_constant": lag,
+                "flight.kx": 4.0 * mass,
+                "flight.kv": 1.4 * mass,
+                "flight.kR": 300.0,
+                "flight.kW": 40.0,
+                "flight.position": [0.0, 0.0, 1.0],
+                "flight.arm_compensation": compensation,
+            }
+        )
     )
-    mass = 8.0 + float(jnp.sum(robot.chain.m))
-    flight = GeometricFlight(
-        kx=jnp.full(3, 4.0 * mass),
-        kv=jnp.full(3, 1.4 * mass),
-        kR=jnp.full(3, 300.0),
-        kW=jnp.full(3, 40.0),
-        position=jnp.asarray([0.0, 0.0, 1.0]),
-        yaw=jnp.asarray(0.0),
-        mass=jnp.asarray(mass),
-        inertia=body.inertia,
-        g=robot.g,
-        model=robot,
-        allocation=Allocation.of(rotors),
-        compensation=compensation,
-    )
-    x0 = fl.FreeState(
-        p=jnp.asarray([0.0, 0.0, 1.0]),
-        quat=jnp.asarray([1.0, 0.0, 0.0, 0.0]),
-        v=jnp.zeros(3),
-        w=jnp.zeros(3),
-        q=sc.q0,
-        dq=sc.dq0,
-    )
-    return FreeFlightScenario(
-        robot=robot,
-        rotors=rotors,
-        thrust_max=jnp.full(4, 80.0),
-        wind=Wind(jnp.zeros(3), jnp.zeros(3), jnp.zeros(3)),
-        flight=flight,
-        arm=sc.controller,
-        reference=sc.reference,
-        disturbance=sc.disturbance,
-        x0=x0,
-        time_constant=jnp.asarray(lag),
-    )
+    return build_free_scenario(cfg, jnp.float64)
+
+
+#: The mass of the Table 2 arm's two links (kg).
+TABLE2_LINKS = 2 * TABLE2["m"]
 
 
 FLY = jax.jit(simulate_free, static_argnums=(1, 2, 3))

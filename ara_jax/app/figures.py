@@ -17,6 +17,9 @@ __all__ = [
     "plot_estimates",
     "plot_errors",
     "plot_lyapunov",
+    "plot_free_base",
+    "plot_side_view",
+    "animate_side_view",
 ]
 
 
@@ -148,3 +151,114 @@ def plot_lyapunov(traj, title="Lyapunov function (computable part, Eq. 48)"):
     ax.set_title(title)
     ax.grid(alpha=0.3)
     return fig
+
+
+# --------------------------------------------------------------------------- a free base
+def _tilt(quat):
+    """The angle between body z and earth z (rad) of quaternions (T, 4) [w, x, y, z]."""
+    x, y = quat[:, 1], quat[:, 2]
+    return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
+
+
+def plot_free_base(traj, set_point, title="The body", settle_time=None):
+    """A free base against time: the body origin's error from ``set_point`` (3,) m per earth
+    axis, its tilt (rad), and each rotor's thrust with its limit (N)."""
+    fig, ax = _axes(3, 1, title, size=(9, 8))
+    t = traj["t"]
+    e = traj["base_p"] - np.asarray(set_point)[None]
+    for i, name in enumerate("xyz"):
+        ax[0, 0].plot(t, e[:, i], lw=1.0, label=name)
+    ax[0, 0].set_ylabel("position error (m)")
+    ax[0, 0].legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
+    ax[1, 0].plot(t, _tilt(traj["base_quat"]), lw=1.0)
+    ax[1, 0].set_ylabel("tilt (rad)")
+    thrust = traj["thrust"]
+    for k in range(thrust.shape[1]):
+        ax[2, 0].plot(t, thrust[:, k], lw=0.9, label=f"rotor {k + 1}")
+    limits = np.unique(np.asarray(traj["thrust_max"]))
+    for lim in limits:
+        ax[2, 0].axhline(lim, color="k", ls="--", lw=0.8)
+    ax[2, 0].set_ylabel("thrust (N); -- the limit")
+    ax[2, 0].legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7, ncol=1)
+    ax[-1, 0].set_xlabel("t (s)")
+    for a in ax[:, 0]:
+        a.grid(alpha=0.3)
+        if settle_time:
+            a.axvline(settle_time, color="0.6", lw=0.8, ls=":")
+    return fig
+
+
+def _draw_robot(a, traj, i, alpha=1.0, label=None):
+    """The robot at sample ``i`` in the x-z plane: the rotors' span, the arm, the payload."""
+    rot = traj["rotor_points"][i]
+    arm = traj["arm_points"][i]
+    p = traj["base_p"][i]
+    lo, hi = np.argmin(rot[:, 0]), np.argmax(rot[:, 0])
+    body = a.plot([rot[lo, 0], p[0], rot[hi, 0]], [rot[lo, 2], p[2], rot[hi, 2]], "-", lw=3,
+                  color="0.25", alpha=alpha, solid_capstyle="round", label=label)  # fmt: skip
+    a.plot([p[0], arm[0, 0]], [p[2], arm[0, 2]], "-", lw=1.5, color="0.4", alpha=alpha)
+    a.plot(arm[:, 0], arm[:, 2], "o-", lw=2, ms=3, color="C0", alpha=alpha)
+    a.plot(arm[-1, 0], arm[-1, 2], "s", ms=6, color="C3", alpha=alpha)
+    return body
+
+
+def _side_limits(traj):
+    pts = np.concatenate([traj["rotor_points"], traj["arm_points"]], axis=1)
+    lo, hi = pts.min(axis=(0, 1)), pts.max(axis=(0, 1))
+    pad = 0.1 * max(hi[0] - lo[0], hi[2] - lo[2], 0.5)
+    return (lo[0] - pad, hi[0] + pad), (lo[2] - pad, hi[2] + pad)
+
+
+def plot_side_view(traj, title="Side view", instants=5):
+    """The robot (body and rotors' span, arm, payload as a square) seen along earth y, drawn at
+    ``instants`` times from start to end (later ones darker); axes in m, equal scale."""
+    fig, a = plt.subplots(figsize=(8, 6))
+    n = len(traj["t"])
+    picks = np.unique(np.linspace(0, n - 1, instants).round().astype(int))
+    for j, i in enumerate(picks):
+        alpha = 0.25 + 0.75 * (j + 1) / len(picks)
+        _draw_robot(a, traj, i, alpha)
+        arm = traj["arm_points"][i]
+        a.annotate(f"{traj['t'][i]:.2g} s", (arm[-1, 0], arm[-1, 2]), fontsize=7,
+                   xytext=(4, -8), textcoords="offset points", alpha=alpha)  # fmt: skip
+    xl, zl = _side_limits(traj)
+    a.set_xlim(*xl)
+    a.set_ylim(*zl)
+    a.set_aspect("equal")
+    a.set_xlabel("x (m, earth)")
+    a.set_ylabel("z (m, earth)")
+    a.set_title(title)
+    a.grid(alpha=0.3)
+    return fig
+
+
+def animate_side_view(traj, title="Side view", fps: int = 20, frames: int = 100) -> bytes:
+    """The side view as a GIF (its bytes): at most ``frames`` frames spread over the run,
+    ``fps`` per second (Pillow, matplotlib's own dependency)."""
+    import tempfile
+    from pathlib import Path
+
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    fig, a = plt.subplots(figsize=(6, 4.5))
+    n = len(traj["t"])
+    picks = np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int))
+    xl, zl = _side_limits(traj)
+
+    def draw(i):
+        a.clear()
+        _draw_robot(a, traj, i)
+        a.set_xlim(*xl)
+        a.set_ylim(*zl)
+        a.set_aspect("equal")
+        a.set_xlabel("x (m, earth)")
+        a.set_ylabel("z (m, earth)")
+        a.set_title(f"{title}  t = {traj['t'][i]:.2f} s")
+        a.grid(alpha=0.3)
+
+    anim = FuncAnimation(fig, draw, frames=picks)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "side_view.gif"
+        anim.save(str(path), writer=PillowWriter(fps=fps))
+        plt.close(fig)
+        return path.read_bytes()

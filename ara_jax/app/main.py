@@ -79,23 +79,54 @@ def _at(path, problem: str) -> str:
 
 
 def cmd_simulate(args) -> int:
+    from ..config.free import flies
     from ..config.load import load_config
     from ..io.files import prepare_out_dir
     from .outputs import write_run
     from .run import run
 
     cfg = load_config(args.config, args.set or (), args.gains)
+    free = flies(cfg)
+    if args.animate and not free:
+        return _err([f"--animate: the side view is a free base's, got base.motion = "
+                     f"{cfg['base.motion']!r}"])  # fmt: skip
     out = prepare_out_dir(args.out, force=args.force)
+    where = (
+        f"the free-flying robot ({cfg['flight.kind']} flight, {cfg['rotors.positions'].shape[0]}"
+        " rotors)"
+        if free
+        else f"the {cfg['plant.model']} plant"
+    )
     _progress(
-        f"simulating {cfg['controller.kind']} on the {cfg['plant.model']} plant "
+        f"simulating {cfg['controller.kind']} on {where} "
         f"({cfg['sim.t_final']:g} s, {cfg['sim.solver']}, dt = {cfg['sim.dt']:g}) ..."
     )
     t0 = time.perf_counter()
     result = run(cfg)
-    write_run(out, cfg, result)
+    write_run(out, cfg, result, animate=args.animate)
     _progress(f"done in {time.perf_counter() - t0:.1f} s (compile and run); results in {out}/")
-    _print_metrics(result.metrics)
+    (_print_free_metrics if free else _print_metrics)(result.metrics)
     return 0
+
+
+def _print_free_metrics(m: dict) -> None:
+    """A free base's metrics: the whole robot's (a number each), the arm's (per joint), the
+    feasibility figures (per joint, per rotor: their range)."""
+    from .run import FREE_RUN_METRIC_UNITS as units
+
+    if m["diverged"]:
+        print("DIVERGED (a non-finite state, or past sim.tilt_bound or sim.position_bound): the")
+        print("  metrics below are of the whole run, None where not finite")
+    for k, v in m.items():
+        u = units.get(k, "")
+        if isinstance(v, bool):
+            continue
+        if isinstance(v, list) and len(v) == 2:
+            print(f"  {k:26s} {v[0]:12.6g} {v[1]:12.6g}  {u} (joint 1, joint 2)")
+        elif isinstance(v, list):
+            print(f"  {k:26s} {min(v):12.6g} {max(v):12.6g}  {u} (min, max over the rotors)")
+        elif v is not None:
+            print(f"  {k:26s} {v:12.6g}  {u}")
 
 
 def _print_metrics(m: dict) -> None:
@@ -248,6 +279,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = command("simulate", "run one closed loop from a TOML config")
     _config_arguments(s, optional=True)
     _out_argument(s, "out/simulate", "output folder (metrics.json, trajectory.csv, figures)")
+    s.add_argument(
+        "--animate",
+        action="store_true",
+        help="a free base: also write the side view as side_view.gif",
+    )
     s.set_defaults(func=cmd_simulate)
 
     s = command("reproduce", "reproduce the paper's section 7 (Figs. 5-10)")

@@ -16,13 +16,25 @@ import warnings
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .._errors import AraNotice
-from ..config.build import build_scenario
+from ..config.build import build_free_scenario, build_scenario
+from ..config.free import flies
 from ..config.load import config_dtype
 from ..config.schema import sim_settings
-from ..sim.params import build
+from ..model.floating import arm_points
+from ..model.rotation import euler_from_quat, quat_to_rotation
+from ..sim.free_flight import (
+    FREE_JOINT_METRICS,
+    FREE_METRIC_UNITS,
+    free_metrics,
+    joint_metrics,
+    reference_peaks,
+    simulate_free,
+)
+from ..sim.params import build, build_free
 from ..sim.simulate import (
     DIAGNOSTIC_NAMES,
     METRIC_NAMES,
@@ -41,6 +53,10 @@ __all__ = [
     "trajectory_table",
     "config_jsonable",
     "RUN_METRIC_UNITS",
+    "FREE_RUN_METRIC_UNITS",
+    "run_free",
+    "free_feasibility",
+    "free_trajectory_dict",
 ]
 
 #: The unit of every entry of a run's metrics (metrics.json, what ``simulate`` prints): the
@@ -94,6 +110,11 @@ def trajectory_table(
     header += ["dqd_1", "dqd_2"]
     cols.append(diag[:, 7:])
     header += list(DIAGNOSTIC_NAMES[7:])
+    if "base_p" in traj:  # a free base: the body, then each rotor's thrust
+        cols += [traj["base_p"], traj["base_quat"], traj["base_euler"], traj["thrust"]]
+        header += ["base_x", "base_y", "base_z", "base_qw", "base_qx", "base_qy", "base_qz"]
+        header += ["base_phi", "base_theta", "base_psi"]
+        header += [f"thrust_{k + 1}" for k in range(traj["thrust"].shape[1])]
     cols = [np.asarray(c) for c in cols]
     dtype = np.result_type(*cols)
     dtype = dtype if dtype in (np.float32, np.float64) else np.float64
@@ -130,7 +151,10 @@ _SIMULATE = jax.jit(simulate, static_argnums=(1, 2))
 def run(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
     """Simulate one resolved config (or the tree ``params`` of its structure, with other values:
     tuned gains). Warns (``AraNotice``) before the run when the reference needs more torque
-    than ``actuator.tau_max``; metrics include ``reference_peak_torque``."""
+    than ``actuator.tau_max``; metrics include ``reference_peak_torque``. A free base
+    (``base.motion = "free"``) runs the whole robot (:func:`run_free`)."""
+    if flies(cfg):
+        return run_free(cfg, save_trajectory, params)
     dtype = config_dtype(cfg)
     scenario = build_scenario(cfg, dtype) if params is None else build(params, dtype)
     settings = sim_settings(cfg)
@@ -151,3 +175,106 @@ def config_jsonable(cfg: dict) -> dict:
     from ..io.files import to_jsonable
 
     return {k: to_jsonable(v) for k, v in sorted(cfg.items())}
+
+
+# --------------------------------------------------------------------------- a free base
+#: The unit of every entry of a free base's metrics.json: the whole robot's metrics, the arm's
+#: joint metrics from the saved samples, and the two feasibility figures.
+FREE_RUN_METRIC_UNITS = {
+    **FREE_METRIC_UNITS,
+    **{k: METRIC_UNITS[k] for k in FREE_JOINT_METRICS},
+    "reference_peak_torque": "N m",
+    "reference_peak_thrust": "N",
+}
+
+
+def _free_program(settings, save_trajectory: bool):
+    steps = settings.n_steps
+    every = settings.save_every
+
+    def go(sc):
+        tr = simulate_free(sc, settings.dt, steps, every)
+        m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
+        m.update(joint_metrics(tr, sc, settings.settle_time))
+        return m, (tr if save_trajectory else None)
+
+    return go
+
+
+_FREE = jax.jit(lambda sc, settings, save: _free_program(settings, save)(sc), static_argnums=(1, 2))
+_PEAKS = jax.jit(reference_peaks, static_argnums=(1,))
+
+
+def free_feasibility(cfg: dict, scenario) -> tuple[dict, str | None]:
+    """``({reference_peak_torque, reference_peak_thrust}, warning)`` of a free base: what
+    following the reference demands with the body held still and level (the coupled inverse
+    dynamics, :func:`~ara_jax.sim.free_flight.reference_peaks`), and a one-line warning naming
+    ``rotors.thrust_max`` when a rotor would need more (else None)."""
+    torque, thrust = (np.asarray(x, float) for x in _PEAKS(scenario, float(cfg["sim.t_final"])))
+    t_max = np.broadcast_to(np.asarray(cfg["rotors.thrust_max"], float), thrust.shape)
+    message = None
+    if np.any(thrust > t_max):
+        worst = int(np.argmax(thrust - t_max))
+        message = (
+            f"rotors.thrust_max: hovering while the arm follows the reference needs up to "
+            f"{thrust.max():.1f} N per rotor (rotor {worst + 1}: {thrust[worst]:.1f} N, the "
+            f"coupled inverse dynamics with the body held level), above the limit "
+            f"{t_max[worst]:g} N: the body will tilt or sink there"
+        )
+    peaks = {"reference_peak_torque": torque.tolist(), "reference_peak_thrust": thrust.tolist()}
+    return peaks, message
+
+
+def run_free(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
+    """Simulate one resolved free-base config (``base.motion = "free"``): the whole robot
+    (docs/free_flight.md §11). Warns (``AraNotice``) before the run when hovering while the
+    arm follows the reference needs more than ``rotors.thrust_max``."""
+    dtype = config_dtype(cfg)
+    scenario = build_free_scenario(cfg, dtype) if params is None else build_free(params, dtype)
+    settings = sim_settings(cfg)
+    peaks, message = free_feasibility(cfg, scenario)
+    if message:
+        warnings.warn(message, AraNotice, stacklevel=2)
+    t0 = time.perf_counter()
+    m, tr = jax.block_until_ready(_FREE(scenario, settings, save_trajectory))
+    wall = time.perf_counter() - t0
+    metrics: dict[str, Any] = {}
+    for k, v in m.items():
+        v = np.asarray(v, float)
+        if k == "diverged":
+            metrics[k] = bool(v)
+        elif v.ndim:
+            metrics[k] = [float(x) if np.isfinite(x) else None for x in v]
+        else:
+            metrics[k] = float(v) if np.isfinite(v) else None
+    metrics.update(peaks)
+    traj = None if tr is None else free_trajectory_dict(tr, scenario)
+    return RunResult(metrics, traj, wall)
+
+
+def free_trajectory_dict(tr, scenario) -> dict[str, np.ndarray]:
+    """A free base's saved samples as trajectory.csv's arrays: today's (``q, dq, qd, dqd,
+    tau, diagnostics``) and the body's (``base_p`` (T, 3), ``base_quat`` (T, 4), ``base_euler``
+    (T, 3) rad) and the rotors' ``thrust`` (T, k)."""
+    ref = jax.vmap(scenario.reference)(tr.t)
+    st = tr.state
+    R = jax.vmap(quat_to_rotation)(st.quat)
+    arm = jax.vmap(lambda q: arm_points(scenario.robot.chain, q))(st.q)
+    rotors = scenario.rotors.positions
+    return {
+        "t": np.asarray(tr.t),
+        "q": np.asarray(st.q),
+        "dq": np.asarray(st.dq),
+        "qd": np.asarray(ref.qd),
+        "dqd": np.asarray(ref.dqd),
+        "tau": np.asarray(tr.tau),
+        "diagnostics": np.asarray(tr.diagnostics),
+        "base_p": np.asarray(st.p),
+        "base_quat": np.asarray(st.quat),
+        "base_euler": np.asarray(jax.vmap(euler_from_quat)(st.quat)),
+        "thrust": np.asarray(tr.thrust),
+        # For the figures (not trajectory.csv): earth-frame points of the robot, (T, ., 3).
+        "arm_points": np.asarray(st.p[:, None] + jnp.einsum("tij,tkj->tki", R, arm)),
+        "rotor_points": np.asarray(st.p[:, None] + jnp.einsum("tij,kj->tki", R, rotors)),
+        "thrust_max": np.broadcast_to(np.asarray(scenario.thrust_max), tr.thrust.shape[1:]),
+    }

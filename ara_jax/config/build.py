@@ -17,10 +17,12 @@ import numpy as np
 
 from .._declare import subtables
 from ..control.reference import SineReference
+from ..sim.free_flight import RotorParams, Wind
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import (
     BASE_KINDS,
     CONTROLLER_KINDS,
+    FLIGHT_KINDS,
     Accessor,
     DisturbanceParams,
     InitialParams,
@@ -28,11 +30,12 @@ from ..sim.params import (
     RBFParams,
     ScenarioParams,
     build,
+    build_free,
 )
 from ..sim.params import build_plant as _build_plant
 from ..sim.scenario import Scenario
 
-__all__ = ["build_scenario", "build_plant", "params_from_config", "accessor"]
+__all__ = ["build_scenario", "build_free_scenario", "build_plant", "params_from_config", "accessor"]
 
 
 def _leaf(v):
@@ -80,6 +83,10 @@ def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
         "actuator": _table(Actuator, cfg, "actuator") if cfg.get("actuator.present") else None,
         "sensor": _table(Sensor, cfg, "sensor") if cfg.get("sensor.present") else None,
     }
+    if BASE_KINDS[cfg["base.motion"]].flies:
+        tables["rotors"] = _table(RotorParams, cfg, "rotors")
+        tables["wind"] = _table(Wind, cfg, "wind")
+        tables["flight"] = _table(FLIGHT_KINDS[cfg["flight.kind"]], cfg, "flight")
     return ScenarioParams(**tables)
 
 
@@ -97,3 +104,8 @@ def build_plant(cfg: dict, prefix: str, dtype):
 def build_scenario(cfg: dict[str, Any], dtype=jnp.float32) -> Scenario:
     """Build the scenario of a resolved config; numeric values may be traced arrays."""
     return build(params_from_config(cfg), dtype)
+
+
+def build_free_scenario(cfg: dict[str, Any], dtype=jnp.float64):
+    """The :class:`~ara_jax.sim.free_flight.FreeFlightScenario` of a resolved free-base config."""
+    return build_free(params_from_config(cfg), dtype)

@@ -14,6 +14,7 @@ from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     precision_dtype,
 )
+from .free import FLYING, free_key
 from .gains import apply_gains, load_gains
 from .schema import (
     DEFAULT_CONFIG,
@@ -83,6 +84,12 @@ def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
     """Why the options of ``raw`` leave ``key`` unread, and the kind key (``controller.kind``,
     ``base.motion``) when the key belongs to another kind (else False); None when some run of
     the config reads it."""
+    if free_key(key) and not key.startswith("flight"):  # [flight] elsewhere is an error
+        motions = _run_values(raw, "base.motion")
+        if not motions & set(FLYING):
+            said = " or ".join(repr(k) for k in sorted(motions))
+            who = " or ".join(repr(k) for k in FLYING)
+            return f"only base.motion = {who} reads it, and base.motion is {said}", "base.motion"
     for prefix, (kind_key, readers) in KIND_KEYS.items():
         if not _belongs(key, prefix):
             continue
@@ -131,7 +138,8 @@ def _unused_tables(keys: list[str]) -> dict[str, list[str]]:
     """Group unused keys by the KIND_KEYS table they fall in, so a table is one notice."""
     groups: dict[str, list[str]] = {}
     for key in keys:
-        table = next((p for p in KIND_KEYS if _belongs(key, p) and p != key), key)
+        prefixes = (*KIND_KEYS, "rotors", "wind")
+        table = next((p for p in prefixes if _belongs(key, p) and p != key), key)
         groups.setdefault(table, []).append(key)
     return groups
 

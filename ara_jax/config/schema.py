@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import difflib
 import json
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -21,11 +22,13 @@ import numpy as np
 from .._declare import MISSING, NONNEG, Derived, Spec, specs, subtables
 from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
+from ..control.flight import FLIGHT_KINDS
 from ..control.kinds import CONTROLLER_KINDS
 from ..control.reference import SineReference
 from ..model.base import BASE_KINDS
 from ..model.params import PLANT_CONFIG_KEYS, PlantParams
 from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
+from ..sim.free_flight import RotorParams, Wind
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
@@ -66,11 +69,15 @@ TABLES = {
     "actuator": Actuator,
     "sensor": Sensor,
     "sim": SimSettings,
+    "rotors": RotorParams,
+    "wind": Wind,
 }
 CONFIG_KEYS = {"plant": PLANT_CONFIG_KEYS, "sim": SIM_CONFIG_KEYS}
 #: Tables that are absent unless given (the paper's ideal actuators and sensors): their keys'
 #: defaults apply only when the table is there.
 OPTIONAL_TABLES = ("actuator", "sensor")
+#: A free base's tables (``base.motion = "free"``): resolved only for one (config/free.py).
+FREE_TABLES = ("rotors", "wind", "flight")
 
 
 def table_specs(table: str) -> dict[str, Spec]:
@@ -101,7 +108,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
 
 #: The tables whose kind key picks a parameter module of its own (``controller.kind``,
 #: ``base.motion``): each table's registry.
-KIND_TABLES = {"controller": CONTROLLER_KINDS, "base": BASE_KINDS}
+KIND_TABLES = {"controller": CONTROLLER_KINDS, "base": BASE_KINDS, "flight": FLIGHT_KINDS}
 
 
 def _kind_key(reg, doc: str) -> Spec:
@@ -117,7 +124,9 @@ KIND_COMMON = {
                                 doc="0: continuous control; else sampled, zero-order hold",
                                 **NONNEG),
     },
-    "base": {"motion": _kind_key(BASE_KINDS, "the body: fixed, or a prescribed hover")},
+    "base": {"motion": _kind_key(BASE_KINDS, "the body: fixed, a prescribed hover, or free "
+                                              "(the whole robot flies: [rotors], [flight])")},
+    "flight": {"kind": _kind_key(FLIGHT_KINDS, "a free base's flight controller")},
 }  # fmt: skip
 
 
@@ -392,7 +401,7 @@ def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
         if not all(in_range(float(x)) for x in v):
             return bad()
         return np.asarray(v, dtype=np.float64)
-    if f.kind == "scalar_or_vec":
+    if f.kind in ("scalar_or_vec", "per_rotor"):
         if _is_number(v):
             return float(v) if in_range(float(v)) else bad()
         if isinstance(v, list) and v and all(_is_number(x) for x in v):
@@ -414,6 +423,21 @@ def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
         if not np.all(np.isfinite(a)):
             return bad()
         return a
+    if f.kind == "inertia":  # principal values (a diagonal) or the whole symmetric matrix
+        if isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v):
+            if not all(in_range(float(x)) for x in v):
+                return bad()
+            return np.asarray(v, dtype=np.float64)  # the model reads (3,) as the diagonal
+        rows = isinstance(v, list) and len(v) == 3
+        if rows and all(isinstance(r, list) and len(r) == 3 for r in v):
+            if all(_is_number(x) and math.isfinite(x) for r in v for x in r):
+                return np.asarray(v, dtype=np.float64)
+        return bad()
+    if f.kind == "points":
+        ok = isinstance(v, list) and v and all(isinstance(r, list) and len(r) == 3 for r in v)
+        if not ok or not all(_is_number(x) and math.isfinite(x) for r in v for x in r):
+            return bad()
+        return np.asarray(v, dtype=np.float64)
     raise AssertionError(f.kind)
 
 
@@ -646,6 +670,9 @@ def resolve(raw: dict) -> dict[str, Any]:
     _resolve_precision(values, out, problems)
     _resolve_controller(values, out, problems)
     _resolve_kind("base", values, out, problems)
+    from .free import resolve_free
+
+    resolve_free(raw, values, out, problems, _resolve_kind)
     # Cross-field checks on the simulation settings.
     if not problems:
         _check_hardware(out, problems)
@@ -740,6 +767,8 @@ def sim_settings(cfg: dict, cls=None):
         control_rate_hz=float(cfg["controller.control_rate_hz"]),
         q_bound=float(cfg["sim.q_bound"]),
         dq_bound=float(cfg["sim.dq_bound"]),
+        tilt_bound=float(cfg["sim.tilt_bound"]),
+        position_bound=float(cfg["sim.position_bound"]),
         rtol=float(cfg["sim.rtol"]),
         atol=float(cfg["sim.atol"]),
         precision=str(cfg["sim.precision"]),

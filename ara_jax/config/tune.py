@@ -83,6 +83,7 @@ from ..tune.tune import (
     TuneProblem,
 )
 from .build import accessor, params_from_config
+from .free import refuse_free
 from .schema import resolve, sim_settings, suggest
 from .sweep import (
     SweepSpec,
@@ -408,6 +409,8 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
     collect = Problems()
     cfg = collect(resolve, raw)
     spec = collect(parse_tune, raw, cfg)
+    if cfg is not None:
+        collect(refuse_free, cfg, "tuning")
     if cfg is not None and spec is not None:
         for name in ("train", "validate", "holdout"):
             sset = getattr(spec, name)

@@ -10,11 +10,15 @@ compensation reads. Pure functions of one robot; batch with ``jax.vmap``.
 
 from __future__ import annotations
 
+import abc
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, KindRegistry, choice, param
 from ..model.floating import (
     FreeFlyer,
     FreeState,
@@ -28,12 +32,17 @@ from ..model.rotation import quat_to_rotation
 
 __all__ = [
     "COMPENSATIONS",
+    "FLIGHT_KINDS",
+    "AbstractFlightParams",
+    "GeometricFlightParams",
+    "OpenLoopFlightParams",
     "allocation_matrix",
     "allocation_rank",
     "Allocation",
     "GeometricFlight",
     "OpenLoopFlight",
     "vee",
+    "robot_mass",
 ]
 
 #: How the geometric controller faces the arm (docs/free_flight.md §6).
@@ -182,3 +191,102 @@ class OpenLoopFlight(eqx.Module):
     def __call__(self, t, state: FreeState, tau_arm, at=None):
         w = 2.0 * jnp.pi * self.thrust_frequency_hz
         return self.thrust + self.thrust_amplitude * jnp.sin(w * t)
+
+
+# --------------------------------------------------------------------------- the [flight] table
+class AbstractFlightParams(eqx.Module):
+    """The ``[flight]`` table of one kind (``flight.kind``), a field a key: ``build(robot,
+    rotors, dtype)`` makes the flight controller of the robot (:class:`FreeFlyer`, its payload
+    included) on the rotor layout (:class:`Rotors`)."""
+
+    kind: ClassVar[str]
+
+    @abc.abstractmethod
+    def build(self, robot: FreeFlyer, rotors: Rotors, dtype):
+        """The flight controller module, every array in ``dtype``."""
+
+    @classmethod
+    def problems(cls, table: dict, cfg: dict) -> list[str]:
+        return []
+
+
+#: The flight controllers by ``flight.kind`` (read only with ``base.motion = "free"``).
+FLIGHT_KINDS = KindRegistry("flight", "kind", "geometric")
+
+
+def robot_mass(robot: FreeFlyer):
+    """The whole robot's mass (kg): body, links and payload."""
+    return robot.body.mass + jnp.sum(robot.chain.m) + robot.chain.payload_mass
+
+
+@FLIGHT_KINDS.register
+class GeometricFlightParams(AbstractFlightParams):
+    """``flight.kind = "geometric"``: :class:`GeometricFlight` holding a set point. It knows the
+    robot's mass (the payload's too) and the body's inertia; the defaults are tuned by hand
+    for the ``heavy`` robot (docs/free_flight.md §6): position gains ``kx = 4 m``, ``kv =
+    1.4 m`` per unit of its 18 kg without payload (about 0.3 Hz, damping 0.35), attitude gains
+    a 1500 N m/rad spring and 200 N m s/rad damper on its 3.8 kg m^2 roll inertia (about
+    3 Hz, damping 0.8)."""
+
+    kind = "geometric"
+    kx: Float[Array, 3] = param("vec", 3, unit="N/m", default=[72.0] * 3,
+                                doc="position gain per earth axis", **NONNEG)  # fmt: skip
+    kv: Float[Array, 3] = param("vec", 3, unit="N s/m", default=[25.2] * 3,
+                                doc="velocity gain per earth axis", **NONNEG)  # fmt: skip
+    kR: Float[Array, 3] = param("vec", 3, unit="N m/rad", default=[1500.0] * 3,
+                                doc="attitude gain per body axis", **NONNEG)  # fmt: skip
+    kW: Float[Array, 3] = param("vec", 3, unit="N m s/rad", default=[200.0] * 3,
+                                doc="angular-velocity gain per body axis", **NONNEG)  # fmt: skip
+    position: Float[Array, 3] = param(
+        "vec", 3, unit="m", default=[0.0, 0.0, 0.0], doc="the set point, earth frame"
+    )
+    yaw: Float[Array, ""] = param("float", unit="rad", default=0.0, doc="the set heading")
+    arm_compensation: str = choice(
+        COMPENSATIONS, "static",
+        doc="the arm as a disturbance, its weight's moment, or its whole reaction",
+    )  # fmt: skip
+
+    def build(self, robot: FreeFlyer, rotors: Rotors, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        return GeometricFlight(
+            kx=a(self.kx),
+            kv=a(self.kv),
+            kR=a(self.kR),
+            kW=a(self.kW),
+            position=a(self.position),
+            yaw=a(self.yaw),
+            mass=robot_mass(robot),
+            inertia=robot.body.inertia,
+            g=robot.g,
+            model=robot,
+            allocation=Allocation.of(rotors),
+            compensation=self.arm_compensation,
+        )
+
+
+@FLIGHT_KINDS.register
+class OpenLoopFlightParams(AbstractFlightParams):
+    """``flight.kind = "open_loop"``: :class:`OpenLoopFlight`, each rotor's thrust a sine about a
+    mean (to drive the model directly: cross-checks, identification)."""
+
+    kind = "open_loop"
+    thrust: Float[Array, " k"] | None = param(
+        "per_rotor", None, optional=True, unit="N", **NONNEG,
+        default_text="the robot's weight shared equally", doc="each rotor's mean thrust",
+    )  # fmt: skip
+    thrust_amplitude: Float[Array, " k"] = param(
+        "per_rotor", None, unit="N", default=0.0, doc="each rotor's sine amplitude"
+    )
+    thrust_frequency_hz: Float[Array, " k"] = param(
+        "per_rotor", None, unit="Hz", default=0.0, doc="each rotor's sine frequency", **NONNEG
+    )
+
+    def build(self, robot: FreeFlyer, rotors: Rotors, dtype):
+        k = rotors.positions.shape[0]
+        each = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (k,))  # noqa: E731
+        mean = robot_mass(robot) * robot.g / k if self.thrust is None else self.thrust
+        return OpenLoopFlight(
+            thrust=each(mean),
+            thrust_amplitude=each(self.thrust_amplitude),
+            thrust_frequency_hz=each(self.thrust_frequency_hz),
+        )

@@ -7,9 +7,11 @@ from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from .._declare import NONNEG, KindRegistry, param
+from .._declare import NONNEG, POS, KindRegistry, param
+from .floating import FreeBody
 
 __all__ = [
     "BaseMotion",
@@ -19,6 +21,8 @@ __all__ = [
     "AbstractBaseParams",
     "FixedBaseParams",
     "HoverParams",
+    "FreeBaseParams",
+    "spd_problem",
     "BASE_KINDS",
 ]
 
@@ -88,6 +92,10 @@ class AbstractBaseParams(eqx.Module):
     resolved config so far (one line per problem, naming the key)."""
 
     kind: ClassVar[str]
+    #: The body flies (its motion is the coupled model's, not prescribed): the whole robot's
+    #: loop, with ``[rotors]``, ``[wind]`` and a ``[flight]`` controller; ``build`` then makes
+    #: the body (:class:`~.floating.FreeBody`).
+    flies: ClassVar[bool] = False
 
     @abc.abstractmethod
     def build(self, dtype):
@@ -145,3 +153,57 @@ class HoverParams(AbstractBaseParams):
         if cfg.get("plant.model") != "physical":
             return ["base.motion: 'hover' needs plant.model = 'physical' (floating-base dynamics)"]
         return []
+
+
+def spd_problem(key: str, inertia) -> str | None:
+    """A one-line problem when ``inertia`` (3, 3) is not a rotational inertia: not symmetric,
+    not positive definite, or its principal values break the triangle inequality (no mass
+    distribution has them); None when it is one."""
+    J = np.asarray(inertia, dtype=float)
+    J = np.diag(J) if J.ndim == 1 else J
+    if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(J).max())):
+        return f"{key}: expected a symmetric matrix, got {J.tolist()}"
+    lam = np.linalg.eigvalsh(J)
+    if lam[0] <= 0.0:
+        return f"{key}: expected a positive definite matrix, its eigenvalues are {lam.tolist()}"
+    if lam[2] > lam[0] + lam[1] * (1.0 + 1e-9):
+        return (
+            f"{key}: principal values {lam.tolist()} break the triangle inequality "
+            "(the largest is at most the sum of the others for any body)"
+        )
+    return None
+
+
+@BASE_KINDS.register
+class FreeBaseParams(AbstractBaseParams):
+    """``base.motion = "free"``: a rigid body in six degrees of freedom carrying the arm, lifted
+    by ``[rotors]`` under a ``[flight]`` controller (docs/free_flight.md). The defaults are the
+    ``heavy`` robot of docs/free_flight.md §9: a 16 kg hub-and-motors body whose eight rotors
+    (the ``[rotors]`` defaults) hover case 7.2's reference with a 2 kg payload."""
+
+    kind = "free"
+    flies = True
+    mass: Float[Array, ""] = param(
+        "float", unit="kg", default=16.0, doc="the body's mass, the arm's not included", **POS
+    )
+    inertia: Float[Array, "3 3"] = param(
+        "inertia", None, unit="kg m^2", default=[3.8, 3.8, 7.3], **POS,
+        doc="about the body's centre of mass, body axes (3 values: the diagonal)",
+    )  # fmt: skip
+    com: Float[Array, 3] = param(
+        "vec", 3, unit="m", default=[0.0, 0.0, 0.0], doc="the body's centre of mass, body coords"
+    )
+
+    def build(self, dtype):
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        J = a(self.inertia)
+        J = jnp.diag(J) if J.ndim == 1 else J  # principal values, or the whole matrix
+        return FreeBody(mass=a(self.mass), inertia=J, com=a(self.com))
+
+    @classmethod
+    def problems(cls, table: dict, cfg: dict) -> list[str]:
+        out = []
+        if cfg.get("plant.model") != "physical":
+            out.append("base.motion: 'free' needs plant.model = 'physical' (the coupled model)")
+        bad = spd_problem("base.inertia", table["inertia"])
+        return out + ([bad] if bad else [])

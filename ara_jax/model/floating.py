@@ -59,6 +59,7 @@ __all__ = [
     "first_moment",
     "joint_frames",
     "tip_position",
+    "arm_points",
     "Terms",
     "terms",
     "accelerations",
@@ -374,6 +375,17 @@ def _points(chain: Chain, q):
         rots.append(RB @ rot_z(angle[i]))
         joint = joint + chain.l[i] * u
     return centres, rots, joint
+
+
+def arm_points(chain: Chain, q) -> Float[Array, "n1 3"]:
+    """The arm's mount, each later joint and its tip (n + 1, 3), body coordinates (m)."""
+    RB = jnp.asarray(R_B0, jnp.result_type(q))
+    angle = jnp.cumsum(q)
+    pts = [chain.mount]
+    for i in range(chain.n):
+        u = RB @ jnp.stack([jnp.cos(angle[i]), jnp.sin(angle[i]), jnp.zeros_like(angle[i])])
+        pts.append(pts[-1] + chain.l[i] * u)
+    return jnp.stack(pts)
 
 
 def tip_position(chain: Chain, q):

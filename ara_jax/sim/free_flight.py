@@ -10,13 +10,16 @@ call; batch with ``jax.vmap``.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
+from .._declare import NONNEG, POS, param
 from ..control.base import AbstractController
 from ..control.flight import Allocation
 from ..control.reference import SineReference
@@ -37,9 +40,11 @@ from ..model.floating import (
 from ..model.kinematics import rot_z
 from ..model.plants import PhysicalArm
 from ..model.rotation import quat_to_rotation
+from .simulate import diagnostics
 
 __all__ = [
     "Wind",
+    "RotorParams",
     "FreeFlightScenario",
     "FreeTrajectory",
     "free_flyer",
@@ -47,6 +52,9 @@ __all__ = [
     "simulate_free",
     "hover_wrench",
     "reference_thrust",
+    "reference_peaks",
+    "FREE_JOINT_METRICS",
+    "joint_metrics",
     "FREE_METRIC_UNITS",
     "set_point",
     "free_metrics",
@@ -54,15 +62,60 @@ __all__ = [
 
 
 class Wind(eqx.Module):
-    """A force on the body's centre of mass, earth frame: ``force + gust_amplitude
+    """``[wind]``: a force on the body's centre of mass, earth frame: ``force + gust_amplitude
     sin(2 pi gust_frequency_hz t)`` (each (3,), N, N, Hz)."""
 
-    force: Float[Array, 3]
-    gust_amplitude: Float[Array, 3]
-    gust_frequency_hz: Float[Array, 3]
+    force: Float[Array, 3] = param(
+        "vec", 3, unit="N", default=[0.0, 0.0, 0.0], doc="steady force on the body, earth frame"
+    )
+    gust_amplitude: Float[Array, 3] = param(
+        "vec", 3, unit="N", default=[0.0, 0.0, 0.0], doc="the gust's amplitude per earth axis"
+    )
+    gust_frequency_hz: Float[Array, 3] = param(
+        "vec", 3, unit="Hz", default=[0.0, 0.0, 0.0], doc="the gust's frequency", **NONNEG
+    )
 
     def __call__(self, t):
         return self.force + self.gust_amplitude * jnp.sin(2.0 * jnp.pi * self.gust_frequency_hz * t)
+
+
+def _octo(radius: float) -> list[list[float]]:
+    ang = np.arange(8) * np.pi / 4 + np.pi / 8
+    return np.round(np.stack([radius * np.cos(ang), radius * np.sin(ang), 0 * ang], 1), 12).tolist()
+
+
+class RotorParams(eqx.Module):
+    """``[rotors]``: the layout (``positions`` (k, 3) m, body coordinates; ``spin`` (k,) +1 or
+    -1; ``yaw_coefficient`` m, docs/free_flight.md §6), each rotor's thrust limit and an
+    optional first-order lag of every thrust. The defaults are the ``heavy`` robot's eight
+    rotors 1.2 m out, 55 N each (docs/free_flight.md §9)."""
+
+    positions: Float[Array, "k 3"] = param(
+        "points", None, unit="m", default=_octo(1.2), doc="one [x, y, z] per rotor, body coords"
+    )
+    spin: Float[Array, " k"] = param(
+        "per_rotor", None, default_text="alternating: +1, -1, +1, ...",
+        doc="+1 or -1 per rotor (the sign of its yaw torque)",
+    )  # fmt: skip
+    yaw_coefficient: Float[Array, ""] = param(
+        "float", unit="m", default=0.016, doc="yaw torque per newton of thrust", **NONNEG
+    )
+    thrust_max: Float[Array, " k"] = param(
+        "per_rotor", None, unit="N", default=55.0, doc="thrust clipped to [0, thrust_max]", **POS
+    )
+    time_constant: Float[Array, ""] | None = param(
+        "float", optional=True, unit="s", default_text="none (no lag)",
+        doc="first-order lag of each thrust; at least 5 sim.dt", **POS,
+    )  # fmt: skip
+
+    def build(self, dtype):
+        """``(Rotors, thrust_max (k,), time_constant or None)`` in ``dtype``."""
+        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        pos = a(self.positions)
+        k = pos.shape[0]
+        rotors = Rotors(pos, jnp.broadcast_to(a(self.spin), (k,)), a(self.yaw_coefficient))
+        tc = None if self.time_constant is None else a(self.time_constant)
+        return rotors, jnp.broadcast_to(a(self.thrust_max), (k,)), tc
 
 
 def free_flyer(arm: PhysicalArm, body: FreeBody) -> FreeFlyer:
@@ -103,6 +156,12 @@ class FreeFlightScenario(eqx.Module):
     #: The flight controller's model is ``robot`` itself (it sees the true state): the
     #: dynamics' terms at a stage are computed once for both.
     shared_model: bool = eqx.field(static=True, default=True)
+    #: The arm as its fixed-base model (:class:`PhysicalArm`), for the saved diagnostics (the
+    #: Lyapunov part and the estimate/true norms of the prescribed loop's trajectory.csv).
+    plant: PhysicalArm | None = None
+    #: Whether ``disturbance.wrench`` acts at the end effector (False: it is zero, and the step
+    #: skips it).
+    tip_wrench: bool = eqx.field(static=True, default=False)
 
 
 class Aux(NamedTuple):
@@ -115,13 +174,17 @@ class Aux(NamedTuple):
 class FreeTrajectory(NamedTuple):
     """Saved samples, each with a leading time axis: ``t`` (T,) s, ``state`` (FreeState of
     (T, ...)), ``thrust`` (T, k) the rotors' thrusts (N, after limit and lag), ``thrust_cmd``
-    (T, k) the flight controller's command, ``tau`` (T, n) the arm's torque (N m)."""
+    (T, k) the flight controller's command, ``tau`` (T, n) the arm's torque (N m);
+    ``diagnostics`` (T, 8) the prescribed loop's (:data:`~.simulate.DIAGNOSTIC_NAMES`, the
+    true terms those of the arm on a level body) where the scenario has its ``plant``, else
+    None."""
 
     t: Array
     state: FreeState
     thrust: Array
     thrust_cmd: Array
     tau: Array
+    diagnostics: Array | None = None
 
 
 def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None = None):
@@ -147,6 +210,13 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux):
     body = sc.rotors.wrench(thrust)
     wind = jnp.concatenate([jnp.cross(sc.robot.body.com, Fw), Fw])
     u = jnp.concatenate([body + wind, net])
+    if sc.tip_wrench:
+        # The end effector exerts disturbance.wrench on what it holds (earth frame, Eqs. 19-20),
+        # which pushes back with its negative: that wrench's generalised force, J^T (-V), is
+        # minus the inverse dynamics of a robot at rest without gravity under it.
+        z = jnp.zeros_like(u)
+        R_ = quat_to_rotation(x.quat) if at is None else at.R
+        u = u - inverse_dynamics(sc.robot, R_, x.q, z, z, -sc.disturbance.wrench, gravity=False)
     return accelerations(sc.robot, x, u, at=at), Aux(dctrl, dthrust)
 
 
@@ -165,7 +235,10 @@ def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int
 
     def sample(t, x, aux):
         tau, _, _, cmd, thrust, _ = _inputs(sc, t, x, aux)
-        return t, x, thrust, cmd, tau
+        if sc.plant is None:
+            return t, x, thrust, cmd, tau, None
+        view = _ArmView(sc.plant, sc.arm, sc.reference)
+        return t, x, thrust, cmd, tau, diagnostics(view, t, _ArmState(x.q, x.dq, aux.ctrl))
 
     def one(carry, _):
         t, x, aux = carry
@@ -181,6 +254,43 @@ def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int
     _, rest = jax.lax.scan(block, (t0, sc.x0, aux0), None, length=steps // save_every)
     out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
     return FreeTrajectory(*out)
+
+
+class _ArmView(NamedTuple):
+    """What :func:`~.simulate.diagnostics` reads of a scenario."""
+
+    plant: PhysicalArm
+    controller: AbstractController
+    reference: SineReference
+
+
+class _ArmState(NamedTuple):
+    """What :func:`~.simulate.diagnostics` reads of a loop state."""
+
+    q: Array
+    dq: Array
+    ctrl: object
+
+
+def reference_peaks(sc: FreeFlightScenario, t_final: float, step: float = 1e-3):
+    """``(torque (n,), thrust (k,))``: the peaks over ``[0, t_final]`` (sampled every ``step``
+    s) of what following the reference demands with the body held still and level: each
+    joint's |torque| (the coupled inverse dynamics plus the joints' friction, N m) and each
+    rotor's thrust (:func:`reference_thrust`, N). The feasibility figures
+    ``reference_peak_torque`` and ``reference_peak_thrust``."""
+    dtype = jnp.result_type(sc.x0.v)
+    n = max(1, int(math.ceil(t_final / step)))
+    ts = jnp.linspace(0.0, t_final, n + 1, dtype=dtype)
+    alloc = Allocation.of(sc.rotors)
+
+    def at(t):
+        ref = sc.reference(t)
+        u = hover_wrench(sc.robot, ref.qd, ref.dqd, ref.ddqd)
+        tau = u[6:] + sc.disturbance.friction(ref.dqd)
+        return jnp.abs(tau), alloc(u[5], u[0:3])
+
+    tau, thrust = jax.vmap(at)(ts)
+    return jnp.max(tau, axis=0), jnp.max(thrust, axis=0)
 
 
 def hover_wrench(robot: FreeFlyer, q, dq, ddq):
@@ -279,4 +389,31 @@ def free_metrics(
         "thrust_min": jnp.min(tr.thrust),
         "thrust_max_used": jnp.max(tr.thrust),
         "diverged": diverged.astype(tr.thrust.dtype),
+    }
+
+
+#: The arm's joint metrics a free base reports, as the prescribed loop names them
+#: (:data:`~.metrics.METRIC_UNITS`), each (n,), computed from the saved samples.
+FREE_JOINT_METRICS = (
+    "rms_error_settled",
+    "max_abs_error_settled",
+    "max_abs_error",
+    "max_abs_torque",
+)
+
+
+def joint_metrics(tr: FreeTrajectory, sc: FreeFlightScenario, settle_time: float = 0.0):
+    """The arm's :data:`FREE_JOINT_METRICS` of a run, each (n,), from its saved samples (the
+    prescribed loop integrates them per step; these read every ``save_every`` steps): the
+    joint error ``e = q_d - q`` (rad) and the torque ``tau`` (N m). ``rms_error_settled`` is
+    the root mean square over the samples at ``t >= settle_time``."""
+    qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
+    e = jnp.abs(qd - tr.state.q)
+    settled = (tr.t >= settle_time - 1e-9)[:, None]
+    count = jnp.maximum(jnp.sum(settled), 1)
+    return {
+        "rms_error_settled": jnp.sqrt(jnp.sum(jnp.where(settled, e**2, 0.0), axis=0) / count),
+        "max_abs_error_settled": jnp.max(jnp.where(settled, e, 0.0), axis=0),
+        "max_abs_error": jnp.max(e, axis=0),
+        "max_abs_torque": jnp.max(jnp.abs(tr.tau), axis=0),
     }

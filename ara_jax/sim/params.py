@@ -29,12 +29,16 @@ from jaxtyping import Array, Float
 
 from .._declare import NONNEG, POS, choice, param
 from ..control.adaptive_rbf import RBF_INPUTS, RBF_NETS, RBFParams
+from ..control.flight import FLIGHT_KINDS, AbstractFlightParams
 from ..control.kinds import CONTROLLER_KINDS, AbstractControllerParams
 from ..control.reference import SineReference
 from ..control.sign import SIGN_KINDS, make_sign
 from ..model.base import BASE_KINDS, AbstractBaseParams
 from ..model.disturbance import Disturbance
+from ..model.floating import FreeState
 from ..model.params import PlantParams, build_plant
+from ..model.rotation import quat_from_euler
+from .free_flight import FreeFlightScenario, RotorParams, Wind, free_flyer
 from .hardware import Actuator, Sensor
 from .scenario import Scenario
 
@@ -49,11 +53,13 @@ __all__ = [
     "Accessor",
     "apply_axes",
     "build",
+    "build_free",
     "build_plant",
     "cast",
     # the control layer's registries, named here for the layers above
     "CONTROLLER_KINDS",
     "BASE_KINDS",
+    "FLIGHT_KINDS",
     "RBF_INPUTS",
     "RBF_NETS",
 ]
@@ -82,6 +88,23 @@ class InitialParams(eqx.Module):
 
     q: Leaf = param(unit="rad", default=[0.1, 0.11], doc="joint angles at t = 0")
     dq: Leaf = param(unit="rad/s", default=[0.0, 0.0], doc="joint velocities at t = 0")
+    # A free base's (base.motion = "free"), None otherwise.
+    base_position: Leaf | None = param(
+        "vec", 3, optional=True, unit="m", default_text="flight.position (a free base)",
+        doc="the body origin, earth frame",
+    )  # fmt: skip
+    base_euler: Leaf | None = param(
+        "vec", 3, optional=True, unit="rad", default_text="[0, 0, flight.yaw] (a free base)",
+        doc="the body's ZYX Euler angles [phi, theta, psi] (Eq. 1)",
+    )  # fmt: skip
+    base_velocity: Leaf | None = param(
+        "vec", 3, optional=True, unit="m/s", default_text="[0, 0, 0] (a free base)",
+        doc="the body origin's velocity, earth frame",
+    )  # fmt: skip
+    base_rates: Leaf | None = param(
+        "vec", 3, optional=True, unit="rad/s", default_text="[0, 0, 0] (a free base)",
+        doc="the body's angular velocity, body axes",
+    )  # fmt: skip
 
 
 class ScenarioParams(eqx.Module):
@@ -99,6 +122,10 @@ class ScenarioParams(eqx.Module):
     initial: InitialParams
     actuator: Actuator | None = None
     sensor: Sensor | None = None
+    # A free base's tables (base.motion = "free"), None otherwise.
+    rotors: RotorParams | None = None
+    wind: Wind | None = None
+    flight: AbstractFlightParams | None = None
 
 
 class Accessor(NamedTuple):
@@ -185,3 +212,42 @@ def build(params: ScenarioParams, dtype=jnp.float32) -> Scenario:
         actuator=act,
         sensor=sensor,
     )
+
+
+def build_free(params: ScenarioParams, dtype=jnp.float64) -> FreeFlightScenario:
+    """The :class:`~.free_flight.FreeFlightScenario` of a free base's ``params``
+    (``base.motion = "free"``: a physical plant, ``rotors``, ``wind`` and ``flight`` given), every
+    array in ``dtype``; traceable. The arm's controller is the one :func:`build` makes (its
+    model from the plant as there); the flight controller sees the true robot."""
+    a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    arm = build(params, dtype)
+    robot = free_flyer(arm.plant, params.base.build(dtype))
+    rotors, thrust_max, lag = params.rotors.build(dtype)
+    ini = params.initial
+    x0 = FreeState(
+        p=a(ini.base_position),
+        quat=quat_from_euler(a(ini.base_euler)),
+        v=a(ini.base_velocity),
+        w=a(ini.base_rates),
+        q=arm.q0,
+        dq=arm.dq0,
+    )
+    return FreeFlightScenario(
+        robot=robot,
+        rotors=rotors,
+        thrust_max=thrust_max,
+        wind=jax.tree_util.tree_map(a, params.wind),
+        flight=params.flight.build(robot, rotors, dtype),
+        arm=arm.controller,
+        reference=arm.reference,
+        disturbance=arm.disturbance,
+        x0=x0,
+        time_constant=lag,
+        plant=arm.plant,
+        tip_wrench=not _zero(params.disturbance.wrench),
+    )
+
+
+def _zero(x) -> bool:
+    """Whether ``x`` is known to be zero (concrete, every element 0); a traced value is not."""
+    return not isinstance(x, jax.core.Tracer) and bool(np.all(np.asarray(x) == 0))

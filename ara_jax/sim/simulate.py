@@ -127,7 +127,8 @@ class SimSettings:
     name in :data:`~.solvers.FIXED_STEP` / :data:`~.solvers.ADAPTIVE` (euler, heun, rk4;
     tsit5, dopri5, dopri8), ``save_dt`` s (a multiple of dt
     dividing t_final), ``settle_time`` s, ``control_rate_hz`` (0 continuous; else 1/(rate dt) a
-    whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s, the
+    whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s (a free base's
+    ``tilt_bound`` rad and ``position_bound`` m), the
     adaptive solver's ``rtol``/``atol``, and ``precision`` (one of :data:`PRECISIONS`; the
     scenario must be built in :attr:`dtype`).
     """
@@ -142,6 +143,12 @@ class SimSettings:
     control_rate_hz: float = 0.0  # the [controller] table's key
     q_bound: float = setting("float", 50.0, unit="rad", doc="|q| past it: diverged", **POS)
     dq_bound: float = setting("float", 1000.0, unit="rad/s", doc="|dq| past it: diverged", **POS)
+    tilt_bound: float = setting(
+        "float", 1.0, unit="rad", doc="a free base tilted past it: diverged", **POS
+    )
+    position_bound: float = setting(
+        "float", 10.0, unit="m", doc="a free base this far from its set point: diverged", **POS
+    )
     rtol: float = setting("float", 1e-6, doc="adaptive solvers' relative tolerance", **POS)
     atol: float = setting("float", 1e-8, doc="adaptive solvers' absolute tolerance", **POS)
     max_steps: int = 1_000_000

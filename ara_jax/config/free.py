@@ -1,0 +1,246 @@
+"""A free base's part of the configuration (``base.motion = "free"``, docs/free_flight.md §11):
+the ``[rotors]``, ``[wind]`` and ``[flight]`` tables and ``initial.base_*``, resolved only for a
+free base, and the checks that need the whole robot (the rotors' layout and their authority).
+
+Under another base these keys are unread (a notice, :mod:`.load`), but a ``[flight]`` table is
+an error: a flight controller needs a body that flies.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._declare import MISSING, Derived, specs
+from ..control.flight import FLIGHT_KINDS, allocation_rank
+from ..model.base import BASE_KINDS
+
+__all__ = [
+    "FREE_KEYS",
+    "FLYING",
+    "flies",
+    "free_key",
+    "resolve_free",
+    "hover_thrust",
+    "refuse_free",
+]
+
+#: The base kinds whose body flies (``base.motion``), and their names as messages say them.
+FLYING = tuple(k for k, cls in BASE_KINDS.items() if cls.flies)
+_FLYING = " or ".join(repr(k) for k in FLYING)
+
+
+def flies(cfg: dict) -> bool:
+    """Whether a resolved config's body flies (a free base: the whole robot's loop)."""
+    return BASE_KINDS[cfg["base.motion"]].flies
+
+
+#: The initial-state keys of a free body (``[initial]``).
+FREE_INITIAL = ("base_position", "base_euler", "base_velocity", "base_rates")
+#: The solver a free base runs: the Runge-Kutta-Munthe-Kaas RK4 on the attitude's manifold.
+FREE_SOLVER = "rk4"
+
+
+def free_key(key: str) -> bool:
+    """Whether ``key`` (dotted, a table or a key) is read only with a free base."""
+    table, _, name = key.partition(".")
+    return table in ("rotors", "wind", "flight") or (
+        table == "initial" and name.split("[")[0] in FREE_INITIAL
+    )
+
+
+#: The free base's keys outside [base] (what a free base reads beyond a fixed one's).
+FREE_KEYS = ("rotors", "wind", "flight", *(f"initial.{k}" for k in FREE_INITIAL))
+
+
+def _table(values: dict, out: dict, table: str, cls) -> None:
+    for name, f in specs(cls).items():
+        key = f"{table}.{name}"
+        if key in values:
+            v = values[key]
+        elif f.default is MISSING or isinstance(f.default, Derived):
+            v = None
+        else:
+            v = copy.deepcopy(f.default)
+        out[key] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
+
+
+def _per_rotor(out: dict, k: int, problems: list[str]) -> None:
+    """Every per-rotor key one number or k of them."""
+    from ..sim.free_flight import RotorParams
+
+    tables = (("rotors", RotorParams), ("flight", FLIGHT_KINDS[out["flight.kind"]]))
+    for table, cls in tables:
+        for name, f in specs(cls).items():
+            key = f"{table}.{name}"
+            v = out.get(key)
+            if f.kind == "per_rotor" and v is not None:
+                _one_per_rotor(key, v, k, problems)
+
+
+def _one_per_rotor(key: str, v, k: int, problems: list[str]) -> None:
+    n = np.size(v)
+    if np.ndim(v) > 1 or (np.ndim(v) == 1 and n != k):
+        problems.append(
+            f"{key}: expected one number or {k} (one per rotor of rotors.positions), got {n}"
+        )
+
+
+def resolve_free(
+    raw: dict, values: dict, out: dict, problems: list[str], resolve_kind: Callable
+) -> None:
+    """Add a free base's tables to the resolved ``out`` (``base.motion = "free"``) and check
+    them; for another base, refuse a ``[flight]`` table. ``resolve_kind(table, values, out,
+    problems)`` resolves a kind table (the schema's)."""
+    from ..sim.free_flight import RotorParams, Wind
+
+    motion = out["base.motion"]
+    if not flies(out):
+        if isinstance(raw.get("flight"), dict) or any(k.startswith("flight.") for k in values):
+            problems.append(
+                f"flight: a flight controller needs base.motion = {_FLYING}, got {motion!r} "
+                f"(the body's motion is prescribed or fixed); set base.motion = {_FLYING} or "
+                "drop [flight]"
+            )
+        return
+    _table(values, out, "rotors", RotorParams)
+    _table(values, out, "wind", Wind)
+    resolve_kind("flight", values, out, problems)
+    # The body starts at the flight controller's set point, if its kind has one.
+    position = out.get("flight.position", np.zeros(3))
+    yaw = float(out.get("flight.yaw", 0.0))
+    given = {
+        "base_position": np.asarray(position, np.float64),
+        "base_euler": np.asarray([0.0, 0.0, yaw]),
+        "base_velocity": np.zeros(3),
+        "base_rates": np.zeros(3),
+    }
+    for name, default in given.items():
+        out[f"initial.{name}"] = values.get(f"initial.{name}", default)
+    # The free loop's own settings.
+    solver = values.get("sim.solver", FREE_SOLVER)
+    if solver != FREE_SOLVER:
+        problems.append(
+            f"sim.solver: a free base runs the manifold Runge-Kutta step; expected "
+            f"{FREE_SOLVER!r}, got {solver!r}"
+        )
+    out["sim.solver"] = FREE_SOLVER
+    precision = values.get("sim.precision", "float64")
+    if values.get("sim.x64"):
+        precision = "float64"
+    if precision == "compensated":
+        problems.append(
+            "sim.precision: a free base runs in 'float64' (the default) or 'float32'; the "
+            "compensated sums are the prescribed loop's, got 'compensated'"
+        )
+    out["sim.precision"] = precision
+    out["sim.x64"] = precision == "float64"
+    for key, why in (
+        ("actuator.present", "an [actuator] is not run on a free base yet; drop the table"),
+        ("sensor.present", "a [sensor] is not run on a free base yet; drop the table"),
+    ):
+        if out.get(key):
+            problems.append(f"{key.split('.')[0]}: {why}")
+    if out["controller.control_rate_hz"] > 0:
+        problems.append(
+            "controller.control_rate_hz: a free base runs the arm's controller continuously; "
+            f"expected 0, got {out['controller.control_rate_hz']:g}"
+        )
+    _check_rotors(out, problems)
+
+
+def _check_rotors(out: dict, problems: list[str]) -> None:
+    """The rotors' checks, in order, each needing the ones before it to pass (the layout's
+    size, the per-rotor keys, the spins, the rank, the lag, the hover thrust)."""
+    mine: list[str] = []
+    _rotor_problems(out, mine, clean=not problems)
+    problems += mine
+
+
+def _rotor_problems(out: dict, problems: list[str], clean: bool) -> None:
+    """``clean``: the rest of the config has no problem (the hover figure builds the robot)."""
+    pos = np.asarray(out["rotors.positions"], np.float64)
+    k = pos.shape[0]
+    if out["rotors.spin"] is None:  # alternating, as neighbours of a symmetric layout turn
+        out["rotors.spin"] = np.asarray([(-1.0) ** i for i in range(k)])
+    if k < 4:
+        problems.append(
+            f"rotors.positions: expected at least 4 rotors (the thrust and three moments), got {k}"
+        )
+        return
+    _per_rotor(out, k, problems)
+    if problems:
+        return
+    spin = np.broadcast_to(np.asarray(out["rotors.spin"], np.float64), (k,))
+    if not np.all(np.abs(spin) == 1.0):
+        problems.append(f"rotors.spin: expected +1 or -1 per rotor, got {spin.tolist()}")
+        return
+    rank = allocation_rank(pos, spin, out["rotors.yaw_coefficient"])
+    if rank < 4:
+        problems.append(
+            f"rotors.positions: the layout produces only {rank} of the thrust and the three "
+            "moments (rank < 4): rotors on one line, or no yaw torque (rotors.spin all one "
+            "sign, or rotors.yaw_coefficient = 0)"
+        )
+        return
+    tc = out["rotors.time_constant"]
+    floor = 5 * float(out["sim.dt"])
+    if tc is not None and float(tc) < floor:
+        problems.append(
+            f"rotors.time_constant: expected at least 5 steps of sim.dt ({floor:g} s) for an "
+            f"accurate lag, got {float(tc):g}; shorten sim.dt or drop the lag"
+        )
+    if problems or not clean:
+        return
+    need = hover_thrust(out)
+    t_max = np.broadcast_to(np.asarray(out["rotors.thrust_max"], np.float64), (k,))
+    if np.any(need > t_max) or np.any(need < 0.0):
+        worst = int(np.argmax(need - t_max))
+        problems.append(
+            f"rotors.thrust_max: hovering level with the arm at initial.q needs "
+            f"{need.min():.1f} to {need.max():.1f} N per rotor (rotor {worst + 1}: "
+            f"{need[worst]:.1f} N), outside [0, {t_max[worst]:g}] N: the rotors cannot hold "
+            "the robot"
+        )
+
+
+@jax.jit
+def _hover(robot, rotors, q):
+    from ..control.flight import Allocation
+    from ..sim.free_flight import hover_wrench
+
+    z = jnp.zeros_like(q)
+    u = hover_wrench(robot, q, z, z)
+    return Allocation.of(rotors)(u[5], u[0:3])
+
+
+def hover_thrust(cfg: dict) -> np.ndarray:
+    """Each rotor's thrust (k,), N, that holds a free base's robot still and level with the arm
+    at rest at ``initial.q`` (its weight and the arm's moment about the body origin, allocated
+    by least squares): the static hover figure."""
+    from ..sim.free_flight import free_flyer
+    from ..sim.params import build_plant
+    from ..sim.simulate import precision_dtype
+    from .build import params_from_config
+
+    dtype = precision_dtype(cfg["sim.precision"])  # the run's (float64 turns JAX's x64 on)
+    params = params_from_config(cfg)
+    robot = free_flyer(build_plant(params.plant, dtype), params.base.build(dtype))
+    rotors = params.rotors.build(dtype)[0]
+    return np.asarray(_hover(robot, rotors, jnp.asarray(cfg["initial.q"], dtype)), np.float64)
+
+
+def refuse_free(cfg: dict, command: str) -> None:
+    """A ConfigError for a free base where ``command`` (``sweep``, ``tune``) does not run one
+    yet (``ara-jax simulate`` does)."""
+    from .._errors import ConfigError
+
+    if flies(cfg):
+        raise ConfigError(
+            f"base.motion: {cfg['base.motion']!r} runs in ara-jax simulate; {command} of the "
+            "free-flying robot is not built yet (use a prescribed base here)"
+        )

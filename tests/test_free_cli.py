@@ -1,0 +1,203 @@
+"""The free-flying robot through the configuration and the command (``base.motion = "free"``):
+what ``ara-jax simulate`` writes, every bad input as one line naming its key, and the end
+effector's wrench on the free body."""
+
+import csv
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import nested
+
+from ara_jax.app.main import main
+from ara_jax.config.build import build_free_scenario
+from ara_jax.config.schema import resolve
+from ara_jax.model import floating as fl
+from ara_jax.model.rotation import euler_from_quat, quat_from_euler, quat_to_rotation
+from ara_jax.sim.free_flight import Aux, free_field
+
+FREE = """
+[plant]
+model = "physical"
+mount = [0.0, 0.0, -0.15]
+payload_mass = 0.5
+[disturbance]
+coulomb = [0.0, 0.0]
+[controller]
+kind = "pd"
+[base]
+motion = "free"
+[flight]
+position = [0.0, 0.0, 2.0]
+[sim]
+t_final = 0.2
+save_dt = 0.05
+settle_time = 0.1
+"""
+
+#: trajectory.csv of a prescribed base, which a free base's keeps first.
+TODAY = (
+    "t q_1 q_2 dq_1 dq_2 qd_1 qd_2 e_1 e_2 tau_1 tau_2 lyapunov M_hat_norm M_norm C_hat_norm "
+    "C_norm G_hat_norm G_norm dqd_1 dqd_2 weight_norm"
+).split()
+
+
+def write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_simulate_writes_the_whole_robot(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["simulate", write(tmp_path, FREE), "--out", str(out), "--animate"]) == 0
+    for name in ("base.png", "side_view.png", "states.png", "torques.png", "errors.png"):
+        assert (out / name).stat().st_size > 1000, name
+    assert (out / "side_view.gif").read_bytes()[:4] == b"GIF8"
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.reader(f))
+    head = rows[0]
+    body = "base_x base_y base_z base_qw base_qx base_qy base_qz base_phi base_theta base_psi"
+    assert head == TODAY + body.split() + [f"thrust_{k}" for k in range(1, 9)]
+    a = np.asarray(rows[1:], float)
+    col = {h: a[:, i] for i, h in enumerate(head)}
+    assert len(a) == 5 and np.allclose(col["t"], [0, 0.05, 0.1, 0.15, 0.2])
+    quat = a[:, head.index("base_qw") : head.index("base_qw") + 4]
+    assert np.allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)
+    euler = a[:, head.index("base_phi") : head.index("base_phi") + 3]
+    assert np.allclose(np.asarray(jax.vmap(euler_from_quat)(jnp.asarray(quat))), euler, atol=1e-12)
+    assert np.allclose([col["base_x"][0], col["base_y"][0], col["base_z"][0]], [0, 0, 2])
+    # At t = 0 the body rests level at its set point: the geometric controller asks for the
+    # whole robot's weight (16 kg body, two 1 kg links, 0.5 kg payload), no lag in between.
+    thrust0 = sum(col[f"thrust_{k}"][0] for k in range(1, 9))
+    assert thrust0 == pytest.approx(18.5 * 9.81, rel=1e-12)
+    m = json.loads((out / "metrics.json").read_text())
+    for k in (
+        "base_position_error_rms",
+        "base_position_error_max",
+        "tilt_max",
+        "ee_error_rms_settled",
+        "ee_error_max",
+        "rotor_saturation_fraction",
+        "thrust_min",
+        "thrust_max_used",
+    ):
+        assert isinstance(m[k], float) and m["units"][k], k
+    assert m["diverged"] is False and m["run"]["base"] == "free"
+    assert len(m["reference_peak_thrust"]) == 8 and m["units"]["reference_peak_thrust"] == "N"
+    assert m["thrust_max_used"] == pytest.approx(a[:, -8:].max(), rel=1e-12)
+    assert m["tilt_max"] < 0.05 and m["base_position_error_max"] < 0.05
+    said = capsys.readouterr().out
+    assert "base_position_error_max" in said and "(min, max over the rotors)" in said
+
+
+BAD = [
+    ("base", "mass = -1.0", "base.mass: expected a finite number > 0, got -1.0"),
+    (
+        "base",
+        "inertia = [[1.0, 0.2, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+        "base.inertia: expected a symmetric matrix",
+    ),
+    ("base", "inertia = [1.0, 1.0, 3.0]", "base.inertia: principal values"),
+    (
+        "rotors",
+        "positions = [[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]]",
+        "rotors.positions: the layout produces only 3",
+    ),
+    ("rotors", "spin = 1.0", "rotors.positions: the layout produces only 3"),
+    ("rotors", "thrust_max = [50.0, 50.0]", "rotors.thrust_max: expected one number or 8"),
+    ("rotors", "thrust_max = 20.0", "rotors.thrust_max: hovering level with the arm at"),
+    ("sim", "solver = 'heun'", "sim.solver: a free base runs the manifold"),
+    ("sim", "precision = 'compensated'", "sim.precision: a free base runs in 'float64'"),
+]
+
+
+@pytest.mark.parametrize("table, line, expect", BAD, ids=[f"{t}-{i}" for i, (t, _, _) in
+                                                         enumerate(BAD)])  # fmt: skip
+def test_bad_free_input_is_one_line_naming_the_key(tmp_path, capsys, table, line, expect):
+    tables = {"plant": 'model = "physical"', "base": 'motion = "free"'}
+    tables[table] = tables.get(table, "") + "\n" + line
+    text = "".join(f"[{k}]\n{v}\n" for k, v in tables.items())
+    assert main(["validate", write(tmp_path, text)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expect in err[0], err
+
+
+def test_hover_thrust_line_gives_the_needed_thrust(tmp_path, capsys):
+    """The static hover figure: each rotor's share of the weight and of the arm's moment."""
+    text = '[plant]\nmodel = "physical"\n[base]\nmotion = "free"\n[rotors]\nthrust_max = 20.0\n'
+    assert main(["validate", write(tmp_path, text)]) == 2
+    line = capsys.readouterr().err
+    # The defaults: a 16 kg body and 2 kg of links at q = [0.1, 0.11] on eight rotors.
+    cfg = resolve(nested({"plant.model": "physical", "base.motion": "free"}))
+    from ara_jax.config.free import hover_thrust
+
+    need = hover_thrust(cfg)
+    assert need.sum() == pytest.approx(18.0 * 9.81, rel=1e-12)
+    assert f"{need.min():.1f} to {need.max():.1f} N per rotor" in line
+
+
+def test_free_keys_elsewhere_are_notices_and_a_flight_controller_an_error(tmp_path, capsys):
+    hover = (
+        '[plant]\nmodel = "physical"\n[base]\nmotion = "hover"\nmass = 3.0\n'
+        "[rotors]\nthrust_max = 30.0\n[initial]\nbase_position = [0.0, 0.0, 1.0]\n"
+    )
+    assert main(["validate", write(tmp_path, hover)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all("notice" in e and "only base.motion = 'free'" in e for e in err)
+    assert main(["validate", write(tmp_path, "[flight]\nkx = [1.0, 1.0, 1.0]\n")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "flight: a flight controller needs base.motion = 'free'" in err[0]
+    sweep = (
+        '[plant]\nmodel = "physical"\n[base]\nmotion = "free"\n'
+        '[sweep.axes]\n"plant.payload_mass" = {values = [0.0, 1.0]}\n'
+    )
+    path = write(tmp_path, sweep)
+    for argv in (["validate", path], ["sweep", path, "--out", str(tmp_path / "o")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "base.motion: 'free' runs in ara-jax simulate" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_end_effectors_wrench_pushes_the_whole_robot_back():
+    """``disturbance.wrench`` V is what the end effector exerts on what it holds (earth frame,
+    Eqs. 19-20), so the robot feels -V there: with gravity, rotors and wind off and the robot
+    at rest, its linear momentum changes at -F and its angular momentum about the earth origin
+    at tip x (-F) - M, whatever the arm's own (internal) torques."""
+    V = np.array([3.0, -2.0, 5.0, 0.7, -1.1, 0.4])
+    cfg = resolve(
+        nested(
+            {
+                "plant.model": "physical",
+                "plant.mount": [0.1, 0.05, -0.15],
+                "plant.g": 0.0,
+                "plant.payload_mass": 0.7,
+                "disturbance.wrench": V.tolist(),
+                "base.motion": "free",
+                "base.com": [0.02, -0.01, 0.03],
+                "flight.kind": "open_loop",
+                "flight.thrust": 0.0,
+                "initial.q": [0.4, -0.9],
+                "initial.base_position": [0.3, -0.2, 1.5],
+                "initial.base_euler": [0.3, -0.2, 0.9],
+                "rotors.thrust_max": 55.0,
+            }
+        )
+    )
+    sc = build_free_scenario(cfg, jnp.float64)
+    assert sc.tip_wrench
+    x = sc.x0
+    (dv, dw, ddq), _ = free_field(sc, 0.0, x, Aux(sc.arm.init(jnp.float64), ()))
+    R = quat_to_rotation(x.quat)
+    dnu = jnp.concatenate([dw, R.T @ dv, ddq])  # at rest: w x v = 0
+    nu0 = jnp.zeros_like(dnu)
+    robot = sc.robot
+    _, (dlin, dang) = jax.jvp(lambda n: fl.momentum(robot, x.p, R, x.q, n), (nu0,), (dnu,))
+    tip = x.p + R @ fl.tip_position(robot.chain, x.q)
+    np.testing.assert_allclose(dlin, -V[:3], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(dang, np.cross(tip, -V[:3]) - V[3:], rtol=0, atol=1e-10)
+    # The free base starts where initial.base_* put it.
+    np.testing.assert_allclose(x.quat, quat_from_euler(jnp.asarray([0.3, -0.2, 0.9])), atol=0)
