@@ -83,7 +83,7 @@ def _string_constants(path: Path):
 
 def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, str]]:
     """``(file, line, kind)`` for a kind's name spelled as a string outside its own module and
-    the registries (``kinds``: name -> the file of its module, relative to ``root``)."""
+    the registries (``kinds``: name -> the files of its modules, relative to ``root``)."""
     allowed = {"control/kinds.py"}  # the controller registry (its default kind)
     allowed |= {"model/base.py"}  # the base kinds' module holds the registry and its default
     allowed |= {"control/flight.py"}  # the flight kinds' module holds theirs
@@ -95,23 +95,25 @@ def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, st
         for line, value in _string_constants(path):
             if (rel, value) in other_meaning:
                 continue
-            if value in kinds and rel != kinds[value] and rel not in allowed:
+            if value in kinds and rel not in kinds[value] and rel not in allowed:
                 out.append((rel, line, value))
     return out
 
 
 def _kind_files() -> dict[str, str]:
-    """Each kind's name (controllers, bases, flight controllers) -> the file of its module."""
+    """Each kind's name (controllers, bases, flight controllers) -> the files of its modules."""
     import inspect
 
     from ara_jax.config.schema import KIND_TABLES
 
     root = Path(graph_mod.ROOT)
-    return {
-        name: Path(inspect.getsourcefile(cls)).relative_to(root).as_posix()
-        for reg in KIND_TABLES.values()
-        for name, cls in reg.items()
-    }
+    out: dict[str, set[str]] = {}  # a name may be a kind of two tables ("open_loop")
+    for reg in KIND_TABLES.values():
+        for name, cls in reg.items():
+            out.setdefault(name, set()).add(
+                Path(inspect.getsourcefile(cls)).relative_to(root).as_posix()
+            )
+    return out
 
 
 @pytest.mark.check
@@ -131,7 +133,7 @@ def test_the_kind_literal_check_can_fail(tmp_path):
     (tmp_path / "config.py").write_text(
         '"""robust: a docstring is fine."""\nif k == "robust": pass\n'
     )
-    found = _kind_literals(tmp_path, {"robust": "control/robust.py"})
+    found = _kind_literals(tmp_path, {"robust": {"control/robust.py"}})
     assert found == [("config.py", 2, "robust")]
 
 

@@ -201,3 +201,81 @@ def test_the_end_effectors_wrench_pushes_the_whole_robot_back():
     np.testing.assert_allclose(dang, np.cross(tip, -V[:3]) - V[3:], rtol=0, atol=1e-10)
     # The free base starts where initial.base_* put it.
     np.testing.assert_allclose(x.quat, quat_from_euler(jnp.asarray([0.3, -0.2, 0.9])), atol=0)
+
+
+def test_open_loop_arm_and_flight_from_the_configuration_equal_mujoco():
+    """The command's path with both open-loop kinds (constant inputs: MuJoCo holds its controls
+    over a step, ours are evaluated at every stage) against MuJoCo's free joint and hinges with
+    the same robot as MJCF: RK4 at dt = 1e-4 for 0.5 s from a tilted, moving, turning start,
+    asymmetric thrusts; body position, rotation and joints agree to 1e-8."""
+    mujoco = pytest.importorskip("mujoco")
+    from ara_jax.app.run import run
+    from ara_jax.model.mjcf import to_mjcf
+
+    thrust = [30.0, 24.0, 18.0, 21.0, 27.0, 16.0, 25.0, 20.0]
+    tau = [6.0, -4.0]
+    flat = {
+        "plant.model": "physical",
+        "plant.mount": [0.05, 0.02, -0.15],
+        "plant.payload_mass": 0.5,
+        "disturbance.coulomb": [0.0, 0.0],
+        "controller.kind": "open_loop",
+        "controller.tau": tau,
+        "base.motion": "free",
+        "base.com": [0.01, -0.02, 0.03],
+        "flight.kind": "open_loop",
+        "flight.thrust": thrust,
+        "initial.q": [0.4, -0.7],
+        "initial.dq": [0.5, -1.0],
+        "initial.base_position": [0.1, -0.2, 1.0],
+        "initial.base_euler": [0.2, -0.3, 0.5],
+        "initial.base_velocity": [0.5, 0.1, -0.2],
+        "initial.base_rates": [0.3, -0.5, 1.0],
+        "sim.t_final": 0.5,
+        "sim.dt": 1e-4,
+        "sim.save_dt": 0.05,
+        "sim.settle_time": 0.0,
+    }
+    cfg = resolve(nested(flat))
+    tr = run(cfg).trajectory
+    sc = build_free_scenario(cfg, jnp.float64)
+    model = mujoco.MjModel.from_xml_string(
+        to_mjcf(sc.robot, sc.rotors, timestep=1e-4, integrator="RK4")
+    )
+    data = mujoco.MjData(model)
+    x0 = sc.x0
+    data.qpos[:] = np.concatenate([x0.p, x0.quat, x0.q])
+    data.qvel[:] = np.concatenate([x0.v, x0.w, x0.dq])
+    data.ctrl[:] = np.concatenate([thrust, tau])
+    for _ in range(5000):
+        mujoco.mj_step(model, data)
+    R = np.asarray(quat_to_rotation(jnp.asarray(tr["base_quat"][-1])))
+    R_mj = np.asarray(quat_to_rotation(jnp.asarray(data.qpos[3:7])))
+    assert np.abs(R_mj - np.asarray(quat_to_rotation(x0.quat))).max() > 0.3  # it turned
+    np.testing.assert_allclose(tr["base_p"][-1], data.qpos[:3], atol=1e-8)
+    np.testing.assert_allclose(R, R_mj, atol=1e-8)
+    np.testing.assert_allclose(tr["q"][-1], data.qpos[7:], atol=1e-8)
+    np.testing.assert_allclose(tr["tau"], np.broadcast_to(tau, tr["tau"].shape), rtol=0)
+
+
+def test_open_loop_arm_torque_is_the_configured_sine(tmp_path):
+    """On a prescribed base too: the torque the arm receives is ``tau + A sin(2 pi f t)``, held
+    over each control sample when sampled."""
+    from ara_jax.app.run import run
+
+    flat = {
+        "controller.kind": "open_loop",
+        "controller.tau": [5.0, -2.0],
+        "controller.tau_amplitude": [3.0, 1.5],
+        "controller.tau_frequency_hz": [2.0, 0.5],
+        "controller.control_rate_hz": 100.0,
+        "sim.t_final": 0.2,
+        "sim.save_dt": 0.01,
+        "sim.settle_time": 0.0,
+    }
+    tr = run(resolve(nested(flat))).trajectory
+    t = tr["t"]
+    want = np.asarray([5.0, -2.0]) + np.asarray([3.0, 1.5]) * np.sin(
+        2 * np.pi * np.asarray([2.0, 0.5]) * t[:, None]
+    )
+    np.testing.assert_allclose(tr["tau"], want, rtol=0, atol=1e-5)

@@ -15,6 +15,8 @@ from .baselines import PDParams as PDParams
 from .basis import GaussianBasis as GaussianBasis
 from .kinds import CONTROLLER_KINDS as CONTROLLER_KINDS
 from .kinds import AbstractControllerParams as AbstractControllerParams
+from .open_loop import OpenLoopController as OpenLoopController
+from .open_loop import OpenLoopParams as OpenLoopParams
 from .pid import PIDController as PIDController
 from .pid import PIDParams as PIDParams
 from .robust import RobustController as RobustController
