@@ -18,7 +18,13 @@ import pytest
 # XLA's newer fusion emitters cost a third of each compile here (one closed-loop program: 8.0 s
 # with them, 5.3-6.2 s without, 2-core AMD EPYC) and the suite is mostly compiling; the
 # command's own programs keep XLA's default, and the tests that run the command run it.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+# Each pytest-xdist worker compiles on one core (below), where splitting a program's LLVM
+# module for parallel code generation is only overhead: one split costs 20% less compile on
+# the robust loop (0.94 -> 0.75 s) and 8% on the free-flying robot's (18.7 -> 17.3 s), the
+# programs running as fast (2-core AMD EPYC, one core, 2026-12-17).
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1"
+)
 os.environ.setdefault("MPLBACKEND", "Agg")
 _CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ara-jax" / "jax"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))

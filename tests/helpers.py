@@ -8,6 +8,12 @@ from ara_jax.sim import simulate
 
 SIM = jax.jit(simulate, static_argnums=(1, 2))
 
+#: Three RBF nodes per input instead of the paper's seven, for the gradient checks: a property
+#: of the derivative holds at any node count, and the reverse-mode program of three nodes
+#: compiles in half the time (4.0 s against 8.7 s, traced in 3.3 s against 6.1 s: the adaptive
+#: loop's gradient, one core of the 2-core AMD EPYC, 2026-12-17).
+THREE_NODES = {"controller.rbf.centres": [-1.2, 0.0, 1.2]}
+
 
 def nested(flat: dict) -> dict:
     """{"a.b": 1} -> {"a": {"b": 1}}."""

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import SIM, make
+from helpers import SIM, THREE_NODES, make
 
 import ara_jax as aj
 from ara_jax.sim import simulate_batch
@@ -74,6 +74,7 @@ ADAPTIVE = {
     "sim.t_final": 0.2,
     "sim.save_dt": 0.2,
     "sim.settle_time": 0.1,
+    **THREE_NODES,
 }
 
 

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import SIM, make
+from helpers import SIM, THREE_NODES, make
 
 from ara_jax.control import Reference
 from ara_jax.sim import simulate, simulate_diffeqsolve
@@ -180,6 +180,7 @@ def test_gradient_matches_finite_differences():
         "sim.save_dt": 0.05,
         "sim.settle_time": 0.1,
         "disturbance.coulomb": [10.0, 10.0],
+        **THREE_NODES,
     }
     _, sc, st = make(flat)
 
@@ -236,6 +237,7 @@ def test_sampled_controller_approaches_continuous():
         "controller.sign": "tanh",
         "disturbance.sign": "tanh",
         "controller.sign_width": 0.05,
+        **THREE_NODES,
     }
     _, sc, st = make(base)
     cont = SIM(sc, st, True).trajectory.q

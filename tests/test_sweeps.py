@@ -225,6 +225,12 @@ def test_changed_config_refuses_to_resume(tmp_path, capsys):
     )
 
 
+#: The command's processes of these tests compile on the one core of their pytest-xdist worker
+#: (they inherit its affinity), where one LLVM module is cheaper than parallel splits
+#: (tests/conftest.py); the command adds its own options to these.
+ONE_SPLIT = "--xla_cpu_parallel_codegen_split_count=1"
+
+
 def _sweep_subprocess(cfg_path, out, env_extra, *extra):
     env = {**os.environ, "JAX_PLATFORMS": "cpu", **env_extra}
     return subprocess.Popen(
@@ -262,9 +268,11 @@ def test_sharding_over_4_devices_equals_one(tmp_path, precision):
     """The same results.csv, bit for bit, on 1 and on 4 host devices (the group kernel)."""
     cfg_path = tmp_path / "r.toml"
     cfg_path.write_text(_with_precision(precision))
-    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ""})
+    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ONE_SPLIT})
     four = _sweep_subprocess(
-        cfg_path, tmp_path / "four", {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+        cfg_path,
+        tmp_path / "four",
+        {"XLA_FLAGS": f"{ONE_SPLIT} --xla_force_host_platform_device_count=4"},
     )
     for p in (one, four):
         _, err = p.communicate(timeout=600)
@@ -300,7 +308,7 @@ def test_two_processes_equal_one(tmp_path, precision):
         _sweep_subprocess(
             cfg_path,
             tmp_path / "mp",
-            {"XLA_FLAGS": ""},
+            {"XLA_FLAGS": ONE_SPLIT},
             "--coordinator",
             f"127.0.0.1:{port}",
             "--num-processes",
@@ -310,7 +318,7 @@ def test_two_processes_equal_one(tmp_path, precision):
         )
         for i in range(2)
     ]
-    single = _sweep_subprocess(cfg_path, tmp_path / "sp", {"XLA_FLAGS": ""})
+    single = _sweep_subprocess(cfg_path, tmp_path / "sp", {"XLA_FLAGS": ONE_SPLIT})
     for p in (*procs, single):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err

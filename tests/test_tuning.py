@@ -7,6 +7,7 @@ import tomllib
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import THREE_NODES
 
 from ara_jax.app.main import main
 from ara_jax.app.tune import tune
@@ -63,6 +64,7 @@ def test_tuner_gradient_equals_finite_differences(mode):
         "t_final = 0.5", "t_final = 0.2"
     )
     text += "\n[disturbance]\nsign = 'tanh'\nsign_width = 0.2\n"
+    text += f"\n[controller.rbf]\ncentres = {THREE_NODES['controller.rbf.centres']}\n"
     params = ["controller.rbf.width", "controller.rbf.gamma_M", "controller.Kp"]
     raw, spec = problem(text, params=params, gradient=mode, train_sign_width=0.2)
     prob = make_problem(raw, spec).problem
@@ -138,24 +140,28 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     p = tmp_path / "t.toml"
     p.write_text(text)
     full, part = tmp_path / "full", tmp_path / "part"
-    capsys.readouterr()
-    assert main(["tune", str(p), "--out", str(full), "--resume"]) == 0  # nothing to resume
-    assert "no checkpoint.npz in" in capsys.readouterr().err
+    raw = tomllib.loads(text)
+    spec = parse_tune(raw, resolve(raw))
+    # The three runs share their programs (a run and its resumption in one process), as the
+    # command's runs share their compilation through the persistent cache.
+    programs = tune_mod.Programs()
+    said = []
+    tune(raw, spec, full, resume=True, progress=said.append, programs=programs)
+    assert any("no checkpoint.npz in" in s for s in said), said  # nothing to resume
 
     def stop_after_3(step):
         if step == 3:
             raise Interrupted(step)
 
-    raw = tomllib.loads(text)
-    spec = parse_tune(raw, resolve(raw))
     said = []
     with pytest.raises(Interrupted):
-        tune(raw, spec, part, progress=said.append, on_step=stop_after_3)
+        tune(raw, spec, part, progress=said.append, on_step=stop_after_3, programs=programs)
     assert (part / "checkpoint.npz").exists() and not (part / "tuned.json").exists()
     assert any("interrupted after step 3" in s and "from step 4" in s for s in said), said
-    capsys.readouterr()
-    assert main(["tune", str(p), "--out", str(part), "--resume"]) == 0
-    assert "resumed from step 3" in capsys.readouterr().err
+    said = []
+    tune(raw, spec, part, resume=True, progress=said.append, programs=programs)
+    assert any("resumed from step 3" in s for s in said), said
+    assert programs.built == 1
     a = json.loads((full / "tuned.json").read_text())
     b = json.loads((part / "tuned.json").read_text())
     assert a["controller"] == b["controller"]
@@ -193,19 +199,25 @@ def test_cmaes_and_structure_search(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "method",
+    "method, mode",
     # CMA-ES's batch is the same vmap over node counts; make test has its structure search
     # through the CLI (test_cmaes_and_structure_search), the exact comparison runs under -m slow.
-    ["gradient", pytest.param("cmaes", marks=pytest.mark.slow)],
+    # The batch is the same over either gradient mode; reverse mode's programs cost twice the
+    # compile (tests/test_tuning.py's finite-difference check has both modes in make test).
+    [
+        ("gradient", "forward"),
+        pytest.param("gradient", "reverse", marks=pytest.mark.slow),
+        pytest.param("cmaes", "reverse", marks=pytest.mark.slow),
+    ],
 )
-def test_batched_structure_search_equals_each_count_alone(method, tmp_path):
+def test_batched_structure_search_equals_each_count_alone(method, mode, tmp_path):
     """Node counts tuned as one batch give each count's own run: same losses, same best gains."""
     if method == "cmaes":
         pytest.importorskip("evosax")
     text = TUNE.replace('precision = "float32"', "x64 = true").replace(
         "t_final = 0.5", "t_final = 0.2"
     )
-    over = {"steps": 3, "method": method, "gradient": "reverse", "population": 4}
+    over = {"steps": 3, "method": method, "gradient": mode, "population": 4}
     raw, _ = problem(text + "\n[tune.structure]\nnodes = [3, 5]\n", **over)
     spec = parse_tune(raw, resolve(raw))
     probs = [make_problem(raw, spec, nodes=n).problem for n in spec.nodes]

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import SIM, make
+from helpers import SIM, THREE_NODES, make
 from test_tuning import TUNE, problem
 
 from ara_jax._errors import ConfigError
@@ -127,6 +127,7 @@ def test_actuated_tuning_with_cvar_leakage_and_anti_windup(tmp_path):
         "tune.aggregate=cvar",
         "tune.cvar_alpha=0.5",
         "tune.steps=2",
+        f"controller.rbf.centres={THREE_NODES['controller.rbf.centres']}",
     ]
     args = ["tune", str(p), "--out", str(out)]
     for x in sets:

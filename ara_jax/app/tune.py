@@ -28,11 +28,12 @@ def tune(
     progress=print,
     on_step=None,
     keep=None,
+    programs=None,
 ) -> TuneResult:
-    """Tune (:func:`~ara_jax.config.tune.tune_config`, which says what ``resume`` and
-    ``on_step`` do); with ``out`` write tuned.json, history.csv, tuning.png, the before/after
-    plot and, for a structure search, structure.csv and structure.png."""
-    res = tune_config(raw, spec, out, resume, progress, on_step, keep)
+    """Tune (:func:`~ara_jax.app.tuning.tune_config`, which says what ``resume``, ``on_step``
+    and ``programs`` do); with ``out`` write tuned.json, history.csv, tuning.png, the
+    before/after plot and, for a structure search, structure.csv and structure.png."""
+    res = tune_config(raw, spec, out, resume, progress, on_step, keep, programs)
     if out is not None:
         _write_outputs(Path(out), res, spec, res.structure, res.before_raw)
     return res

@@ -93,6 +93,7 @@ def tune_config(
     progress=print,
     on_step=None,
     keep=None,
+    programs: Programs | None = None,
 ) -> TuneResult:
     """Tune what ``[tune]`` says (checkpoints in ``out``), evaluate before and after on the
     scenario sets, and build the tuned.json document; the files are the app's
@@ -101,11 +102,14 @@ def tune_config(
     ``on_step(step)``, if given, is called after each optimiser step (and its checkpoint, when
     one is due), as brax's ``progress_fn``: an exception it raises stops the run there, with
     the checkpoint on disk for ``resume``. ``keep``: :func:`~ara_jax.tune.tune.optimise`'s (an
-    interrupt handler's way to the checkpoint of the last finished step)."""
+    interrupt handler's way to the checkpoint of the last finished step). ``programs``: the
+    compiled programs to build into and reuse (:class:`~ara_jax.tune.tune.Programs`; a fresh
+    one by default, dropped with the run): runs of one configuration that share one (a run and
+    its resumption in one process) trace and compile once."""
     t0 = time.perf_counter()
     method, run = method_of(spec)
     structure = []
-    programs = Programs()  # shared by this run's problems, dropped with it
+    programs = Programs() if programs is None else programs  # this run's problems share it
     if spec.nodes:
         setups = [make_problem(raw, spec, nodes=n) for n in spec.nodes]
         probs = [su.problem for su in setups]
