@@ -110,6 +110,7 @@ BAD = [
     ("rotors", "thrust_max = [50.0, 50.0]", "rotors.thrust_max: expected one number or 8"),
     ("rotors", "thrust_max = 20.0", "rotors.thrust_max: hovering level with the arm at"),
     ("sim", "solver = 'heun'", "sim.solver: a free base runs the manifold"),
+    ("flight", "rate_hz = 300.0", "flight.rate_hz: expected a rate whose period is a whole"),
     ("sim", "precision = 'compensated'", "sim.precision: a free base runs in 'float64'"),
 ]
 

@@ -333,7 +333,7 @@ def flying(compensation, amplitude=0.0, lag=0.02):
 TABLE2_LINKS = 2 * TABLE2["m"]
 
 
-FLY = jax.jit(simulate_free, static_argnums=(1, 2, 3))
+FLY = jax.jit(simulate_free, static_argnums=(1, 2, 3))  # the hold (a 5th argument) is traced
 METRICS = jax.jit(free_metrics, static_argnames=("settle_time", "tilt_bound", "position_bound"))
 
 
@@ -351,6 +351,27 @@ def test_geometric_controller_holds_the_set_point_with_the_arm_at_a_pose():
         assert err[c][60:].max() < 1e-3, (c, err[c][60:].max())
     none = _position_error(FLY(flying("none"), 1e-3, 8000, 100))
     assert none[60:].min() > 0.05
+
+
+def test_sampled_flight_controller_holds_its_command_and_approaches_continuous():
+    """flight.rate_hz: the command is renewed every hold_steps steps and held in between (a
+    2.5 Hz controller's saved commands agree within each of its periods, exactly), and the
+    sampled loop approaches the continuous one as the rate grows (250 Hz and 1 kHz, dt = 1 ms:
+    the body's path within 1 mm, nearer at the higher rate). Every rate is one program (the
+    hold is traced)."""
+    sc = flying("static", 0.2)
+    cont = FLY(sc, 1e-3, 8000, 100)
+    slow = FLY(sc, 1e-3, 8000, 100, 400)  # saved every 100 steps, renewed every 400
+    cmd = np.asarray(slow.thrust_cmd)[:20]
+    for i in range(20):
+        if i % 4:
+            np.testing.assert_array_equal(cmd[i], cmd[4 * (i // 4)])
+    assert np.abs(np.diff(cmd[::4], axis=0)).max() > 1e-3  # renewed at each sample
+    gaps = []
+    for hold in (4, 1):
+        tr = FLY(sc, 1e-3, 8000, 100, hold)
+        gaps.append(float(jnp.max(jnp.abs(tr.state.p - cont.state.p))))
+    assert gaps[0] > gaps[1] and gaps[0] < 1e-3, gaps  # measured 5.7e-4 and 1.4e-4 m
 
 
 def test_full_compensation_drifts_less_while_the_arm_follows_its_reference():

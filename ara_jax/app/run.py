@@ -21,7 +21,7 @@ import numpy as np
 
 from .._errors import AraNotice
 from ..config.build import build_free_scenario, build_scenario
-from ..config.free import flies
+from ..config.free import flies, hold_steps
 from ..config.load import config_dtype
 from ..config.schema import sim_settings
 from ..model.floating import arm_points
@@ -192,8 +192,8 @@ def _free_program(settings, save_trajectory: bool):
     steps = settings.n_steps
     every = settings.save_every
 
-    def go(sc):
-        tr = simulate_free(sc, settings.dt, steps, every)
+    def go(sc, hold):
+        tr = simulate_free(sc, settings.dt, steps, every, hold)
         m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
         m.update(joint_metrics(tr, sc, settings.settle_time))
         return m, (tr if save_trajectory else None)
@@ -201,7 +201,9 @@ def _free_program(settings, save_trajectory: bool):
     return go
 
 
-_FREE = jax.jit(lambda sc, settings, save: _free_program(settings, save)(sc), static_argnums=(1, 2))
+_FREE = jax.jit(
+    lambda sc, settings, save, hold: _free_program(settings, save)(sc, hold), static_argnums=(1, 2)
+)
 _PEAKS = jax.jit(reference_peaks, static_argnums=(1,))
 
 
@@ -236,7 +238,7 @@ def run_free(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
     if message:
         warnings.warn(message, AraNotice, stacklevel=2)
     t0 = time.perf_counter()
-    m, tr = jax.block_until_ready(_FREE(scenario, settings, save_trajectory))
+    m, tr = jax.block_until_ready(_FREE(scenario, settings, save_trajectory, hold_steps(cfg)))
     wall = time.perf_counter() - t0
     metrics: dict[str, Any] = {}
     for k, v in m.items():

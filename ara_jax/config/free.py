@@ -20,6 +20,7 @@ from ..control.flight import FLIGHT_KINDS, allocation_rank
 from ..model.base import BASE_KINDS
 
 __all__ = [
+    "hold_steps",
     "FREE_KEYS",
     "FLYING",
     "flies",
@@ -150,7 +151,26 @@ def resolve_free(
             "controller.control_rate_hz: a free base runs the arm's controller continuously; "
             f"expected 0, got {out['controller.control_rate_hz']:g}"
         )
+    _check_rate(out, problems)
     _check_rotors(out, problems)
+
+
+def hold_steps(cfg: dict) -> int | None:
+    """The flight controller's steps of ``sim.dt`` per sample (None: continuous)."""
+    rate = float(cfg["flight.rate_hz"])
+    return None if rate == 0 else int(round(1.0 / (rate * float(cfg["sim.dt"]))))
+
+
+def _check_rate(out: dict, problems: list[str]) -> None:
+    rate, dt = float(out["flight.rate_hz"]), float(out["sim.dt"])
+    if rate == 0:
+        return
+    steps = 1.0 / (rate * dt)
+    if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6 * steps:
+        problems.append(
+            f"flight.rate_hz: expected a rate whose period is a whole number of sim.dt steps "
+            f"({dt:g} s) and at most 1/sim.dt, got {rate:g} Hz ({steps:.6g} steps)"
+        )
 
 
 def _check_rotors(out: dict, problems: list[str]) -> None:

@@ -126,7 +126,11 @@ KIND_COMMON = {
     },
     "base": {"motion": _kind_key(BASE_KINDS, "the body: fixed, a prescribed hover, or free "
                                               "(the whole robot flies: [rotors], [flight])")},
-    "flight": {"kind": _kind_key(FLIGHT_KINDS, "a free base's flight controller")},
+    "flight": {
+        "kind": _kind_key(FLIGHT_KINDS, "a free base's flight controller"),
+        "rate_hz": Spec("float", numeric=False, unit="Hz", default=0.0,
+                        doc="0: continuous; else sampled, zero-order hold", **NONNEG),
+    },
 }  # fmt: skip
 
 

@@ -187,11 +187,14 @@ class FreeTrajectory(NamedTuple):
     diagnostics: Array | None = None
 
 
-def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None = None):
+def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None = None, held=None):
+    """The arm's torque, the net joint torque, the arm controller's state rate, the flight
+    command (``held``, a sampled flight controller's last, if given), the rotors' thrusts and
+    their lag's rate."""
     ref = sc.reference(t)
     tau, dctrl = sc.arm(t, x.q, x.dq, ref, aux.ctrl)
     net = tau - sc.disturbance.friction(x.dq)  # the torque that reaches the links
-    cmd = sc.flight(t, x, net, at)
+    cmd = sc.flight(t, x, net, at) if held is None else held
     clipped = jnp.clip(cmd, 0.0, sc.thrust_max)
     if sc.time_constant is None:
         thrust, dthrust = clipped, ()
@@ -201,10 +204,11 @@ def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None 
     return tau, net, dctrl, cmd, thrust, dthrust
 
 
-def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux):
-    """The vector field: ``((dv, dw, ddq), daux)`` at time ``t`` (s)."""
+def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None):
+    """The vector field: ``((dv, dw, ddq), daux)`` at time ``t`` (s); ``held`` (k,) the flight
+    command a sampled flight controller holds (None: the controller runs continuously)."""
     at = terms(sc.robot, x) if sc.shared_model else None
-    _, net, dctrl, _, thrust, dthrust = _inputs(sc, t, x, aux, at)
+    _, net, dctrl, _, thrust, dthrust = _inputs(sc, t, x, aux, at, held)
     R = quat_to_rotation(x.quat) if at is None else at.R
     Fw = R.T @ sc.wind(t)  # body axes, at the body's centre of mass
     body = sc.rotors.wrench(thrust)
@@ -220,9 +224,14 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux):
     return accelerations(sc.robot, x, u, at=at), Aux(dctrl, dthrust)
 
 
-def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int):
+def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int, hold_steps=None):
     """Run ``steps`` steps of ``dt`` (s), saving every ``save_every`` steps (the start too):
-    a :class:`FreeTrajectory` of ``steps // save_every + 1`` samples."""
+    a :class:`FreeTrajectory` of ``steps // save_every + 1`` samples.
+
+    ``hold_steps``: None, the flight controller runs continuously (at every Runge-Kutta
+    stage); else (an int, traced or not: every rate is one program) it is sampled at the start
+    of every ``hold_steps``-th step, from the state there, and its command held in between
+    (zero-order hold, ``flight.rate_hz = 1 / (hold_steps dt)``)."""
     dtype = jnp.result_type(sc.x0.v)
     k = sc.rotors.positions.shape[0]
     lag0 = () if sc.time_constant is None else jnp.zeros(k, dtype)
@@ -233,25 +242,38 @@ def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int
         cmd0 = _inputs(sc, jnp.zeros((), dtype), sc.x0, start)[3]
         aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
 
-    def sample(t, x, aux):
-        tau, _, _, cmd, thrust, _ = _inputs(sc, t, x, aux)
+    sampled = hold_steps is not None
+
+    def sample(t, x, aux, n, held):
+        # The command in force over the next step: a sampled controller's is renewed at a
+        # sample instant (n a multiple of hold_steps), as the step from here will renew it.
+        if sampled:
+            held = jnp.where(n % hold_steps == 0, _inputs(sc, t, x, aux)[3], held)
+        tau, _, _, cmd, thrust, _ = _inputs(sc, t, x, aux, held=held if sampled else None)
         if sc.plant is None:
             return t, x, thrust, cmd, tau, None
         view = _ArmView(sc.plant, sc.arm, sc.reference)
         return t, x, thrust, cmd, tau, diagnostics(view, t, _ArmState(x.q, x.dq, aux.ctrl))
 
     def one(carry, _):
-        t, x, aux = carry
-        x, aux = rk4_step(lambda y, z, s: free_field(sc, t + s, y, z), x, dt, aux=aux)
-        return (t + dt, x, aux), None
+        t, x, aux, n, held = carry
+        if sampled:
+            fresh = _inputs(sc, t, x, aux)[3]
+            held = jnp.where(n % hold_steps == 0, fresh, held)
+        field = lambda y, z, s: free_field(sc, t + s, y, z, held if sampled else None)  # noqa: E731
+        x, aux = rk4_step(field, x, dt, aux=aux)
+        return (t + dt, x, aux, n + 1, held), None
 
     def block(carry, _):
         carry = jax.lax.scan(one, carry, None, length=save_every)[0]
         return carry, sample(*carry)
 
     t0 = jnp.zeros((), dtype)
-    first = sample(t0, sc.x0, aux0)
-    _, rest = jax.lax.scan(block, (t0, sc.x0, aux0), None, length=steps // save_every)
+    n0 = jnp.zeros((), jnp.int32)
+    held0 = jnp.zeros(k, dtype) if sampled else ()
+    first = sample(t0, sc.x0, aux0, n0, held0)
+    carry0 = (t0, sc.x0, aux0, n0, held0)
+    _, rest = jax.lax.scan(block, carry0, None, length=steps // save_every)
     out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
     return FreeTrajectory(*out)
 
