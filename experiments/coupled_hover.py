@@ -94,7 +94,11 @@ def scenario(compensation: str, lag: float = 0.02) -> FreeFlightScenario:
         robot=robot,
         rotors=rotors,
         thrust_max=jnp.full(8, 55.0),
-        wind=Wind(jnp.zeros(3), jnp.asarray([GUST, 0.0, 0.0]), jnp.asarray([0.5, 0.0, 0.0])),
+        wind=Wind(
+            force=jnp.zeros(3),
+            gust_amplitude=jnp.asarray([GUST, 0.0, 0.0]),
+            gust_frequency_hz=jnp.asarray([0.5, 0.0, 0.0]),
+        ),
         flight=flight,
         arm=sc.controller,
         reference=sc.reference,
