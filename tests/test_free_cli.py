@@ -110,6 +110,8 @@ BAD = [
     ("rotors", "thrust_max = [50.0, 50.0]", "rotors.thrust_max: expected one number or 8"),
     ("rotors", "thrust_max = 20.0", "rotors.thrust_max: hovering level with the arm at"),
     ("sim", "solver = 'heun'", "sim.solver: a free base runs the manifold"),
+    ("actuator", "time_constant = [0.01, 0.01]", "actuator.time_constant: the motor lag is not"),
+    ("sensor", "q_noise_std = [1e-4, 1e-4]", "sensor: a [sensor] is not run on a free base"),
     ("flight", "rate_hz = 300.0", "flight.rate_hz: expected a rate whose period is a whole"),
     ("sim", "precision = 'compensated'", "sim.precision: a free base runs in 'float64'"),
 ]
@@ -124,6 +126,22 @@ def test_bad_free_input_is_one_line_naming_the_key(tmp_path, capsys, table, line
     assert main(["validate", write(tmp_path, text)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and expect in err[0], err
+
+
+def test_torque_limit_on_the_free_base(tmp_path):
+    """actuator.tau_max on a free base: the arm receives the clipped command (trajectory.csv's
+    tau, metrics' max_abs_torque), and the run is still the whole robot's."""
+    text = FREE.replace('kind = "pd"', 'kind = "pd"\n[actuator]\ntau_max = [12.0, 5.0]')
+    out = tmp_path / "lim"
+    assert main(["simulate", write(tmp_path, text), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["max_abs_torque"][0] == pytest.approx(12.0, rel=1e-12)
+    assert m["max_abs_torque"][1] == pytest.approx(5.0, rel=1e-12)  # both at their limits
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.reader(f))
+    tau = np.asarray(rows[1:], float)[:, rows[0].index("tau_1") : rows[0].index("tau_1") + 2]
+    assert np.all(np.abs(tau) <= [12.0, 5.0])
+    assert m["diverged"] is False
 
 
 def test_hover_thrust_line_gives_the_needed_thrust(tmp_path, capsys):

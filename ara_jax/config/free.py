@@ -140,12 +140,14 @@ def resolve_free(
         )
     out["sim.precision"] = precision
     out["sim.x64"] = precision == "float64"
-    for key, why in (
-        ("actuator.present", "an [actuator] is not run on a free base yet; drop the table"),
-        ("sensor.present", "a [sensor] is not run on a free base yet; drop the table"),
-    ):
-        if out.get(key):
-            problems.append(f"{key.split('.')[0]}: {why}")
+    for key, what in (("time_constant", "the motor lag"), ("rate_max", "the slew limit")):
+        if out.get(f"actuator.{key}") is not None:
+            problems.append(
+                f"actuator.{key}: {what} is not run on a free base yet (actuator.tau_max is); "
+                "drop the key"
+            )
+    if out.get("sensor.present"):
+        problems.append("sensor: a [sensor] is not run on a free base yet; drop the table")
     if out["controller.control_rate_hz"] > 0:
         problems.append(
             "controller.control_rate_hz: a free base runs the arm's controller continuously; "

@@ -20,7 +20,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._declare import NONNEG, POS, param
-from ..control.base import AbstractController
+from ..control.base import AbstractController, flatten_scalars, unflatten_scalars
 from ..control.flight import Allocation
 from ..control.reference import SineReference
 from ..model.disturbance import Disturbance
@@ -40,6 +40,7 @@ from ..model.floating import (
 from ..model.kinematics import rot_z
 from ..model.plants import PhysicalArm
 from ..model.rotation import quat_to_rotation
+from .hardware import Actuator
 from .simulate import diagnostics
 
 __all__ = [
@@ -156,6 +157,8 @@ class FreeFlightScenario(eqx.Module):
     #: The flight controller's model is ``robot`` itself (it sees the true state): the
     #: dynamics' terms at a stage are computed once for both.
     shared_model: bool = eqx.field(static=True, default=True)
+    #: The joints' torque limit (:class:`~.hardware.Actuator`, its ``tau_max``), or None.
+    actuator: Actuator | None = None
     #: The arm as its fixed-base model (:class:`PhysicalArm`), for the saved diagnostics (the
     #: Lyapunov part and the estimate/true norms of the prescribed loop's trajectory.csv).
     plant: PhysicalArm | None = None
@@ -193,6 +196,11 @@ def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None 
     their lag's rate."""
     ref = sc.reference(t)
     tau, dctrl = sc.arm(t, x.q, x.dq, ref, aux.ctrl)
+    if sc.actuator is not None:  # the limit, and the controller's anti-windup on its integral
+        cmd_arm = (tau[0], tau[1])
+        u = sc.actuator.limit(cmd_arm, None, None)
+        ds = sc.arm.integral_rate(flatten_scalars(dctrl), cmd_arm, u)
+        tau, dctrl = jnp.stack(u), unflatten_scalars(ds, dctrl)
     net = tau - sc.disturbance.friction(x.dq)  # the torque that reaches the links
     cmd = sc.flight(t, x, net, at) if held is None else held
     clipped = jnp.clip(cmd, 0.0, sc.thrust_max)

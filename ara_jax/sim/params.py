@@ -244,6 +244,7 @@ def build_free(params: ScenarioParams, dtype=jnp.float64) -> FreeFlightScenario:
         x0=x0,
         time_constant=lag,
         plant=arm.plant,
+        actuator=arm.actuator,
         tip_wrench=not _zero(params.disturbance.wrench),
     )
 
