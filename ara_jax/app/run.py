@@ -56,7 +56,7 @@ __all__ = [
     "FREE_RUN_METRIC_UNITS",
     "run_free",
     "free_feasibility",
-    "free_trajectory_dict",
+    "free_samples",
 ]
 
 #: The unit of every entry of a run's metrics (metrics.json, what ``simulate`` prints): the
@@ -196,7 +196,7 @@ def _free_program(settings, save_trajectory: bool):
         tr = simulate_free(sc, settings.dt, steps, every, hold)
         m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
         m.update(joint_metrics(tr, sc, settings.settle_time))
-        return m, (tr if save_trajectory else None)
+        return m, (free_samples(tr, sc) if save_trajectory else None)
 
     return go
 
@@ -238,7 +238,7 @@ def run_free(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
     if message:
         warnings.warn(message, AraNotice, stacklevel=2)
     t0 = time.perf_counter()
-    m, tr = jax.block_until_ready(_FREE(scenario, settings, save_trajectory, hold_steps(cfg)))
+    m, samples = jax.block_until_ready(_FREE(scenario, settings, save_trajectory, hold_steps(cfg)))
     wall = time.perf_counter() - t0
     metrics: dict[str, Any] = {}
     for k, v in m.items():
@@ -250,33 +250,34 @@ def run_free(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
         else:
             metrics[k] = float(v) if np.isfinite(v) else None
     metrics.update(peaks)
-    traj = None if tr is None else free_trajectory_dict(tr, scenario)
+    traj = None if samples is None else {k: np.asarray(v) for k, v in samples.items()}
     return RunResult(metrics, traj, wall)
 
 
-def free_trajectory_dict(tr, scenario) -> dict[str, np.ndarray]:
-    """A free base's saved samples as trajectory.csv's arrays: today's (``q, dq, qd, dqd,
-    tau, diagnostics``) and the body's (``base_p`` (T, 3), ``base_quat`` (T, 4), ``base_euler``
-    (T, 3) rad) and the rotors' ``thrust`` (T, k)."""
+def free_samples(tr, scenario) -> dict:
+    """A free base's saved samples as trajectory.csv's arrays, inside the run's program (op by
+    op outside it they took 2.8 s of small compilations; inside, the run takes 1.0 s less in
+    all: free_flight.toml for 1 s, 2-core AMD EPYC): today's (``q, dq, qd, dqd,
+    tau, diagnostics``), the body's (``base_p`` (T, 3), ``base_quat`` (T, 4), ``base_euler``
+    (T, 3) rad) and the rotors' ``thrust`` (T, k); for the figures, the robot's earth-frame
+    ``arm_points`` (T, n + 1, 3) and ``rotor_points`` (T, k, 3) and ``thrust_max`` (k,)."""
     ref = jax.vmap(scenario.reference)(tr.t)
     st = tr.state
     R = jax.vmap(quat_to_rotation)(st.quat)
     arm = jax.vmap(lambda q: arm_points(scenario.robot.chain, q))(st.q)
-    rotors = scenario.rotors.positions
     return {
-        "t": np.asarray(tr.t),
-        "q": np.asarray(st.q),
-        "dq": np.asarray(st.dq),
-        "qd": np.asarray(ref.qd),
-        "dqd": np.asarray(ref.dqd),
-        "tau": np.asarray(tr.tau),
-        "diagnostics": np.asarray(tr.diagnostics),
-        "base_p": np.asarray(st.p),
-        "base_quat": np.asarray(st.quat),
-        "base_euler": np.asarray(jax.vmap(euler_from_quat)(st.quat)),
-        "thrust": np.asarray(tr.thrust),
-        # For the figures (not trajectory.csv): earth-frame points of the robot, (T, ., 3).
-        "arm_points": np.asarray(st.p[:, None] + jnp.einsum("tij,tkj->tki", R, arm)),
-        "rotor_points": np.asarray(st.p[:, None] + jnp.einsum("tij,kj->tki", R, rotors)),
-        "thrust_max": np.broadcast_to(np.asarray(scenario.thrust_max), tr.thrust.shape[1:]),
+        "t": tr.t,
+        "q": st.q,
+        "dq": st.dq,
+        "qd": ref.qd,
+        "dqd": ref.dqd,
+        "tau": tr.tau,
+        "diagnostics": tr.diagnostics,
+        "base_p": st.p,
+        "base_quat": st.quat,
+        "base_euler": jax.vmap(euler_from_quat)(st.quat),
+        "thrust": tr.thrust,
+        "arm_points": st.p[:, None] + jnp.einsum("tij,tkj->tki", R, arm),
+        "rotor_points": st.p[:, None] + jnp.einsum("tij,kj->tki", R, scenario.rotors.positions),
+        "thrust_max": scenario.thrust_max,
     }

@@ -21,7 +21,7 @@ from ..model.base import BASE_KINDS
 
 __all__ = [
     "hold_steps",
-    "FREE_KEYS",
+    "FREE_TABLES",
     "FLYING",
     "flies",
     "free_key",
@@ -40,6 +40,8 @@ def flies(cfg: dict) -> bool:
     return BASE_KINDS[cfg["base.motion"]].flies
 
 
+#: A free base's tables: resolved only for a body that flies.
+FREE_TABLES = ("rotors", "wind", "flight")
 #: The initial-state keys of a free body (``[initial]``).
 FREE_INITIAL = ("base_position", "base_euler", "base_velocity", "base_rates")
 #: The solver a free base runs: the Runge-Kutta-Munthe-Kaas RK4 on the attitude's manifold.
@@ -49,13 +51,7 @@ FREE_SOLVER = "rk4"
 def free_key(key: str) -> bool:
     """Whether ``key`` (dotted, a table or a key) is read only with a free base."""
     table, _, name = key.partition(".")
-    return table in ("rotors", "wind", "flight") or (
-        table == "initial" and name.split("[")[0] in FREE_INITIAL
-    )
-
-
-#: The free base's keys outside [base] (what a free base reads beyond a fixed one's).
-FREE_KEYS = ("rotors", "wind", "flight", *(f"initial.{k}" for k in FREE_INITIAL))
+    return table in FREE_TABLES or (table == "initial" and name.split("[")[0] in FREE_INITIAL)
 
 
 def _table(values: dict, out: dict, table: str, cls) -> None:
@@ -233,11 +229,10 @@ def _rotor_problems(out: dict, problems: list[str], clean: bool) -> None:
 @jax.jit
 def _hover(robot, rotors, q):
     from ..control.flight import Allocation
-    from ..sim.free_flight import hover_wrench
+    from ..sim.free_flight import hover_thrust as thrust_at
 
     z = jnp.zeros_like(q)
-    u = hover_wrench(robot, q, z, z)
-    return Allocation.of(rotors)(u[5], u[0:3])
+    return thrust_at(robot, Allocation.of(rotors), q, z, z)[1]
 
 
 def hover_thrust(cfg: dict) -> np.ndarray:

@@ -14,7 +14,7 @@ from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     precision_dtype,
 )
-from .free import FLYING, free_key
+from .free import FLYING, FREE_TABLES, free_key
 from .gains import apply_gains, load_gains
 from .schema import (
     DEFAULT_CONFIG,
@@ -138,7 +138,7 @@ def _unused_tables(keys: list[str]) -> dict[str, list[str]]:
     """Group unused keys by the KIND_KEYS table they fall in, so a table is one notice."""
     groups: dict[str, list[str]] = {}
     for key in keys:
-        prefixes = (*KIND_KEYS, "rotors", "wind")
+        prefixes = (*KIND_KEYS, *FREE_TABLES)
         table = next((p for p in prefixes if _belongs(key, p) and p != key), key)
         groups.setdefault(table, []).append(key)
     return groups

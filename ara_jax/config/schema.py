@@ -76,8 +76,6 @@ CONFIG_KEYS = {"plant": PLANT_CONFIG_KEYS, "sim": SIM_CONFIG_KEYS}
 #: Tables that are absent unless given (the paper's ideal actuators and sensors): their keys'
 #: defaults apply only when the table is there.
 OPTIONAL_TABLES = ("actuator", "sensor")
-#: A free base's tables (``base.motion = "free"``): resolved only for one (config/free.py).
-FREE_TABLES = ("rotors", "wind", "flight")
 
 
 def table_specs(table: str) -> dict[str, Spec]:

@@ -27,6 +27,7 @@ from ..model.floating import (
     chol_solve,
     first_moment,
     terms,
+    total_mass,
 )
 from ..model.rotation import quat_to_rotation
 
@@ -42,7 +43,6 @@ __all__ = [
     "GeometricFlight",
     "OpenLoopFlight",
     "vee",
-    "robot_mass",
 ]
 
 #: How the geometric controller faces the arm (docs/free_flight.md §6).
@@ -214,19 +214,14 @@ class AbstractFlightParams(eqx.Module):
 FLIGHT_KINDS = KindRegistry("flight", "kind", "geometric")
 
 
-def robot_mass(robot: FreeFlyer):
-    """The whole robot's mass (kg): body, links and payload."""
-    return robot.body.mass + jnp.sum(robot.chain.m) + robot.chain.payload_mass
-
-
 @FLIGHT_KINDS.register
 class GeometricFlightParams(AbstractFlightParams):
     """``flight.kind = "geometric"``: :class:`GeometricFlight` holding a set point. It knows the
     robot's mass (the payload's too) and the body's inertia; the defaults are tuned by hand
     for the ``heavy`` robot (docs/free_flight.md §6): position gains ``kx = 4 m``, ``kv =
     1.4 m`` per unit of its 18 kg without payload (about 0.3 Hz, damping 0.35), attitude gains
-    a 1500 N m/rad spring and 200 N m s/rad damper on its 3.8 kg m^2 roll inertia (about
-    3 Hz, damping 0.8)."""
+    a 1500 N m/rad spring and 200 N m s/rad damper: 3.2 Hz with damping 1.3 on the body's
+    3.8 kg m^2 roll inertia alone, slower with the arm's inertia."""
 
     kind = "geometric"
     kx: Float[Array, 3] = param("vec", 3, unit="N/m", default=[72.0] * 3,
@@ -255,7 +250,7 @@ class GeometricFlightParams(AbstractFlightParams):
             kW=a(self.kW),
             position=a(self.position),
             yaw=a(self.yaw),
-            mass=robot_mass(robot),
+            mass=total_mass(robot),
             inertia=robot.body.inertia,
             g=robot.g,
             model=robot,
@@ -284,7 +279,7 @@ class OpenLoopFlightParams(AbstractFlightParams):
     def build(self, robot: FreeFlyer, rotors: Rotors, dtype):
         k = rotors.positions.shape[0]
         each = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (k,))  # noqa: E731
-        mean = robot_mass(robot) * robot.g / k if self.thrust is None else self.thrust
+        mean = total_mass(robot) * robot.g / k if self.thrust is None else self.thrust
         return OpenLoopFlight(
             thrust=each(mean),
             thrust_amplitude=each(self.thrust_amplitude),

@@ -57,6 +57,7 @@ __all__ = [
     "momentum",
     "centre_of_mass",
     "first_moment",
+    "total_mass",
     "joint_frames",
     "tip_position",
     "arm_points",
@@ -361,8 +362,9 @@ def forward_dynamics(robot: FreeFlyer, R, q, nu, u, tip_wrench=None):
 
 
 # --------------------------------------------------------------------------- energies
-def _points(chain: Chain, q):
-    """Each link's centre (body coords), each link's rotation from body axes, the tip."""
+def _points(chain: Chain, q, joints: list | None = None):
+    """Each link's centre (body coords), each link's rotation from body axes, the tip; each
+    joint after the mount is appended to ``joints`` if given."""
     dtype = jnp.result_type(q)
     RB = jnp.asarray(R_B0, dtype)
     angle = jnp.cumsum(q)
@@ -374,17 +376,15 @@ def _points(chain: Chain, q):
         centres.append(joint + chain.lc[i] * u)
         rots.append(RB @ rot_z(angle[i]))
         joint = joint + chain.l[i] * u
+        if joints is not None:
+            joints.append(joint)
     return centres, rots, joint
 
 
 def arm_points(chain: Chain, q) -> Float[Array, "n1 3"]:
     """The arm's mount, each later joint and its tip (n + 1, 3), body coordinates (m)."""
-    RB = jnp.asarray(R_B0, jnp.result_type(q))
-    angle = jnp.cumsum(q)
     pts = [chain.mount]
-    for i in range(chain.n):
-        u = RB @ jnp.stack([jnp.cos(angle[i]), jnp.sin(angle[i]), jnp.zeros_like(angle[i])])
-        pts.append(pts[-1] + chain.l[i] * u)
+    _points(chain, q, pts)
     return jnp.stack(pts)
 
 
@@ -433,10 +433,14 @@ def first_moment(robot: FreeFlyer, q):
     return first
 
 
+def total_mass(robot: FreeFlyer):
+    """The whole robot's mass (kg): body, links and payload."""
+    return robot.body.mass + jnp.sum(robot.chain.m) + robot.chain.payload_mass
+
+
 def centre_of_mass(robot: FreeFlyer, p, R, q):
     """The whole robot's centre of mass (m, earth frame) and its total mass (kg)."""
-    chain = robot.chain
-    mass = robot.body.mass + jnp.sum(chain.m) + chain.payload_mass
+    mass = total_mass(robot)
     return p + R @ (first_moment(robot, q) / mass), mass
 
 

@@ -52,6 +52,7 @@ __all__ = [
     "free_field",
     "simulate_free",
     "hover_wrench",
+    "hover_thrust",
     "reference_thrust",
     "reference_peaks",
     "FREE_JOINT_METRICS",
@@ -227,8 +228,7 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None):
         # which pushes back with its negative: that wrench's generalised force, J^T (-V), is
         # minus the inverse dynamics of a robot at rest without gravity under it.
         z = jnp.zeros_like(u)
-        R_ = quat_to_rotation(x.quat) if at is None else at.R
-        u = u - inverse_dynamics(sc.robot, R_, x.q, z, z, -sc.disturbance.wrench, gravity=False)
+        u = u - inverse_dynamics(sc.robot, R, x.q, z, z, -sc.disturbance.wrench, gravity=False)
     return accelerations(sc.robot, x, u, at=at), Aux(dctrl, dthrust)
 
 
@@ -302,6 +302,14 @@ class _ArmState(NamedTuple):
     ctrl: object
 
 
+def hover_thrust(robot: FreeFlyer, alloc: Allocation, q, dq, ddq):
+    """``(u, thrust)``: :func:`hover_wrench` at ``q, dq, ddq`` (n,) and each rotor's thrust
+    (k,), N, that gives its vertical force and three moments (``alloc``, least squares). The
+    horizontal force the arm makes cannot come from the rotors and is left out."""
+    u = hover_wrench(robot, q, dq, ddq)
+    return u, alloc(u[5], u[0:3])
+
+
 def reference_peaks(sc: FreeFlightScenario, t_final: float, step: float = 1e-3):
     """``(torque (n,), thrust (k,))``: the peaks over ``[0, t_final]`` (sampled every ``step``
     s) of what following the reference demands with the body held still and level: each
@@ -315,9 +323,8 @@ def reference_peaks(sc: FreeFlightScenario, t_final: float, step: float = 1e-3):
 
     def at(t):
         ref = sc.reference(t)
-        u = hover_wrench(sc.robot, ref.qd, ref.dqd, ref.ddqd)
-        tau = u[6:] + sc.disturbance.friction(ref.dqd)
-        return jnp.abs(tau), alloc(u[5], u[0:3])
+        u, thrust = hover_thrust(sc.robot, alloc, ref.qd, ref.dqd, ref.ddqd)
+        return jnp.abs(u[6:] + sc.disturbance.friction(ref.dqd)), thrust
 
     tau, thrust = jax.vmap(at)(ts)
     return jnp.max(tau, axis=0), jnp.max(thrust, axis=0)
@@ -343,8 +350,7 @@ def reference_thrust(robot: FreeFlyer, rotors: Rotors, reference: SineReference,
 
     def at(ti):
         ref = reference(ti)
-        u = hover_wrench(robot, ref.qd, ref.dqd, ref.ddqd)
-        return alloc(u[5], u[0:3])
+        return hover_thrust(robot, alloc, ref.qd, ref.dqd, ref.ddqd)[1]
 
     return jax.vmap(at)(t)
 
