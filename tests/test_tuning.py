@@ -89,7 +89,7 @@ def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
     out = tmp_path / "o"
     assert main(["tune", str(p), "--out", str(out)]) == 0
     hist = (out / "history.csv").read_text().splitlines()
-    assert hist[0] == "step,train_loss,val_loss,grad_norm,wall_s"
+    assert hist[0] == "step,train_loss,val_loss,grad_norm,wall_s,step_s,step_cpu_s"
     losses = [float(r.split(",")[1]) for r in hist[1:]]
     assert len(losses) == 4 and losses[-1] < losses[0]
     doc = load_gains(out / "tuned.json")

@@ -2,6 +2,9 @@
 scenarios, a diverged scenario's penalty with a gradient, the held-out report, and leakage and
 the anti-windup gain tuned beside the gains (issue: tuning on a real actuator)."""
 
+import json
+import tomllib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,10 +13,10 @@ from helpers import SIM, THREE_NODES, make
 from test_tuning import TUNE, problem
 
 from ara_jax._errors import ConfigError
-from ara_jax.app.main import main
+from ara_jax.app.tune import tune
 from ara_jax.config.gains import load_gains
-from ara_jax.config.tune import make_problem
-from ara_jax.tune.tune import _compiled, aggregate
+from ara_jax.config.tune import check_tune, make_problem
+from ara_jax.tune.tune import Programs, _compiled, aggregate
 
 
 @pytest.mark.check
@@ -118,22 +121,37 @@ mode = "grid"
 
 def test_actuated_tuning_with_cvar_leakage_and_anti_windup(tmp_path):
     """End to end on the actuated, noisy plant: CVaR over the scenarios, leakage and the
-    back-calculation gain tuned with Kp; tuned.json carries them and the held-out report."""
-    p = tmp_path / "t.toml"
-    p.write_text(ACTUATED)
-    out = tmp_path / "o"
-    sets = [
-        'tune.params=["controller.Kp", "controller.rbf.leakage", "controller.anti_windup_gain"]',
-        "tune.aggregate=cvar",
-        "tune.cvar_alpha=0.5",
-        "tune.steps=2",
-        f"controller.rbf.centres={THREE_NODES['controller.rbf.centres']}",
-    ]
-    args = ["tune", str(p), "--out", str(out)]
-    for x in sets:
-        args += ["--set", x]
-    assert main(args) == 0
-    doc = load_gains(out / "tuned.json")
+    back-calculation gain tuned with Kp; tuned.json carries them and the held-out report. The
+    same run on 1, 2 and 3 host threads gives the same tuned.json ``controller`` and ``metrics``
+    sections, bit for bit (the batches' cut is the problem's, the threads only run its pieces;
+    issue 27)."""
+    raw = tomllib.loads(ACTUATED)
+    raw["tune"].update(
+        params=["controller.Kp", "controller.rbf.leakage", "controller.anti_windup_gain"],
+        aggregate="cvar",
+        cvar_alpha=0.5,
+        steps=2,
+    )
+    raw["controller"]["rbf"]["centres"] = THREE_NODES["controller.rbf.centres"]
+    _, spec = check_tune(raw)
+    programs = Programs(threads=1)  # the three runs share their programs, not their threads
+    docs, said = [], []
+    for n in (1, 2, 3):
+        programs.threads = n
+        out = tmp_path / f"threads_{n}"
+        tune(raw, spec, out, progress=said.append, programs=programs)
+        docs.append(json.loads((out / "tuned.json").read_text()))
+    assert programs.built == 1
+    for doc in docs[1:]:
+        assert doc["controller"] == docs[0]["controller"]
+        assert doc["metrics"] == docs[0]["metrics"]
+    prov = [d["provenance"] for d in docs]
+    assert [p["threads"] for p in prov] == [1, 2, 3] and prov[0]["pieces"] == spec.pieces
+    assert all(p["cpu_s"] > 0 and p["wall_s"] > 0 for p in prov)
+    # each step's line ends with its wall time
+    steps = [s for s in said if s.startswith("step ")]
+    assert len(steps) == 6 and all(s.endswith(" s") for s in steps), steps
+    doc = load_gains(tmp_path / "threads_1" / "tuned.json")
     c = doc["controller"]
     assert c["anti_windup"] == "back_calculation" and c["anti_windup_gain"] > 0
     assert c["rbf"]["leakage"] > 0

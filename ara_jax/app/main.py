@@ -355,6 +355,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="continue from the checkpoint in --out (a run interrupted by Ctrl-C writes one); a "
         "finished run of the same config is left as it is",
     )
+    s.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="host threads running the pieces of each batch at once (default: one per CPU this "
+        "process may use; tune.pieces sets the cut, and results are the same bits whatever N)",
+    )
     s.set_defaults(func=cmd_tune)
 
     s = command("export", "write the gains of a config as tuned.json")

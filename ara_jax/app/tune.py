@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._errors import ConfigError
 from ..config.gains import write_gains
 from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve
@@ -29,17 +30,21 @@ def tune(
     on_step=None,
     keep=None,
     programs=None,
+    threads: int | None = None,
 ) -> TuneResult:
-    """Tune (:func:`~ara_jax.app.tuning.tune_config`, which says what ``resume``, ``on_step``
-    and ``programs`` do); with ``out`` write tuned.json, history.csv, tuning.png, the
+    """Tune (:func:`~ara_jax.app.tuning.tune_config`, which says what ``resume``, ``on_step``,
+    ``programs`` and ``threads`` do); with ``out`` write tuned.json, history.csv, tuning.png, the
     before/after plot and, for a structure search, structure.csv and structure.png."""
-    res = tune_config(raw, spec, out, resume, progress, on_step, keep, programs)
+    res = tune_config(raw, spec, out, resume, progress, on_step, keep, programs, threads)
     if out is not None:
         _write_outputs(Path(out), res, spec, res.structure, res.before_raw)
     return res
 
 
 def run_tune_command(args, progress=print) -> int:
+    threads = getattr(args, "threads", None)
+    if threads is not None and threads < 1:
+        raise ConfigError(f"--threads: expected an integer >= 1, got {threads}")
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg, spec = check_tune(raw)  # every problem, before anything is computed or written
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
@@ -55,7 +60,7 @@ def run_tune_command(args, progress=print) -> int:
     )
     interrupts = getattr(args, "interrupts", None)
     keep = interrupts.keep if interrupts is not None else None
-    res = tune(raw, spec, out, resume=args.resume, progress=progress, keep=keep)
+    res = tune(raw, spec, out, resume=args.resume, progress=progress, keep=keep, threads=threads)
     m = res.gains["metrics"]
     b, a = m["before"]["validate"], m["after"]["validate"]
     t = res.gains["provenance"]["timing"]
@@ -115,8 +120,8 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     from matplotlib.ticker import MaxNLocator
 
     write_gains(out / "tuned.json", res.gains)
-    keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s"]
-    write_csv(out / "history.csv", keys, [[h[k] for k in keys] for h in res.history])
+    keys = ["step", "train_loss", "val_loss", "grad_norm", "wall_s", "step_s", "step_cpu_s"]
+    write_csv(out / "history.csv", keys, [[h.get(k, "") for k in keys] for h in res.history])
     fig, ax = plt.subplots(figsize=(8, 4.5))
     steps = [h["step"] for h in res.history]
     ax.semilogy(steps, [h["train_loss"] for h in res.history], label="train")

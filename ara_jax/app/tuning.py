@@ -32,13 +32,13 @@ from .sweep import sweep_config
 __all__ = ["TuneResult", "tune_config", "evaluate"]
 
 
-def evaluate(cfg: dict, sspec: SweepSpec, params=None) -> dict:
+def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = None) -> dict:
     """Metrics of a resolved config over a scenario set, with its own sign and ``sim.t_final``
-    (``params``: its tree with other values, tuned gains; default the config's own). A raw
-    config is resolved first."""
+    (``params``: its tree with other values, tuned gains; default the config's own), a sweep on
+    ``threads`` host threads (default one per CPU). A raw config is resolved first."""
     if "sim.t_final" not in cfg:
         cfg = resolve(cfg)
-    res = sweep_config(cfg, sspec, None, progress=False, params=params)
+    res = sweep_config(cfg, sspec, None, progress=False, params=params, threads=threads)
     ok = np.asarray([s == "ok" for s in res.status])
     e = res.metrics["rms_error_settled"]
 
@@ -94,6 +94,7 @@ def tune_config(
     on_step=None,
     keep=None,
     programs: Programs | None = None,
+    threads: int | None = None,
 ) -> TuneResult:
     """Tune what ``[tune]`` says (checkpoints in ``out``), evaluate before and after on the
     scenario sets, and build the tuned.json document; the files are the app's
@@ -105,11 +106,14 @@ def tune_config(
     interrupt handler's way to the checkpoint of the last finished step). ``programs``: the
     compiled programs to build into and reuse (:class:`~ara_jax.tune.tune.Programs`; a fresh
     one by default, dropped with the run): runs of one configuration that share one (a run and
-    its resumption in one process) trace and compile once."""
-    t0 = time.perf_counter()
+    its resumption in one process) trace and compile once. ``threads``: host threads running
+    the pieces of each batch (a new ``programs``'s; default one per CPU this process may use)
+    and the evaluations' sweeps; the results do not depend on it."""
+    t0, cpu0 = time.perf_counter(), time.process_time()
     method, run = method_of(spec)
     structure = []
-    programs = Programs() if programs is None else programs  # this run's problems share it
+    programs = Programs(threads) if programs is None else programs  # this run's problems share it
+    threads = programs.threads
     if spec.nodes:
         setups = [make_problem(raw, spec, nodes=n) for n in spec.nodes]
         probs = [su.problem for su in setups]
@@ -147,7 +151,7 @@ def tune_config(
             programs=programs, keep=keep,
         )  # fmt: skip
     timing["programs_built"] = programs.built
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
 
     # The tuned values are written into the evaluation config's tree (its sign, horizon and
     # node count): what is evaluated and exported. No raw dict is resolved again.
@@ -162,8 +166,8 @@ def tune_config(
     sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
     progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
     metrics = {
-        "before": {s: evaluate(cfg_before, getattr(spec, s)) for s in sets},
-        "after": {s: evaluate(cfg_t, getattr(spec, s), tree) for s in sets},
+        "before": {s: evaluate(cfg_before, getattr(spec, s), threads=threads) for s in sets},
+        "after": {s: evaluate(cfg_t, getattr(spec, s), tree, threads) for s in sets},
         "loss": {
             "best_validation": best_val,
             "first_train": history[0]["train_loss"],
@@ -179,7 +183,10 @@ def tune_config(
         "precision": cfg_t["sim.precision"],
         "params": list(spec.params),
         "steps": len(history),
-        "wall_s": wall,
+        "wall_s": wall,  # the optimisation (compilation included), before the evaluations
+        "cpu_s": cpu,  # this process's CPU time over the same span, every thread's
+        "threads": threads,
+        "pieces": spec.pieces,
         "train": spec.train.to_json(),
         "validate": spec.validate.to_json(),
         "holdout": spec.holdout.to_json() if spec.holdout is not None else None,

@@ -30,6 +30,9 @@
     population = 16                # CMA-ES
     sigma = 0.3                    # CMA-ES initial step in the unconstrained parameters
     gradient = "auto"              # forward mode for few parameters, else reverse (adjoint)
+    pieces = 8                     # each batch cut into this many pieces, run on the host's
+                                   # threads at once (--threads); results depend on it, not on
+                                   # the threads
 
     [tune.train]                   # two scenario sets in the sweep's syntax, disjoint
     mode = "random"
@@ -75,6 +78,7 @@ from ..tune.tune import (
     AGGREGATES,
     GRADIENT_MODES,
     LOSS_WEIGHTINGS,
+    PIECES,
     AbstractMethod,
     CMAESMethod,
     GradientMethod,
@@ -172,6 +176,7 @@ TUNE_KEYS = {
     "validate",
     "structure",
     "gradient",
+    "pieces",
 }
 
 
@@ -206,6 +211,7 @@ class TuneSpec:
     gradient: str = "auto"
     nodes: tuple[int, ...] | None = None
     structure_batched: bool = True
+    pieces: int = PIECES
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -258,7 +264,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         lambda v: v in ("constant", "cosine", "exponential"),
         "'constant', 'cosine' or 'exponential'",
     )
-    for k in ("steps", "checkpoint_every", "population"):
+    for k in ("steps", "checkpoint_every", "population", "pieces"):
         get(
             k,
             lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
@@ -515,6 +521,7 @@ def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSet
         gradient=GRADIENT_MODES[spec.gradient](),
         fingerprint=config_hash(cfg_train, spec.train) + config_hash(cfg_eval, spec.validate),
         loss_from=loss_from,
+        pieces=spec.pieces,
     )
     return TuneSetup(problem, raw_eval, cfg_eval, cfg_train)
 

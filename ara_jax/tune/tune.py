@@ -62,10 +62,18 @@ __all__ = [
     "GRADIENT_MODES",
     "AGGREGATES",
     "LOSS_WEIGHTINGS",
+    "PIECES",
+    "split",
 ]
 
 AGGREGATES = ("mean", "max", "cvar")
 LOSS_WEIGHTINGS = ("uniform", "time")
+
+#: How many pieces each batch of scenarios is cut into by default (``tune.pieces``). The pieces
+#: run on the host's threads at once, one program call each, and their per-scenario losses (and
+#: gradients) are aggregated over the whole batch after: the result depends on the cut (XLA's
+#: vector code may round a lane differently at another batch width), never on the threads.
+PIECES = 8
 
 
 class LossSpec(NamedTuple):
@@ -102,7 +110,9 @@ class TuneProblem:
     in ``settings.dtype``; ``gradient``: how the loss is differentiated (an
     :class:`AbstractGradient`, :class:`AutoGradient` by default); ``fingerprint``: what
     a checkpoint must match to be resumed (a hash of whatever defines the problem);
-    ``loss_from``: the time (s) the tracking term starts, as recorded.
+    ``loss_from``: the time (s) the tracking term starts, as recorded; ``pieces``: how many
+    pieces every batch is cut into (:func:`split`; the results depend on it, not on the threads
+    that run the pieces).
     """
 
     def __init__(
@@ -115,8 +125,12 @@ class TuneProblem:
         gradient: AbstractGradient | None = None,
         fingerprint: str = "",
         loss_from: float = 0.0,
+        pieces: int = PIECES,
     ):
+        if int(pieces) < 1:
+            raise ValueError(f"pieces: expected an integer >= 1, got {pieces!r}")
         self.params = tuple(params)
+        self.pieces = int(pieces)
         self.settings = settings
         self.dtype = settings.dtype
         self.loss = loss if loss is not None else LossSpec()
@@ -138,10 +152,13 @@ class TuneProblem:
         leaves, treedef = jax.tree_util.tree_flatten(self.batches["train"])
         return treedef, tuple(np.shape(x) for x in leaves)
 
-    def loss_fn(self, adjoint: AbstractAdjoint | None = None):
-        """``loss(theta, batch)``: the aggregate loss over a batch of trees (pure, jittable).
+    def losses_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
+        """``losses(theta, batch) -> (B,)``: each scenario's loss (pure, jittable).
 
         ``adjoint``: how reverse mode differentiates the loop (:func:`simulate_batch`).
+        ``per_lane``: ``theta``'s leaves carry the batch axis too (``(B, ...)``, scenario ``i``
+        built with ``theta[i]``): reverse mode through it gives every scenario's own gradient
+        in one backward pass (the vjp of ones).
         """
         spec, settings, dtype, params = self.loss, self.settings, self.dtype, self.params
         T = settings.t_final
@@ -158,12 +175,20 @@ class TuneProblem:
             L_div = spec.divergence_penalty * (1.0 + early) + jnp.nan_to_num(track)
             return jnp.where(m.diverged, L_div, L)
 
-        def loss(theta, batch):
-            scenarios = jax.vmap(lambda t: build(apply_params(params, theta, t), dtype))(batch)
-            losses = jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint))
-            return aggregate(losses, spec.aggregate, spec.cvar_alpha)
+        def losses(theta, batch):
+            one = lambda th, t: build(apply_params(params, th, t), dtype)  # noqa: E731
+            scenarios = jax.vmap(one, in_axes=(0 if per_lane else None, 0))(theta, batch)
+            return jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint))
 
-        return loss
+        return losses
+
+    def loss_fn(self, adjoint: AbstractAdjoint | None = None):
+        """``loss(theta, batch)``: the aggregate loss over a batch of trees, in one program
+        (pure, jittable): :meth:`losses_fn` aggregated. The tuner evaluates the same sum in
+        pieces (:func:`_compiled`); this whole-batch form is for one's own loops and the
+        gradient-cost measurements."""
+        losses, spec = self.losses_fn(adjoint), self.loss
+        return lambda theta, batch: aggregate(losses(theta, batch), spec.aggregate, spec.cvar_alpha)
 
 
 def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
@@ -189,23 +214,76 @@ def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
     return total / m
 
 
+#: The fewest trajectories a piece runs (unless the batch has fewer): a program call on fewer
+#: lanes than the vector width costs about what a wider one does (measured on the actuated
+#: study's validation set, 5 problems x 4 scenarios: cut into 4 pieces of 5 lanes it took 2.5 s
+#: a step more than whole).
+MIN_LANES = 8
+
+
+def split(n: int, pieces: int, lanes: int = 1) -> tuple[int, int]:
+    """``(scenarios a piece, number of pieces)`` for a batch of ``n`` scenarios, each ``lanes``
+    trajectories (the problems stacked times the candidates), cut into at most ``pieces``:
+    equal pieces of ``ceil(n / min(n, pieces))`` scenarios, at least ``MIN_LANES``
+    trajectories each, the last padded with copies of the batch's last scenario (dropped before
+    the aggregate). A function of the problem alone: the cut never depends on the threads."""
+    per = -(-n // max(1, min(n, pieces)))
+    per = min(n, max(per, -(-MIN_LANES // max(1, lanes))))
+    return per, -(-n // per)
+
+
 class Programs:
     """The tuner's compiled programs of one run (the caller makes one and hands it down):
     problems of one structure share an entry, so a structure search builds one program for
     every node count; ``built`` counts the entries made. Nothing is kept between runs in the
-    process (JAX's persistent compilation cache reuses their compilation)."""
+    process (JAX's persistent compilation cache reuses their compilation).
 
-    def __init__(self):
+    ``threads``: host threads running a batch's pieces at once (default one per CPU in this
+    process's affinity mask, as sweeps); XLA's CPU runtime runs one program call on one core,
+    so a batch evaluated whole keeps one core busy however many the machine has."""
+
+    def __init__(self, threads: int | None = None):
+        from ..batch.run import cpu_threads
+
         self.entries: dict = {}
+        self.threads = cpu_threads() if threads is None else int(threads)
+        if self.threads < 1:
+            raise ValueError(f"threads: expected an integer >= 1, got {threads!r}")
 
     @property
     def built(self) -> int:
         return len(self.entries)
 
+    def map(self, fn, args: list) -> list:
+        """``[fn(*a) for a in args]``, finished, on up to ``threads`` host threads; in order."""
+        if self.threads == 1 or len(args) == 1:
+            return jax.block_until_ready([fn(*a) for a in args])
+        from concurrent.futures import ThreadPoolExecutor
+
+        n = min(self.threads, len(args))
+        with ThreadPoolExecutor(n, thread_name_prefix="ara-jax-tune") as pool:
+            futures = [pool.submit(lambda a: jax.block_until_ready(fn(*a)), a) for a in args]
+            return [f.result() for f in futures]
+
+
+def _piece(batch, axis: int, lo: int, per: int, n: int):
+    """Scenarios ``lo : lo + per`` of a batch (NumPy leaves) along ``axis``, past ``n - 1``
+    copies of the last."""
+    idx = np.minimum(np.arange(lo, lo + per), n - 1)
+    return jax.tree_util.tree_map(lambda x: np.take(x, idx, axis=axis), batch)
+
 
 def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Programs | None = None):
-    """Jitted ``(loss, value_and_grad, population loss)``, shared through ``programs`` by
-    problems of one structure (node counts differ only in traced masks and values).
+    """``(loss, value_and_grad, population loss)`` of ``(theta, batch)``, shared through
+    ``programs`` by problems of one structure (node counts differ only in traced masks and
+    values).
+
+    Each evaluates the batch in ``problem.pieces`` pieces (:func:`split`), one jitted call a
+    piece on ``programs``' threads, then aggregates the pieces' per-scenario losses over the
+    whole batch in one more program; the gradient is every scenario's gradient weighted by the
+    aggregate's derivative with respect to its loss (the mean's 1/B, the CVaR's weights of the
+    scenarios counted), summed in one fixed order. The cut is the problem's and the sum's order
+    the cut's: the results are the same bit for bit whatever the number of threads.
 
     ``stacked = K``: the three take a leading axis over K problems (the parameters and scenario
     sets of K node counts, evaluated as one batch); the population loss then maps
@@ -221,19 +299,65 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
         problem.params,
         problem.loss,
         mode,
+        problem.pieces,
     )
     if key not in programs.entries:
-        loss = problem.loss_fn()
-        raw = (loss, mode.value_and_grad(problem), jax.vmap(loss, in_axes=(0, None)))
-        programs.entries[key] = {"raw": raw, "one": tuple(jax.jit(f) for f in raw), "stacked": {}}
+        spec, losses = problem.loss, problem.losses_fn()
+
+        def agg(L):
+            return aggregate(L, spec.aggregate, spec.cvar_alpha)
+
+        def agg_vg(L, J):
+            value, w = jax.value_and_grad(agg)(L)
+            return value, jax.tree_util.tree_map(lambda j: jnp.tensordot(w, j, axes=1), J)
+
+        raw = {
+            "losses": losses,  # (theta, batch) -> (b,)
+            "scenario_vg": mode.scenario_value_and_grad(problem),  # -> ((b,), leaves (b, ...))
+            "population": jax.vmap(losses, in_axes=(0, None)),  # (P, ...) -> (P, b)
+            "agg": agg,
+            "agg_vg": agg_vg,
+            "agg_population": jax.vmap(agg),
+        }
+        programs.entries[key] = {"raw": raw, "by_k": {}}
     entry = programs.entries[key]
-    if stacked is None:
-        return entry["one"]
-    if stacked == 1:
-        return tuple(_lift(f, (0, 0), 1, j) for f, j in zip(entry["raw"], entry["one"]))
-    if stacked not in entry["stacked"]:
-        entry["stacked"][stacked] = tuple(_lift(f, (0, 0), stacked) for f in entry["raw"])
-    return entry["stacked"][stacked]
+    if stacked not in entry["by_k"]:
+        raw = entry["raw"]
+        if stacked is None:
+            jit = {name: jax.jit(f) for name, f in raw.items()}
+        else:
+            jit = {name: _lift(f, (0, 0), stacked) for name, f in raw.items()}
+            jit["agg"] = _lift(raw["agg"], (0,), stacked)
+            jit["agg_population"] = _lift(raw["agg_population"], (0,), stacked)
+        entry["by_k"][stacked] = _piecewise(jit, problem.pieces, stacked is not None, programs)
+    return entry["by_k"][stacked]
+
+
+def _piecewise(jit: dict, pieces: int, stacked: bool, programs: Programs):
+    """The three evaluations over a batch cut into pieces (:func:`_compiled`); ``jit`` the
+    per-piece and aggregating programs, ``stacked`` whether arguments lead with a K axis."""
+    ax = 1 if stacked else 0  # the scenario axis of the batch's leaves and of per-scenario outputs
+
+    def run(prog, theta, batch, out_ax):
+        batch = jax.tree_util.tree_map(np.asarray, batch)
+        n = jax.tree_util.tree_leaves(batch)[0].shape[ax]
+        lead = jax.tree_util.tree_leaves(theta)[0].shape[:out_ax]  # K and P where they are
+        per, m = split(n, pieces, int(np.prod(lead, dtype=int)))  # trajectories a scenario
+        outs = programs.map(prog, [(theta, _piece(batch, ax, i * per, per, n)) for i in range(m)])
+        cat = lambda *x: np.concatenate([np.asarray(a) for a in x], axis=out_ax)  # noqa: E731
+        whole = jax.tree_util.tree_map(cat, *outs)
+        return jax.tree_util.tree_map(lambda x: np.take(x, np.arange(n), axis=out_ax), whole)
+
+    def loss(theta, batch):
+        return jit["agg"](run(jit["losses"], theta, batch, ax))
+
+    def value_and_grad(theta, batch):
+        return jit["agg_vg"](*run(jit["scenario_vg"], theta, batch, ax))
+
+    def population(thetas, batch):
+        return jit["agg_population"](run(jit["population"], thetas, batch, ax + 1))
+
+    return loss, value_and_grad, population
 
 
 def _lift(fn, in_axes, k: int, jitted=None):
@@ -282,15 +406,19 @@ SMALL_BATCH = 64
 
 class AbstractGradient(eqx.Module):
     """How the tuner differentiates its loss, as diffrax passes ``adjoint=...``:
-    :meth:`value_and_grad` makes ``(theta, batch) -> (loss, gradient)`` for a problem;
+    :meth:`scenario_value_and_grad` makes ``(theta, batch) -> (losses, gradients)`` of every
+    scenario of a batch for a problem;
     :meth:`resolve` is the concrete way for a problem run ``n_stacked`` at a time (itself, but
     for :class:`AutoGradient`); ``name`` is what the tuner's timing records."""
 
     name: ClassVar[str]
 
     @abc.abstractmethod
-    def value_and_grad(self, problem: TuneProblem):
-        """The (unjitted) value-and-gradient function of ``problem.loss_fn()``."""
+    def scenario_value_and_grad(self, problem: TuneProblem):
+        """``(theta, batch) -> (losses (B,), gradients)``, unjitted: every scenario's loss
+        (``problem.losses_fn()``) and its gradient with respect to ``theta`` (each leaf with
+        the batch axis in front, ``(B, ...)``); the tuner aggregates both over the whole batch
+        (:func:`_compiled`)."""
 
     def resolve(self, problem: TuneProblem, n_stacked: int = 1) -> AbstractGradient:
         return self
@@ -301,8 +429,17 @@ class ForwardGradient(AbstractGradient):
 
     name: ClassVar[str] = "forward"
 
-    def value_and_grad(self, problem):
-        return forward_value_and_grad(problem.loss_fn())
+    def scenario_value_and_grad(self, problem):
+        losses = problem.losses_fn()
+
+        def vg(theta, batch):
+            flat, unravel = ravel_pytree(theta)
+            f = lambda x: losses(unravel(x), batch)  # noqa: E731
+            basis = jnp.eye(flat.size, dtype=flat.dtype)
+            val, jac = jax.vmap(lambda v: jax.jvp(f, (flat,), (v,)), out_axes=(None, 0))(basis)
+            return val, jax.vmap(unravel)(jac.T)  # (P, B) tangents -> a gradient a scenario
+
+        return vg
 
 
 class ReverseGradient(AbstractGradient):
@@ -312,8 +449,17 @@ class ReverseGradient(AbstractGradient):
     adjoint: AbstractAdjoint = eqx.field(default_factory=DiscreteAdjoint)
     name: ClassVar[str] = "reverse"
 
-    def value_and_grad(self, problem):
-        return jax.value_and_grad(problem.loss_fn(self.adjoint))
+    def scenario_value_and_grad(self, problem):
+        losses = problem.losses_fn(self.adjoint, per_lane=True)
+
+        def vg(theta, batch):
+            b = jax.tree_util.tree_leaves(batch)[0].shape[0]
+            lanes = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b, *x.shape)), theta)
+            L, pullback = jax.vjp(lambda t: losses(t, batch), lanes)
+            (J,) = pullback(jnp.ones_like(L))  # scenario i's loss depends on lane i alone
+            return L, J
+
+        return vg
 
 
 class AutoGradient(AbstractGradient):
@@ -329,8 +475,8 @@ class AutoGradient(AbstractGradient):
         limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
         return ForwardGradient() if n <= limit else ReverseGradient()
 
-    def value_and_grad(self, problem):
-        return self.resolve(problem).value_and_grad(problem)
+    def scenario_value_and_grad(self, problem):
+        return self.resolve(problem).scenario_value_and_grad(problem)
 
 
 #: ``tune.gradient``'s names for the strategies.
@@ -498,11 +644,14 @@ class TrainState(NamedTuple):
         return cls(0, [[] for _ in range(K)], np.full(K, np.inf), np.array(flat0),
                    np.zeros(K, int), np.ones(K, bool))  # fmt: skip
 
-    def record(self, step, train_loss, val_loss, flat, grad_norm, wall, patience):
-        """Step ``step`` (counted from 1) of every active problem: its history entry, its best
-        validation loss and parameters (``flat`` (K, P), the candidates), the steps since it
-        improved. Returns the state and the problems whose patience ran out (still active: the
-        caller reports, then stops them)."""
+    def record(
+        self, step, train_loss, val_loss, flat, grad_norm, wall, patience, step_s=0.0, cpu_s=0.0
+    ):
+        """Step ``step`` (counted from 1) of every active problem: its history entry (``wall``
+        the run's wall time so far, ``step_s`` and ``cpu_s`` this step's wall and CPU time,
+        every thread's, in s), its best validation loss and parameters (``flat`` (K, P), the
+        candidates), the steps since it improved. Returns the state and the problems whose
+        patience ran out (still active: the caller reports, then stops them)."""
         stopped = []
         best_val, best_flat, bad = self.best_val.copy(), self.best_flat.copy(), self.bad.copy()
         histories = [list(h) for h in self.histories]
@@ -518,6 +667,8 @@ class TrainState(NamedTuple):
                     "val_loss": float(val_loss[k]),
                     "grad_norm": float(grad_norm[k]),
                     "wall_s": wall,
+                    "step_s": step_s,
+                    "step_cpu_s": cpu_s,
                 }
             )
             if patience > 0 and bad[k] >= patience:
@@ -674,22 +825,29 @@ def optimise(
         for step in range(ts.step, run.steps):
             if not ts.active.any():
                 break
+            t_step, cpu_step = time.perf_counter(), time.process_time()
             mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
             loss = np.asarray(loss, float)
             vloss = np.asarray(loss_j(cand, val), float)
-            wall = time.perf_counter() - t_start
+            now = time.perf_counter()
+            wall, step_s, cpu_s = now - t_start, now - t_step, time.process_time() - cpu_step
             flat = np.asarray(ravel_k(cand))
-            ts, stopped = ts.record(step + 1, loss, vloss, flat, gnorm, wall, run.patience)
+            ts, stopped = ts.record(
+                step + 1, loss, vloss, flat, gnorm, wall, run.patience, step_s, cpu_s
+            )
+            took = f"  {step_s:.2f} s"
             if K == 1:
                 progress(
                     f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
                     f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
                     + (f"  |grad| {gnorm[0]:.3g}" if method.uses_gradient else "")
+                    + took
                 )
             else:
                 progress(
                     f"step {step + 1}/{run.steps}  val "
                     + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(ts.active))
+                    + took
                 )
             for k in stopped:
                 progress(
