@@ -14,7 +14,7 @@ from ara_jax.app.tune import tune
 from ara_jax.app.tuning import evaluate
 from ara_jax.config.gains import apply_gains, gains_from_config, load_gains, write_gains
 from ara_jax.config.schema import resolve
-from ara_jax.config.tune import make_problem, method_of, parse_tune, tuned_raw
+from ara_jax.config.tune import check_tune, make_problem, method_of, parse_tune, tuned_raw
 from ara_jax.tune import tune as tune_mod
 from ara_jax.tune.tune import _compiled, optimise
 
@@ -68,11 +68,16 @@ def test_tuner_gradient_equals_finite_differences(mode):
     params = ["controller.rbf.width", "controller.rbf.gamma_M", "controller.Kp"]
     raw, spec = problem(text, params=params, gradient=mode, train_sign_width=0.2)
     prob = make_problem(raw, spec).problem
-    loss_j, vg_j, _ = _compiled(prob)
+    prob.min_lanes = 1  # the 4 scenarios in 4 pieces: the gradient summed over them
+    programs = tune_mod.Programs(threads=1)
+    loss_j, vg_j, _ = _compiled(prob, programs=programs)
     train = prob.batches["train"]
     th = {k: jnp.asarray(v, jnp.float64) for k, v in prob.theta0.items()}
     val, g = vg_j(th, train)
     np.testing.assert_allclose(val, loss_j(th, train), rtol=1e-12)
+    programs.threads = 3  # the same pieces on 3 threads: the same bits (issue 27)
+    val3, g3 = vg_j(th, train)
+    assert np.array_equal(val3, val) and all(np.array_equal(g3[k], g[k]) for k in g)
     for k in params:
         for idx in np.ndindex(np.shape(th[k])):
             h = 1e-5
@@ -179,16 +184,26 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
 
 
 def test_cmaes_and_structure_search(tmp_path):
+    """A structure search by CMA-ES, both node counts one batch: one program for both; the
+    population's pieces on 1 and 3 threads give the same tuned.json bits (issue 27)."""
     pytest.importorskip("evosax")
-    p = tmp_path / "t.toml"
-    p.write_text(
+    text = (
         TUNE.replace('method = "gradient"', 'method = "cmaes"\npopulation = 4').replace(
             "steps = 4", "steps = 2"
         )
         + "\n[tune.structure]\nnodes = [3, 5]\n"
     )
-    assert main(["tune", str(p), "--out", str(tmp_path / "o")]) == 0
+    raw = tomllib.loads(text)
+    _, spec = check_tune(raw)
+    programs = tune_mod.Programs(threads=3)
+    tune(raw, spec, tmp_path / "o", progress=lambda s: None, programs=programs)
+    programs.threads = 1
+    tune(raw, spec, tmp_path / "one", progress=lambda s: None, programs=programs)
     doc = load_gains(tmp_path / "o" / "tuned.json")
+    one = json.loads((tmp_path / "one" / "tuned.json").read_text())
+    assert (
+        json.loads((tmp_path / "o" / "tuned.json").read_text())["controller"] == one["controller"]
+    )
     assert doc["provenance"]["timing"]["programs_built"] == 1  # one for every node count
     rows = (tmp_path / "o" / "structure.csv").read_text().splitlines()
     assert rows[0].startswith("nodes,best_val_loss") and len(rows) == 3

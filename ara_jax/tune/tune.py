@@ -19,7 +19,10 @@ accessors on the scenario tree, each through a transform), its scenario sets (ba
 reverse mode through the discrete adjoint of the fixed-step loop, :func:`simulate_batch` with
 ``DiscreteAdjoint()``; :class:`CMAESMethod`: evosax's CMA-ES, the population as one batch), and
 :func:`optimise` runs either over ``K`` problems of one structure at once, with early stopping on
-the validation set and checkpoints to resume from. The configuration layer
+the validation set and checkpoints to resume from. Every evaluation of a batch (a population,
+the validation set, a gradient) runs in the problem's ``pieces`` on the host's threads
+(:class:`Programs`), each scenario's loss and gradient aggregated over the whole batch after, so
+the results do not depend on the number of threads. The configuration layer
 (``ara_jax.config.tune``) makes the problems and the method from ``[tune]``.
 """
 
@@ -63,6 +66,7 @@ __all__ = [
     "AGGREGATES",
     "LOSS_WEIGHTINGS",
     "PIECES",
+    "MIN_LANES",
     "split",
 ]
 
@@ -112,7 +116,7 @@ class TuneProblem:
     a checkpoint must match to be resumed (a hash of whatever defines the problem);
     ``loss_from``: the time (s) the tracking term starts, as recorded; ``pieces``: how many
     pieces every batch is cut into (:func:`split`; the results depend on it, not on the threads
-    that run the pieces).
+    that run the pieces), each of at least ``min_lanes`` trajectories (:data:`MIN_LANES`).
     """
 
     def __init__(
@@ -126,11 +130,13 @@ class TuneProblem:
         fingerprint: str = "",
         loss_from: float = 0.0,
         pieces: int = PIECES,
+        min_lanes: int | None = None,
     ):
         if int(pieces) < 1:
             raise ValueError(f"pieces: expected an integer >= 1, got {pieces!r}")
         self.params = tuple(params)
         self.pieces = int(pieces)
+        self.min_lanes = MIN_LANES if min_lanes is None else max(1, int(min_lanes))
         self.settings = settings
         self.dtype = settings.dtype
         self.loss = loss if loss is not None else LossSpec()
@@ -221,14 +227,14 @@ def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
 MIN_LANES = 8
 
 
-def split(n: int, pieces: int, lanes: int = 1) -> tuple[int, int]:
+def split(n: int, pieces: int, lanes: int = 1, min_lanes: int = MIN_LANES) -> tuple[int, int]:
     """``(scenarios a piece, number of pieces)`` for a batch of ``n`` scenarios, each ``lanes``
     trajectories (the problems stacked times the candidates), cut into at most ``pieces``:
-    equal pieces of ``ceil(n / min(n, pieces))`` scenarios, at least ``MIN_LANES``
+    equal pieces of ``ceil(n / min(n, pieces))`` scenarios, at least ``min_lanes``
     trajectories each, the last padded with copies of the batch's last scenario (dropped before
     the aggregate). A function of the problem alone: the cut never depends on the threads."""
     per = -(-n // max(1, min(n, pieces)))
-    per = min(n, max(per, -(-MIN_LANES // max(1, lanes))))
+    per = min(n, max(per, -(-min_lanes // max(1, lanes))))
     return per, -(-n // per)
 
 
@@ -300,6 +306,7 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
         problem.loss,
         mode,
         problem.pieces,
+        problem.min_lanes,
     )
     if key not in programs.entries:
         spec, losses = problem.loss, problem.losses_fn()
@@ -329,20 +336,22 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
             jit = {name: _lift(f, (0, 0), stacked) for name, f in raw.items()}
             jit["agg"] = _lift(raw["agg"], (0,), stacked)
             jit["agg_population"] = _lift(raw["agg_population"], (0,), stacked)
-        entry["by_k"][stacked] = _piecewise(jit, problem.pieces, stacked is not None, programs)
+        cut = (problem.pieces, problem.min_lanes)
+        entry["by_k"][stacked] = _piecewise(jit, cut, stacked is not None, programs)
     return entry["by_k"][stacked]
 
 
-def _piecewise(jit: dict, pieces: int, stacked: bool, programs: Programs):
+def _piecewise(jit: dict, cut: tuple[int, int], stacked: bool, programs: Programs):
     """The three evaluations over a batch cut into pieces (:func:`_compiled`); ``jit`` the
-    per-piece and aggregating programs, ``stacked`` whether arguments lead with a K axis."""
+    per-piece and aggregating programs, ``cut`` the problem's ``(pieces, min_lanes)``,
+    ``stacked`` whether arguments lead with a K axis."""
     ax = 1 if stacked else 0  # the scenario axis of the batch's leaves and of per-scenario outputs
 
     def run(prog, theta, batch, out_ax):
         batch = jax.tree_util.tree_map(np.asarray, batch)
         n = jax.tree_util.tree_leaves(batch)[0].shape[ax]
         lead = jax.tree_util.tree_leaves(theta)[0].shape[:out_ax]  # K and P where they are
-        per, m = split(n, pieces, int(np.prod(lead, dtype=int)))  # trajectories a scenario
+        per, m = split(n, cut[0], int(np.prod(lead, dtype=int)), cut[1])
         outs = programs.map(prog, [(theta, _piece(batch, ax, i * per, per, n)) for i in range(m)])
         cat = lambda *x: np.concatenate([np.asarray(a) for a in x], axis=out_ax)  # noqa: E731
         whole = jax.tree_util.tree_map(cat, *outs)
