@@ -24,7 +24,6 @@ import argparse
 import csv
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -32,16 +31,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from machine import cpu_model  # noqa: E402
 
 
 def run_tune(config: Path, out: Path, threads: int, sets: list[str]) -> dict:
@@ -94,7 +86,7 @@ def main() -> None:
     }
     if args.only:
         studies = {args.only: studies[args.only]}
-    report = {"cpu": cpu_name(), "cores": len(os.sched_getaffinity(0)), "studies": {}}
+    report = {"cpu": cpu_model(), "cores": len(os.sched_getaffinity(0)), "studies": {}}
     for name, (config, sets) in studies.items():
         runs = {}
         for n in (1, args.threads):

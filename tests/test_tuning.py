@@ -1,17 +1,21 @@
 """Tuning by gradient and CMA-ES, tuned.json (issue: tuning and exported gains)."""
 
 import dataclasses
+import hashlib
 import json
+import shutil
 import tomllib
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import THREE_NODES
+from test_export_c import step_check
 
 from ara_jax.app.main import main
 from ara_jax.app.tune import tune
 from ara_jax.app.tuning import evaluate
+from ara_jax.config import load_config
 from ara_jax.config.gains import apply_gains, gains_from_config, load_gains, write_gains
 from ara_jax.config.schema import resolve
 from ara_jax.config.tune import check_tune, make_problem, method_of, parse_tune, tuned_raw
@@ -130,6 +134,14 @@ def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
     )
     cfg = json.loads((tmp_path / "s" / "config.json").read_text())
     assert cfg["controller.rbf.width_M"] == doc["controller"]["rbf"]["M"]["widths"]
+    # The round trip to the flight computer (issue 25): tuned.json -> export-c -> gcc -> the C
+    # step against the JAX step of the tuned controller, step by step.
+    if shutil.which("gcc"):
+        c_dir = tmp_path / "c"
+        assert main(["export-c", str(out / "tuned.json"), "--out", str(c_dir)]) == 0
+        sha = hashlib.sha256((out / "tuned.json").read_bytes()).hexdigest()
+        assert sha in (c_dir / "ara_controller.h").read_text()
+        step_check(load_config(None, (), str(out / "tuned.json")), tmp_path / "check", 1000)
 
 
 class Interrupted(Exception):

@@ -198,6 +198,12 @@ def cmd_tune(args) -> int:
     return run_tune_command(args, progress=_progress)
 
 
+def cmd_export_c(args) -> int:
+    from .export_c import run_export_c_command
+
+    return run_export_c_command(args, progress=_progress)
+
+
 def cmd_export(args) -> int:
     import json
 
@@ -227,12 +233,20 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _config_arguments(s: argparse.ArgumentParser, optional: bool) -> None:
+def _config_arguments(
+    s: argparse.ArgumentParser,
+    optional: bool,
+    name: str = "config",
+    what: str = "TOML config",
+    metavar: str | None = None,
+) -> None:
     """CONFIG, --set and --gains: how every config-reading command names its scenario."""
     if optional:
-        s.add_argument("config", nargs="?", help="TOML config (default: the paper's section 7.2)")
+        s.add_argument(
+            name, nargs="?", metavar=metavar, help=f"{what} (default: the paper's section 7.2)"
+        )
     else:
-        s.add_argument("config", help="TOML config")
+        s.add_argument(name, metavar=metavar, help=what)
     s.add_argument(
         "--set",
         action="append",
@@ -371,6 +385,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--force", action="store_true", help="replace FILE if it exists")
     s.set_defaults(func=cmd_export)
+
+    s = command("export-c", "write the sampled controller as C99 for the flight computer")
+    _config_arguments(
+        s, True, "source", "tuned.json (on the defaults) or a TOML config", "GAINS_OR_CONFIG"
+    )
+    s.add_argument("--double", action="store_true", help="double precision (default: float)")
+    _out_argument(s, "out/c", "output folder (ara_controller.h, ara_controller.c)")
+    s.set_defaults(func=cmd_export_c)
     return p
 
 

@@ -53,6 +53,9 @@ class AbstractControllerParams(eqx.Module):
     #: What the controller's estimates of M, C, G are (estimates.png): "adapted" (learned
     #: online), "model" (its fixed calculated model), or None (it has none to show).
     estimates: ClassVar[str | None] = None
+    #: Whether the torque depends on the time itself, not only on the measurements and the
+    #: reference (an open-loop drive): such a kind has no sampled controller to export as C.
+    reads_clock: ClassVar[bool] = False
 
     @abc.abstractmethod
     def build(self, plant: AbstractPlant, dtype) -> AbstractController:

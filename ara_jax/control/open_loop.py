@@ -48,6 +48,7 @@ class OpenLoopParams(AbstractControllerParams):
     """``controller.kind = "open_loop"``: a constant torque and a sine about it, per joint."""
 
     kind = "open_loop"
+    reads_clock = True
     tau: Float[Array, 2] = param(unit="N m", default=[0.0, 0.0], doc="each joint's mean torque")
     tau_amplitude: Float[Array, 2] = param(
         unit="N m", default=[0.0, 0.0], doc="each joint's sine amplitude"
