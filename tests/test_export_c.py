@@ -19,6 +19,7 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 FIELDS = ("q", "dq", "q_d", "dq_d", "ddq_d")
 ACTUATED = "experiments/tune_actuated.toml"  # torque limits, anti-windup, leakage, 1 kHz
+TUNED = "experiments/tuned/tune_actuated.json"  # its tuned.json (docs/tuning.md#actuated)
 
 
 def closed_loop(cfg, dtype, n, Tc=1e-3, sub=5):
@@ -103,7 +104,8 @@ def c_run(lib, n_state, seen, Tc, double):
     "config, sets, double, n",
     [
         (ACTUATED, [], False, 10_000),  # 10 s at 1 kHz, float32 on both sides
-        (None, [], False, 3_000),  # case 7.2 as the paper runs it (no limits), 3 s
+        (ACTUATED, ["gains=" + TUNED], False, 10_000),  # the study's tuned gains (3 nodes)
+        (None, [], False, 10_000),  # case 7.2 as the paper runs it (no limits)
         (ACTUATED, [], True, 3_000),  # double precision
         (None, ["controller.kind=robust"], False, 2_000),
         (None, ["controller.kind=pid"], False, 2_000),
@@ -127,7 +129,9 @@ def test_c_step_equals_the_jax_step(tmp_path, config, sets, double, n):
     """Fed what the JAX controller saw along its closed loop, the C step returns its torques
     within 1e-5 relative (1e-4 N m near zero) and its state within 1e-5 of each field's size
     (the largest it has been so far), at every step; in double precision within 1e-12."""
-    step_check(load_config(config, sets), tmp_path, n, double)
+    gains = [x.split("=", 1)[1] for x in sets if x.startswith("gains=")]
+    sets = [x for x in sets if not x.startswith("gains=")]
+    step_check(load_config(config, sets, gains[0] if gains else None), tmp_path, n, double)
 
 
 def step_check(cfg, tmp_path, n, double=False):
