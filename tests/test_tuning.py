@@ -72,7 +72,7 @@ def test_tuner_gradient_equals_finite_differences(mode):
     params = ["controller.rbf.width", "controller.rbf.gamma_M", "controller.Kp"]
     raw, spec = problem(text, params=params, gradient=mode, train_sign_width=0.2)
     prob = make_problem(raw, spec).problem
-    prob.min_lanes = 1  # the 4 scenarios in 4 pieces: the gradient summed over them
+    prob.min_lanes = prob.min_lanes_gradient = 1  # 4 scenarios in 4 pieces, summed
     programs = tune_mod.Programs(threads=1)
     loss_j, vg_j, _ = _compiled(prob, programs=programs)
     train = prob.batches["train"]

@@ -67,6 +67,7 @@ __all__ = [
     "LOSS_WEIGHTINGS",
     "PIECES",
     "MIN_LANES",
+    "MIN_LANES_GRADIENT",
     "split",
 ]
 
@@ -116,7 +117,8 @@ class TuneProblem:
     a checkpoint must match to be resumed (a hash of whatever defines the problem);
     ``loss_from``: the time (s) the tracking term starts, as recorded; ``pieces``: how many
     pieces every batch is cut into (:func:`split`; the results depend on it, not on the threads
-    that run the pieces), each of at least ``min_lanes`` trajectories (:data:`MIN_LANES`).
+    that run the pieces), each of at least ``min_lanes`` trajectories (:data:`MIN_LANES`,
+    :data:`MIN_LANES_GRADIENT` for the gradient's; one given value sets both).
     """
 
     def __init__(
@@ -137,6 +139,9 @@ class TuneProblem:
         self.params = tuple(params)
         self.pieces = int(pieces)
         self.min_lanes = MIN_LANES if min_lanes is None else max(1, int(min_lanes))
+        self.min_lanes_gradient = (
+            MIN_LANES_GRADIENT if min_lanes is None else max(1, int(min_lanes))
+        )
         self.settings = settings
         self.dtype = settings.dtype
         self.loss = loss if loss is not None else LossSpec()
@@ -225,6 +230,11 @@ def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
 #: study's validation set, 5 problems x 4 scenarios: cut into 4 pieces of 5 lanes it took 2.5 s
 #: a step more than whole).
 MIN_LANES = 8
+#: The same for the gradient's pieces: on ``tune_paper.toml``'s 16 scenarios (reverse mode, 80
+#: parameters) two pieces of 8 took 1.41 s a step on one thread against 0.51 s for the batch
+#: whole, so that two threads (0.48 s) gained nothing over one call; below 16 lanes the
+#: gradient is not cut.
+MIN_LANES_GRADIENT = 16
 
 
 def split(n: int, pieces: int, lanes: int = 1, min_lanes: int = MIN_LANES) -> tuple[int, int]:
@@ -307,6 +317,7 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
         mode,
         problem.pieces,
         problem.min_lanes,
+        problem.min_lanes_gradient,
     )
     if key not in programs.entries:
         spec, losses = problem.loss, problem.losses_fn()
@@ -336,22 +347,23 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
             jit = {name: _lift(f, (0, 0), stacked) for name, f in raw.items()}
             jit["agg"] = _lift(raw["agg"], (0,), stacked)
             jit["agg_population"] = _lift(raw["agg_population"], (0,), stacked)
-        cut = (problem.pieces, problem.min_lanes)
+        cut = (problem.pieces, problem.min_lanes, problem.min_lanes_gradient)
         entry["by_k"][stacked] = _piecewise(jit, cut, stacked is not None, programs)
     return entry["by_k"][stacked]
 
 
-def _piecewise(jit: dict, cut: tuple[int, int], stacked: bool, programs: Programs):
+def _piecewise(jit: dict, cut: tuple[int, int, int], stacked: bool, programs: Programs):
     """The three evaluations over a batch cut into pieces (:func:`_compiled`); ``jit`` the
-    per-piece and aggregating programs, ``cut`` the problem's ``(pieces, min_lanes)``,
+    per-piece and aggregating programs, ``cut`` the problem's ``(pieces, min_lanes,
+    min_lanes_gradient)``,
     ``stacked`` whether arguments lead with a K axis."""
     ax = 1 if stacked else 0  # the scenario axis of the batch's leaves and of per-scenario outputs
 
-    def run(prog, theta, batch, out_ax):
+    def run(prog, theta, batch, out_ax, min_lanes=cut[1]):
         batch = jax.tree_util.tree_map(np.asarray, batch)
         n = jax.tree_util.tree_leaves(batch)[0].shape[ax]
         lead = jax.tree_util.tree_leaves(theta)[0].shape[:out_ax]  # K and P where they are
-        per, m = split(n, cut[0], int(np.prod(lead, dtype=int)), cut[1])
+        per, m = split(n, cut[0], int(np.prod(lead, dtype=int)), min_lanes)
         outs = programs.map(prog, [(theta, _piece(batch, ax, i * per, per, n)) for i in range(m)])
         cat = lambda *x: np.concatenate([np.asarray(a) for a in x], axis=out_ax)  # noqa: E731
         whole = jax.tree_util.tree_map(cat, *outs)
@@ -361,7 +373,7 @@ def _piecewise(jit: dict, cut: tuple[int, int], stacked: bool, programs: Program
         return jit["agg"](run(jit["losses"], theta, batch, ax))
 
     def value_and_grad(theta, batch):
-        return jit["agg_vg"](*run(jit["scenario_vg"], theta, batch, ax))
+        return jit["agg_vg"](*run(jit["scenario_vg"], theta, batch, ax, cut[2]))
 
     def population(thetas, batch):
         return jit["agg_population"](run(jit["population"], thetas, batch, ax + 1))
