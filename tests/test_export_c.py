@@ -37,7 +37,8 @@ def closed_loop(cfg, dtype, n, Tc=1e-3, sub=5):
         s, prev, x = carry
         t = k.astype(dtype) * Tc
         ref = [jnp.stack(r) for r in sc.reference.scalars(t)]
-        tau, s, prev = step.fn(s, prev, x[:2], x[2:], *ref, Tc)
+        tau, s = step.fn(s, prev, x[:2], x[2:], *ref, Tc)
+        prev = tau
         seen = (x[:2], x[2:], *ref)
         for i in range(sub):
             ti = t + i * h

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import re
 
-import jax
 import numpy as np
 from jax.extend import core as jcore
 
@@ -67,7 +66,6 @@ class _Writer:
         self.ct, self.prefix = ct, prefix
         self.lines: list[str] = []
         self.count = 0
-        self.ops = {"mul": 0, "add": 0, "div": 0, "math": 0, "compare": 0, "select": 0}
         self.known: dict = {}
 
     def value(self, expr: str):
@@ -101,10 +99,6 @@ def _elements(shape) -> int:
     return int(np.prod(shape, dtype=int)) if shape else 1
 
 
-def _is_bool(aval) -> bool:
-    return np.dtype(aval.dtype) == np.bool_
-
-
 def _kind(aval) -> str:
     dt = np.dtype(aval.dtype)
     if dt == np.bool_:
@@ -134,8 +128,8 @@ def _const(w: _Writer, value):
 def jaxpr_to_c(closed, inputs: list[list[str]], ct: CTypes, prefix: str = "v"):
     """C statements computing ``closed``'s outputs from ``inputs`` (a list of C expressions per
     element of each input, C order). Returns ``(lines, outputs, ops)``: the statements, a list
-    of C expressions per element of each output, and the operation counts (multiplies, adds,
-    divisions, libm calls, comparisons, selects)."""
+    of C expressions per element of each output, and the operation counts of the statements
+    (:func:`_count`)."""
     w = _Writer(ct, prefix)
     consts = [_const(w, c) for c in closed.consts]
     outs = _eval(w, closed.jaxpr, consts, [[(e, "real") for e in x] for x in inputs])
@@ -238,7 +232,6 @@ def _eqn(w: _Writer, eqn, ins):
             elif vy is not None and vy == 1 and name in ("mul", "div"):  # x * 1 = x / 1 = x
                 out.append((x, "real"))
             else:
-                w.ops["mul" if name == "mul" else "div" if name == "div" else "add"] += 1
                 out.append((w.fresh(f"{x} {op} {y}", "real"), "real"))
         return [out]
     if name == "neg":
@@ -251,18 +244,17 @@ def _eqn(w: _Writer, eqn, ins):
             if w.value(x) is not None and w.value(x) == 0:  # exact: exp 1, cos 1, the rest 0
                 out.append((w.literal(1.0 if name in ("exp", "cos") else 0.0), "real"))
             else:
-                w.ops["math"] += 1
                 out.append((w.fresh(f"{fn}({x})", "real"), "real"))
         return [out]
-    if name == "stack":
-        axis = p["axis"]
-        shapes = [v.aval.shape for v in eqn.invars]
+    if name in ("stack", "concatenate"):
+        join = np.stack if name == "stack" else np.concatenate
+        axis = p["axis"] if name == "stack" else p["dimension"]
         parts, off = [], 0
-        for x, shp in zip(ins, shapes):
-            parts.append(np.arange(len(x)).reshape(shp) + off)
+        for x, v in zip(ins, eqn.invars):  # each input's elements, numbered after the last's
+            parts.append(np.arange(len(x)).reshape(v.aval.shape) + off)
             off += len(x)
         allv = [e for x in ins for e in x]
-        return [[allv[i] for i in np.stack(parts, axis=axis).reshape(-1)]]
+        return [[allv[i] for i in join(parts, axis=axis).reshape(-1)]]
     if name == "integer_pow":
         y = int(p["y"])
         out = []
@@ -273,32 +265,26 @@ def _eqn(w: _Writer, eqn, ins):
             acc = x
             for _ in range(abs(y) - 1):  # as XLA: repeated products, left to right
                 acc = w.fresh(f"{acc} * {x}", "real")
-                w.ops["mul"] += 1
             if y < 0:
                 acc = w.fresh(f"{ct.literal(1.0)} / {acc}", "real")
-                w.ops["div"] += 1
             out.append((acc, "real"))
         return [out]
     if name == "sign":
         one, zero = ct.literal(1.0), ct.literal(0.0)
-        w.ops["compare"] += 2 * n_out
         return [
             [(w.fresh(f"({x} > {zero}) ? {one} : (({x} < {zero}) ? -{one} : {x})", "real"), "real")
              for x, _ in ins[0]]
         ]  # fmt: skip
     if name == "abs":
         zero = ct.literal(0.0)
-        w.ops["compare"] += n_out
         return [[(w.fresh(f"({x} < {zero}) ? -{x} : {x}", "real"), "real") for x, _ in ins[0]]]
     if name in ("max", "min"):
         a, b = (_broadcast(x, n_out) for x in ins)
         op = ">" if name == "max" else "<"
-        w.ops["compare"] += n_out
         return [[(w.fresh(f"({x} {op} {y}) ? {x} : {y}", "real"), "real")
                  for (x, _), (y, _) in zip(a, b)]]  # fmt: skip
     if name == "clamp":
         lo, x, hi = (_broadcast(v, n_out) for v in ins)
-        w.ops["compare"] += 2 * n_out
         out = []
         for (l_, _), (v, _), (h, _) in zip(lo, x, hi):
             m = w.fresh(f"({v} < {l_}) ? {l_} : {v}", "real")
@@ -306,7 +292,6 @@ def _eqn(w: _Writer, eqn, ins):
         return [out]
     if name in _COMPARE:
         a, b = (_broadcast(x, n_out) for x in ins)
-        w.ops["compare"] += n_out
         op = _COMPARE[name]
         return [[(w.fresh(f"{x} {op} {y}", "bool"), "bool") for (x, _), (y, _) in zip(a, b)]]
     if name in ("and", "or"):
@@ -324,7 +309,6 @@ def _eqn(w: _Writer, eqn, ins):
         # to nearest, ties to even, in the default rounding mode: exact for |x| < 2^22 (2^51 in
         # double), as IEEE adds and subtracts 1.5 2^23 (no libm call)
         magic = w.literal(1.5 * 2.0 ** (52 if ct.double else 23))
-        w.ops["add"] += 2 * n_out
         return [[(w.fresh(f"({x} + {magic}) - {magic}", "real"), "real") for x, _ in ins[0]]]
     if name == "select_n":
         pred, *cases = ins
@@ -333,7 +317,6 @@ def _eqn(w: _Writer, eqn, ins):
         cases = [_broadcast(c, n) for c in cases]
         if len(cases) != 2:
             raise Unsupported("select_n with more than two cases")
-        w.ops["select"] += n
         return [[(w.fresh(f"{pv} ? {c1} : {c0}", k1), k1)
                  for (pv, _), (c0, _), (c1, k1) in zip(pred, *cases)]]  # fmt: skip
     if name == "convert_element_type":
@@ -362,15 +345,6 @@ def _eqn(w: _Writer, eqn, ins):
         bounds = zip(p["start_indices"], p["limit_indices"], strides)
         sl = tuple(slice(a, b, k) for a, b, k in bounds)
         return [[ins[0][i] for i in idx[sl].reshape(-1)]]
-    if name == "concatenate":
-        axis = p["dimension"]
-        parts = [np.arange(len(x)).reshape(v.aval.shape) for x, v in zip(ins, eqn.invars)]
-        off, flat = 0, []
-        for x, part in zip(ins, parts):
-            flat.append(part + off)
-            off += len(x)
-        allv = [e for x in ins for e in x]
-        return [[allv[i] for i in np.concatenate(flat, axis=axis).reshape(-1)]]
     if name == "transpose":
         shape = eqn.invars[0].aval.shape
         idx = np.arange(len(ins[0])).reshape(shape).transpose(p["permutation"])
@@ -386,12 +360,6 @@ def _eqn(w: _Writer, eqn, ins):
             acc = ins[0][row[0]][0]
             for i in row[1:]:
                 acc = w.fresh(f"{acc} + {ins[0][i][0]}", "real")
-                w.ops["add"] += 1
             out.append((acc, "real"))
         return [out]
     raise Unsupported(f"the JAX primitive {name!r}")
-
-
-def trace(fn, *example_args):
-    """The closed jaxpr of ``fn`` at the example arguments (their shapes and dtypes)."""
-    return jax.make_jaxpr(fn)(*example_args)

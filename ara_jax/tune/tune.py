@@ -344,9 +344,8 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
         if stacked is None:
             jit = {name: jax.jit(f) for name, f in raw.items()}
         else:
-            jit = {name: _lift(f, (0, 0), stacked) for name, f in raw.items()}
-            jit["agg"] = _lift(raw["agg"], (0,), stacked)
-            jit["agg_population"] = _lift(raw["agg_population"], (0,), stacked)
+            one_arg = ("agg", "agg_population")  # of the losses alone; the rest (theta, batch)
+            jit = {n: _lift(f, (0,) if n in one_arg else (0, 0), stacked) for n, f in raw.items()}
         cut = (problem.pieces, problem.min_lanes, problem.min_lanes_gradient)
         entry["by_k"][stacked] = _piecewise(jit, cut, stacked is not None, programs)
     return entry["by_k"][stacked]
@@ -355,8 +354,7 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
 def _piecewise(jit: dict, cut: tuple[int, int, int], stacked: bool, programs: Programs):
     """The three evaluations over a batch cut into pieces (:func:`_compiled`); ``jit`` the
     per-piece and aggregating programs, ``cut`` the problem's ``(pieces, min_lanes,
-    min_lanes_gradient)``,
-    ``stacked`` whether arguments lead with a K axis."""
+    min_lanes_gradient)``, ``stacked`` whether arguments lead with a K axis."""
     ax = 1 if stacked else 0  # the scenario axis of the batch's leaves and of per-scenario outputs
 
     def run(prog, theta, batch, out_ax, min_lanes=cut[1]):
