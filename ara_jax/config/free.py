@@ -18,6 +18,7 @@ import numpy as np
 from .._declare import MISSING, Derived, specs
 from ..control.flight import FLIGHT_KINDS, allocation_rank
 from ..model.base import BASE_KINDS
+from ..sim.simulate import rate_problem, sample_steps
 
 __all__ = [
     "hold_steps",
@@ -155,20 +156,13 @@ def resolve_free(
 
 def hold_steps(cfg: dict) -> int | None:
     """The flight controller's steps of ``sim.dt`` per sample (None: continuous)."""
-    rate = float(cfg["flight.rate_hz"])
-    return None if rate == 0 else int(round(1.0 / (rate * float(cfg["sim.dt"]))))
+    return sample_steps(float(cfg["flight.rate_hz"]), float(cfg["sim.dt"])) or None
 
 
 def _check_rate(out: dict, problems: list[str]) -> None:
-    rate, dt = float(out["flight.rate_hz"]), float(out["sim.dt"])
-    if rate == 0:
-        return
-    steps = 1.0 / (rate * dt)
-    if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6 * steps:
-        problems.append(
-            f"flight.rate_hz: expected a rate whose period is a whole number of sim.dt steps "
-            f"({dt:g} s) and at most 1/sim.dt, got {rate:g} Hz ({steps:.6g} steps)"
-        )
+    problem = rate_problem(float(out["flight.rate_hz"]), float(out["sim.dt"]), "flight.rate_hz")
+    if problem:
+        problems.append(problem)
 
 
 def _check_rotors(out: dict, problems: list[str]) -> None:

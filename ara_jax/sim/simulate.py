@@ -59,6 +59,8 @@ from .solvers import ADAPTIVE, FIXED_STEP, Compensated, compensated_add, two_sum
 
 __all__ = [
     "SimSettings",
+    "sample_steps",
+    "rate_problem",
     "Metrics",
     "Trajectory",
     "SimOutput",
@@ -187,14 +189,9 @@ class SimSettings:
             raise ValueError(
                 f"controller.control_rate_hz: expected >= 0, got {self.control_rate_hz}"
             )
-        if self.control_rate_hz > 0:
-            _whole(
-                1.0 / (self.control_rate_hz * self.dt),
-                "controller.control_rate_hz",
-                "a sample period that is a whole number of sim.dt steps",
-            )
-            if self.hold_steps < 1:
-                raise ValueError("controller.control_rate_hz: expected a rate <= 1/dt")
+        problem = rate_problem(self.control_rate_hz, self.dt, "controller.control_rate_hz")
+        if problem:
+            raise ValueError(problem)
 
     @property
     def n_steps(self) -> int:
@@ -214,9 +211,7 @@ class SimSettings:
 
     @property
     def hold_steps(self) -> int:
-        if self.control_rate_hz <= 0:
-            return 0
-        return int(round(1.0 / (self.control_rate_hz * self.dt)))
+        return sample_steps(self.control_rate_hz, self.dt)
 
     @property
     def solver_type(self) -> type | None:
@@ -252,6 +247,25 @@ class SimSettings:
                     else ""
                 )
             )
+
+
+def sample_steps(rate_hz: float, dt: float) -> int:
+    """Steps of ``dt`` (s) per sample of a controller sampled at ``rate_hz`` (0: continuous)."""
+    return 0 if rate_hz <= 0 else int(round(1.0 / (rate_hz * dt)))
+
+
+def rate_problem(rate_hz: float, dt: float, key: str) -> str | None:
+    """What is wrong with a sample rate (``key``'s, Hz; 0: continuous) at the step ``dt``: its
+    period must be a whole number of steps, at least one (None: nothing)."""
+    if rate_hz == 0:
+        return None
+    steps = 1.0 / (rate_hz * dt)
+    if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+        return (
+            f"{key}: expected a rate whose period is a whole number of sim.dt steps "
+            f"({dt:g} s) and at most 1/sim.dt, got {rate_hz:g} Hz ({steps:.6g} steps)"
+        )
+    return None
 
 
 def _whole(x: float, key: str, what: str) -> None:
