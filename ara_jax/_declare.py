@@ -29,6 +29,7 @@ __all__ = [
     "choice",
     "setting",
     "subtable",
+    "structure",
     "specs",
     "subtables",
     "MISSING",
@@ -61,8 +62,8 @@ class Derived:
 class Spec:
     """What a key accepts and means.
 
-    ``kind``: str | bool | int | float | vec | scalar_or_vec | centres | inertia | points |
-    per_rotor (the TOML form);
+    ``kind``: str | bool | int | ints | float | vec | scalar_or_vec | centres | inertia |
+    points | per_rotor | weights (the TOML form);
     ``n`` a vec's length; ``choices`` a str's; ``lo`` a bound (exclusive with ``lo_open``);
     ``numeric``: a traced value (a sweep may vary it without recompiling); ``unit``; ``doc``;
     ``default`` (TOML terms, a :class:`Derived`, or MISSING: the key has no default value, said
@@ -98,6 +99,10 @@ class Spec:
             rng = f" {'>' if self.lo_open else '>='} {self.lo:g}"
         if self.kind == "int":
             return f"an integer{rng}"
+        if self.kind == "ints":
+            return f"a non-empty list of integers{rng}"
+        if self.kind == "weights":
+            return "a list of finite numbers (the flat weights)"
         if self.kind == "float":
             return f"a finite number{rng}"
         if self.kind == "vec":
@@ -138,6 +143,13 @@ def param(kind: str = "vec", n: int | None = 2, *, optional: bool = False, **spe
 def choice(choices, default: str, **spec) -> Any:
     """A structural string of a parameter module (a static field: it changes the program)."""
     s = Spec(kind="str", choices=tuple(choices), numeric=False, default=default, **spec)
+    return eqx.field(static=True, default=default, kw_only=True, metadata={"spec": s})
+
+
+def structure(kind: str, default, **spec) -> Any:
+    """A structural key of a parameter module that is no string choice (a layer's widths, a
+    node count, a seed): a static field (changing it recompiles), never traced."""
+    s = Spec(kind=kind, numeric=False, default=default, **spec)
     return eqx.field(static=True, default=default, kw_only=True, metadata={"spec": s})
 
 

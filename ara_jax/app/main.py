@@ -46,8 +46,10 @@ def find_configs_dir(explicit: str | None = None) -> Path:
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
     """The checks of the command that would read each file (``sweep`` for a ``[sweep]``, ``tune``
-    for a ``[tune]``, ``simulate`` otherwise), every problem listed."""
+    for a ``[tune]``, ``simulate`` otherwise; a ``.json`` file is a tuned.json, checked as
+    ``--gains`` reads it), every problem listed."""
     from .._errors import Problems
+    from ..config.gains import apply_gains, load_gains
     from ..config.load import load_raw
     from ..config.schema import resolve
     from ..config.sweep import check_sweep
@@ -56,6 +58,9 @@ def cmd_validate(args) -> int:
     problems = []
     for path in args.files:
         try:
+            if str(path).endswith(".json"):  # tuned gains: the document, then on the defaults
+                resolve(apply_gains({}, load_gains(path)))
+                continue
             raw = load_raw(path)  # notices (a key the options leave unused) are shown too
             found = Problems()  # a problem both checks find (the config's own) listed once
             for table, check in (("sweep", check_sweep), ("tune", check_tune)):
@@ -309,8 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=cmd_reproduce)
 
-    s = command("validate", "check config files and report every problem")
-    s.add_argument("files", nargs="+", help="TOML configs")
+    s = command("validate", "check config files (and tuned.json files) and report every problem")
+    s.add_argument("files", nargs="+", help="TOML configs, or tuned.json files (.json)")
     s.set_defaults(func=cmd_validate)
 
     s = command("demo", "the main job on the embedded defaults (make demo)")

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._declare import subtables
+from ..control.mlp import MLPParams
 from ..control.reference import SineReference
 from ..sim.free_flight import RotorParams, Wind
 from ..sim.hardware import Actuator, Sensor
@@ -70,6 +71,9 @@ def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
     sub = {}  # the kind's own tables: the networks, the calculated model (None: not given)
     if "rbf" in subtables(kind):
         sub["rbf"] = _table(RBFParams, cfg, "controller.rbf")
+    if "mlp" in subtables(kind):
+        has = cfg.get("controller.has_mlp")
+        sub["mlp"] = _table(MLPParams, cfg, "controller.mlp") if has else None
     if "model" in subtables(kind):
         has = cfg.get("controller.has_model")
         sub["model"] = _table(PlantParams, cfg, "controller.model") if has else None

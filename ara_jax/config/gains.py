@@ -13,6 +13,10 @@ Schema ``ara-jax/tuned-gains``, version 1::
                 "M": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]},
                 "C": {"centres": [[nodes] x 4], "widths": [nodes], "gamma": [2]},
                 "G": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]}}
+        # a learned basis (controller.rbf.basis = "mlp") instead: no centres, widths or nodes
+        # "rbf": {"basis": "mlp", "M": {"gamma": [2]}, "C": {...}, "G": {...}},
+        # "mlp": {"hidden": [16, 16], "nodes": 7, "activation": "tanh", "output": "sigmoid",
+        #         "weights": [P]}      # inline, flat (docs/learned.md: the layout)
       },
       "provenance": {...},   # ara_jax version, config sha256, scenario sets, steps, wall time
       "metrics": {...}       # before and after, train and validation sets
@@ -36,6 +40,7 @@ import numpy as np
 from .._declare import specs, subtables
 from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
+from ..control.mlp import ACTIVATIONS, OUTPUTS, n_weights
 from ..control.sign import SIGN_KINDS, SMOOTH_SIGNS
 from ..sim.params import CONTROLLER_KINDS, RBF_INPUTS
 from .build import params_from_config
@@ -96,7 +101,20 @@ def gains_from_params(ctrl, provenance: dict | None = None, metrics: dict | None
     if getattr(ctrl, "anti_windup", "none") != "none":
         c["anti_windup"] = ctrl.anti_windup
         c["anti_windup_gain"] = float(ctrl.anti_windup_gain)
-    if _has_rbf(kind):
+    if _has_rbf(kind) and ctrl.rbf.basis == "mlp":
+        r, m = ctrl.rbf, ctrl.mlp
+        rbf = {"basis": "mlp"}
+        for net in NETS:
+            gam = np.broadcast_to(np.asarray(getattr(r, f"gamma_{net}"), float), (2,))
+            rbf[net] = {"gamma": gam.tolist()}
+        if r.leakage is not None:
+            rbf["leakage"] = float(r.leakage)
+        c["rbf"] = rbf
+        c["mlp"] = {
+            "hidden": list(m.hidden), "nodes": int(m.nodes), "activation": m.activation,
+            "output": m.output, "weights": vec(m.weights),
+        }  # fmt: skip
+    elif _has_rbf(kind):
         r = ctrl.rbf
         nmax = min(np.shape(getattr(r, f"centres_{n}"))[1] for n in NETS)
         n = int(round(float(r.nodes))) if r.nodes is not None else nmax
@@ -130,6 +148,14 @@ def _fail(problems):
     raise ConfigError(problems)
 
 
+def _short(v) -> str:
+    """A value as an error message shows it: a long list by its length (a learned basis's
+    weights run to thousands)."""
+    if isinstance(v, list) and len(v) > 8:
+        return f"a list of {len(v)} values"
+    return repr(v)
+
+
 def _vec(where: str, v, n: int, problems: list, positive=True):
     ok = (
         isinstance(v, list)
@@ -137,12 +163,12 @@ def _vec(where: str, v, n: int, problems: list, positive=True):
         and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
     )
     if not ok:
-        problems.append(f"{where}: expected {n} numbers, got {v!r}")
+        problems.append(f"{where}: expected {n} numbers, got {_short(v)}")
         return
     if not all(math.isfinite(x) for x in v):
-        problems.append(f"{where}: expected finite values, got {v!r}")
+        problems.append(f"{where}: expected finite values, got {_short(v)}")
     elif positive and not all(x > 0 for x in v):
-        problems.append(f"{where}: expected values > 0, got {v!r}")
+        problems.append(f"{where}: expected values > 0, got {_short(v)}")
 
 
 def _fields(where: str, d, required: set, problems: list, optional: set = frozenset()) -> bool:
@@ -192,6 +218,7 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
         req = {"kind", *gains} | ({"sign", "sign_width"} if signed else set())
         req |= {"rbf"} if _has_rbf(kind) else set()
         optional = _optional(kind) if known else {"anti_windup", "anti_windup_gain"}
+        optional = optional | ({"mlp"} if _has_rbf(kind) else set())
         _fields(f"{source}.controller", c, req, p, optional - req)
         if "anti_windup" in c and c["anti_windup"] not in ANTI_WINDUP_KINDS:
             p.append(
@@ -217,7 +244,12 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
             and sw > 0
         ):
             p.append(f"{source}.controller.sign_width: expected a finite number > 0, got {sw!r}")
-        if _has_rbf(kind) and "rbf" in c:
+        learned = _has_rbf(kind) and isinstance(c.get("rbf"), dict) and "basis" in c["rbf"]
+        if learned:
+            _learned(source, c, p)
+        elif "mlp" in c:
+            p.append(f"{source}.controller.mlp: only controller.rbf.basis = 'mlp' has one")
+        if _has_rbf(kind) and "rbf" in c and not learned:
             rbf = c["rbf"]
             if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p, {"leakage"}):
                 if "leakage" in rbf:
@@ -250,6 +282,43 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
     return doc
 
 
+def _learned(source: str, c: dict, p: list) -> None:
+    """Check a learned basis's networks (their gammas) and its ``mlp`` block (the structure and
+    the weights, whose length the structure fixes)."""
+    rbf = c["rbf"]
+    where = f"{source}.controller.rbf"
+    if rbf.get("basis") != "mlp":
+        p.append(f"{where}.basis: expected 'mlp' (the Gaussian basis writes no basis), got "
+                 f"{rbf.get('basis')!r}")  # fmt: skip
+    if _fields(where, rbf, {"basis", *NETS}, p, {"leakage"}):
+        if "leakage" in rbf:
+            _number(f"{where}.leakage", rbf["leakage"], p, open_=False)
+        for net in NETS:
+            if _fields(f"{where}.{net}", rbf.get(net), {"gamma"}, p):
+                if "gamma" in rbf[net]:
+                    _vec(f"{where}.{net}.gamma", rbf[net]["gamma"], 2, p)
+    m = c.get("mlp")
+    where = f"{source}.controller.mlp"
+    if m is None:
+        p.append(f"{where}: missing field (controller.rbf.basis = 'mlp')")
+        return
+    if not _fields(where, m, {"hidden", "nodes", "activation", "output", "weights"}, p):
+        return
+    hid, n = m.get("hidden"), m.get("nodes")
+    is_int = lambda x: isinstance(x, int) and not isinstance(x, bool)  # noqa: E731
+    if not (isinstance(hid, list) and hid and all(is_int(h) and h >= 1 for h in hid)):
+        p.append(f"{where}.hidden: expected a non-empty list of integers >= 1, got {hid!r}")
+        hid = None
+    if not (is_int(n) and n >= 1):
+        p.append(f"{where}.nodes: expected an integer >= 1, got {n!r}")
+        n = None
+    for k, allowed in (("activation", ACTIVATIONS), ("output", OUTPUTS)):
+        if m.get(k) not in allowed:
+            p.append(f"{where}.{k}: expected one of {list(allowed)}, got {m.get(k)!r}")
+    if hid is not None and n is not None:
+        _vec(f"{where}.weights", m["weights"], n_weights(NETS, hid, n), p, positive=False)
+
+
 def load_gains(path: str | Path) -> dict:
     from ..io.files import read_bytes
 
@@ -280,7 +349,16 @@ def apply_gains(raw: dict, doc: dict) -> dict:
     # written into the config (an exact sign's would be a notice the user never caused).
     if "sign_width" in c and c.get("sign") in SMOOTH_SIGNS:
         ctrl["sign_width"] = c["sign_width"]
-    if _has_rbf(kind):
+    if _has_rbf(kind) and c["rbf"].get("basis") == "mlp":
+        rbf = {"basis": "mlp"}
+        for net in NETS:
+            rbf[f"gamma_{net}"] = list(c["rbf"][net]["gamma"])
+        if "leakage" in c["rbf"]:
+            rbf["leakage"] = c["rbf"]["leakage"]
+        ctrl["rbf"] = rbf
+        ctrl["mlp"] = {k: c["mlp"][k] for k in ("hidden", "nodes", "activation", "output")}
+        ctrl["mlp"]["weights"] = list(c["mlp"]["weights"])
+    elif _has_rbf(kind):
         rbf = {}
         for net in NETS:
             rbf[f"centres_{net}"] = [list(r) for r in c["rbf"][net]["centres"]]

@@ -80,6 +80,13 @@ def _belongs(key: str, prefix: str) -> bool:
     return key == prefix or key.startswith(prefix + ".")
 
 
+def _basis(raw: dict) -> str:
+    """The basis a raw config's networks use (``controller.rbf.basis``, else the Gaussians)."""
+    c = raw.get("controller") if isinstance(raw, dict) else None
+    rbf = c.get("rbf") if isinstance(c, dict) else None
+    return rbf.get("basis", "gaussian") if isinstance(rbf, dict) else "gaussian"
+
+
 def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
     """Why the options of ``raw`` leave ``key`` unread, and the kind key (``controller.kind``,
     ``base.motion``) when the key belongs to another kind (else False); None when some run of
@@ -98,6 +105,16 @@ def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
             said = " or ".join(repr(k) for k in sorted(kinds))
             who = " or ".join(repr(k) for k in readers)
             return f"only {kind_key} = {who} reads it, and {kind_key} is {said}", kind_key
+    basis = _basis(raw)
+    if _belongs(key, "controller.mlp") and basis != "mlp":
+        return "only controller.rbf.basis = 'mlp' reads it", False
+    if basis == "mlp" and key.split(".")[:2] == ["controller", "rbf"]:
+        if key.split(".")[-1].startswith(("centres", "width", "nodes")):
+            return "the mlp basis (controller.rbf.basis) has no centres, widths or nodes", False
+    if basis == "mlp" and key.startswith("controller.mlp.") and key.split(".")[-1] in (
+        "seed", "init_scale",
+    ) and "weights" in (raw.get("controller", {}).get("mlp") or {}):  # fmt: skip
+        return "controller.mlp.weights is given: no weights are drawn", False
     for section in ("controller", "disturbance"):
         if key == f"{section}.sign_width":
             signs = _run_values(raw, f"{section}.sign")

@@ -24,6 +24,7 @@ from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
 from ..control.flight import FLIGHT_KINDS
 from ..control.kinds import CONTROLLER_KINDS
+from ..control.mlp import MLPParams, n_weights
 from ..control.reference import SineReference
 from ..model.base import BASE_KINDS
 from ..model.params import PLANT_CONFIG_KEYS, PlantParams
@@ -149,6 +150,10 @@ def _rbf_specs() -> dict[str, Spec]:
     return {f"controller.rbf.{k}": f for k, f in both.items()}
 
 
+def _mlp_specs() -> dict[str, Spec]:
+    return {f"controller.mlp.{k}": f for k, f in specs(MLPParams).items()}
+
+
 def kind_defaults(kind: str, table: str = "controller") -> dict[str, Any]:
     """A kind's table as the embedded defaults give it (TOML values; the derived defaults and
     the keys without a value left out)."""
@@ -172,6 +177,7 @@ for _t, _reg in KIND_TABLES.items():
         for _k, _f in kind_specs(_kind, _t).items():
             SCHEMA.setdefault(_k, _f)
 SCHEMA.update(_rbf_specs())
+SCHEMA.update(_mlp_specs())
 SCHEMA.update({f"controller.model.{k}": f for k, f in _PLANT_FIELDS.items()})
 for _t in TABLES:
     if _t != "plant":
@@ -273,7 +279,7 @@ def _reference_rows():
                 else:
                     same[1].append(kind)
             yield from ((key, own, (f"{table}.{reg.key}", kinds)) for own, kinds in groups)
-        elif key.startswith(("controller.rbf.", "controller.model.")):
+        elif key.startswith(("controller.rbf.", "controller.model.", "controller.mlp.")):
             sub = key.split(".")[1]
             kinds = [k for k, cls in CONTROLLER_KINDS.items() if sub in subtables(cls)]
             yield key, f, ("controller.kind", kinds)
@@ -376,7 +382,8 @@ def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
     """Check one value; return its normalised form (or None after recording a problem)."""
 
     def bad(extra: str = ""):
-        problems.append(f"{key}: expected {f.expected()}, got {v!r}{extra}")
+        shown = f"a list of {len(v)} values" if isinstance(v, list) and len(v) > 8 else repr(v)
+        problems.append(f"{key}: expected {f.expected()}, got {shown}{extra}")
         return None
 
     in_range = f.in_range
@@ -395,6 +402,20 @@ def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
         if not _is_number(v) or not in_range(float(v)):
             return bad()
         return float(v)
+    if f.kind == "ints":
+        ok = isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool)
+                                               for x in v)  # fmt: skip
+        if not ok or not all(in_range(x) for x in v):
+            return bad()
+        return tuple(v)
+    if f.kind == "weights":
+        if isinstance(v, np.ndarray) and v.ndim == 1 and v.size:
+            a = np.asarray(v, np.float64)
+        elif isinstance(v, list) and v and all(_is_number(x) for x in v):
+            a = np.asarray(v, np.float64)
+        else:
+            return bad()
+        return a if np.all(np.isfinite(a)) else bad()
     if f.kind == "vec":
         if _is_number(v):  # one number for every element
             v = [v] * (f.n or 1)
@@ -548,6 +569,9 @@ def _resolve_controller(values: dict, out: dict, problems: list[str]) -> None:
     out["controller.has_model"] = given_model and "model" in has
     if "rbf" in has:
         out.update(_resolve_rbf(values, problems))
+    out["controller.has_mlp"] = "mlp" in has and out.get("controller.rbf.basis") == "mlp"
+    if out["controller.has_mlp"]:
+        out.update(_resolve_mlp(values, problems))
 
 
 # --------------------------------------------------------------------------- resolution
@@ -647,7 +671,35 @@ def _resolve_rbf(values: dict, problems: list[str]) -> dict:
             problems.append(f"controller.rbf.nodes: expected at most {nmax} (the centres given)")
         out["controller.rbf.nodes"] = float(n)
     out["controller.rbf.leakage"] = values.get("controller.rbf.leakage")
+    out["controller.rbf.basis"] = values.get("controller.rbf.basis", "gaussian")
     return out
+
+
+def _resolve_mlp(values: dict, problems: list[str]) -> dict:
+    """``[controller.mlp]``: each key as given or its default, the weights last (drawn from the
+    seed unless given), checked against the structure's length."""
+    fields, derived = {}, {}
+    for name, f in specs(MLPParams).items():
+        key = f"controller.mlp.{name}"
+        if key in values:
+            fields[name] = values[key]
+        elif isinstance(f.default, Derived):
+            derived[name] = f.default
+        else:
+            fields[name] = copy.deepcopy(f.default)
+    fields["hidden"] = tuple(fields["hidden"])
+    for name, d in derived.items():
+        fields[name] = d.fn(fields)
+    P = n_weights(RBF_INPUTS, fields["hidden"], fields["nodes"])
+    w = np.asarray(fields["weights"], np.float64)
+    if w.shape != (P,):
+        problems.append(
+            f"controller.mlp.weights: expected {P} numbers (hidden {list(fields['hidden'])}, "
+            f"nodes {fields['nodes']}, the networks' inputs {list(RBF_INPUTS.values())}), "
+            f"got {w.size}"
+        )
+    fields["weights"] = w
+    return {f"controller.mlp.{k}": v for k, v in fields.items()}
 
 
 def resolve(raw: dict) -> dict[str, Any]:

@@ -64,7 +64,8 @@ import numpy as np
 
 from .._declare import specs, subtables
 from .._errors import ConfigError, Problems
-from ..control.adaptive_rbf import RBF_ALIASES
+from ..control.adaptive_rbf import RBF_ALIASES, RBF_INPUTS
+from ..control.mlp import MLPParams, net_slices
 from ..control.sign import SIGN_KINDS
 from ..sim.params import CONTROLLER_KINDS, RBF_NETS, RBFParams, ScenarioParams, apply_axes
 from ..tune.params import (
@@ -73,6 +74,7 @@ from ..tune.params import (
     LogParam,
     LogScaleParam,
     SharedLogParam,
+    WeightsParam,
 )
 from ..tune.tune import (
     AGGREGATES,
@@ -141,6 +143,12 @@ def _tunable() -> dict[str, tuple[str, str, tuple[str, ...]]]:
         if "rbf" in subtables(cls):
             for name, f in {**RBF_ALIASES, **specs(RBFParams)}.items():
                 add(f"controller.rbf.{name}", f, kind)
+        if "mlp" in subtables(cls):  # a learned basis: all its weights, or one network's
+            for f in specs(MLPParams).values():
+                if f.tunable == "weights":
+                    add("controller.mlp", f, kind)
+                    for net in RBF_NETS:
+                        add(f"controller.mlp.{net}", f, kind)
     return {k: (t, d, tuple(kinds)) for k, (t, d, kinds) in out.items()}
 
 
@@ -321,6 +329,13 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                 who = " or ".join(repr(x) for x in kinds)
                 p.append(f"tune.params: {k} needs controller.kind = {who}")
     if cfg is not None:
+        mlp = cfg.get("controller.has_mlp", False)
+        for k in params:
+            if _belongs(k, "controller.mlp") and not mlp:
+                p.append(f"tune.params: {k} needs controller.rbf.basis = 'mlp'")
+            if mlp and k.startswith(("controller.rbf.centre", "controller.rbf.width")):
+                p.append(f"tune.params: {k}: the mlp basis (controller.rbf.basis) has none")
+    if cfg is not None:
         for k in params:
             if k in ("controller.rbf.leakage", "controller.anti_windup_gain") and (
                 cfg.get(k) is None or cfg[k] <= 0
@@ -378,6 +393,12 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
             ):
                 p.append(f"tune.structure.nodes: expected a list of integers >= 1, got {nodes!r}")
                 nodes = None
+            elif cfg is not None and cfg.get("controller.has_mlp"):
+                p.append(
+                    "tune.structure: the mlp basis's node count is controller.mlp.nodes; a "
+                    "structure search is the Gaussian basis's"
+                )
+                nodes = None
             elif cfg is not None and "controller.rbf.centres_M" not in cfg:
                 nets = [k for k, c in CONTROLLER_KINDS.items() if "rbf" in subtables(c)]
                 who = " or ".join(repr(k) for k in nets)
@@ -428,9 +449,15 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
 
 
 # --------------------------------------------------------------------------- to the typed problem
+def _belongs(key: str, prefix: str) -> bool:
+    return key == prefix or key.startswith(prefix + ".")
+
+
 def _keys_of(name: str) -> tuple[str, ...]:
     """The resolved keys a tuned parameter sets (a shared width and the centre scale: every
-    network's)."""
+    network's; a learned basis's weights, all or one network's: the flat weights)."""
+    if _belongs(name, "controller.mlp"):
+        return ("controller.mlp.weights",)
     if name == "controller.rbf.width":
         return tuple(f"controller.rbf.width_{n}" for n in RBF_NETS)
     if name == "controller.rbf.centre_scale":
@@ -459,6 +486,11 @@ def tuned_params(spec: TuneSpec, cfg: dict) -> tuple[AbstractParam, ...]:
             out.append(CentresParam(k, accs[0], ordered=ordered))
         elif how == "log":
             out.append(LogParam(k, accs[0]))
+        elif how == "weights":
+            net = k.rsplit(".", 1)[1] if k != "controller.mlp" else None
+            hidden, nodes = cfg["controller.mlp.hidden"], cfg["controller.mlp.nodes"]
+            lo, hi = net_slices(RBF_INPUTS, hidden, nodes)[net] if net else (0, None)
+            out.append(WeightsParam(k, accs[0], lo, hi))
         else:
             raise AssertionError(f"{k}: unknown parametrisation {how!r}")
     return tuple(out)
@@ -594,17 +626,26 @@ def tuned_raw(setup: TuneSetup, theta) -> dict:
     ctrl = raw.setdefault("controller", {})
     rbf = ctrl.setdefault("rbf", {}) if "controller.rbf.centres_M" in setup.cfg_eval else None
     cfg = setup.cfg_eval
+    mlp = ctrl.setdefault("mlp", {}) if cfg.get("controller.has_mlp") else None
     if rbf is not None:
         for net in RBF_NETS:  # write every network explicitly, so the JSON export is complete
-            rbf[f"centres_{net}"] = np.asarray(cfg[f"controller.rbf.centres_{net}"]).tolist()
-            rbf[f"width_{net}"] = np.asarray(cfg[f"controller.rbf.width_{net}"]).tolist()
+            if mlp is None:  # a learned basis has no centres or widths
+                rbf[f"centres_{net}"] = np.asarray(cfg[f"controller.rbf.centres_{net}"]).tolist()
+                rbf[f"width_{net}"] = np.asarray(cfg[f"controller.rbf.width_{net}"]).tolist()
             rbf[f"gamma_{net}"] = np.asarray(cfg[f"controller.rbf.gamma_{net}"]).tolist()
         rbf.pop("centres", None)
         rbf.pop("width", None)
+    if mlp is not None:  # the structure explicit, the weights as tuned (or as given)
+        for name in ("hidden", "nodes", "activation", "output"):
+            v = cfg[f"controller.mlp.{name}"]
+            mlp[name] = list(v) if isinstance(v, tuple) else v
+        mlp["weights"] = np.asarray(cfg["controller.mlp.weights"]).tolist()
     for k, v in vals.items():
         name = k.split(".")[-1]
         if k.startswith("controller.rbf."):
             rbf[name] = v.tolist()
+        elif k.startswith("controller.mlp."):
+            mlp[name] = v.tolist()
         else:
             ctrl[name] = v.tolist()
     return raw

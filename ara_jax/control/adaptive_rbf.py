@@ -19,7 +19,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._declare import NONNEG, POS, Derived, Spec, param, subtable
+from .._declare import NONNEG, POS, Derived, Spec, choice, param, subtable
 from .._materialize import materialize
 from .antiwindup import AbstractAntiWindup, NoAntiWindup
 from .base import (
@@ -29,7 +29,7 @@ from .base import (
     flatten_scalars,
     sliding_scalars,
 )
-from .basis import GaussianBasis
+from .basis import RBF_INPUTS, RBF_NETS, GaussianBasis
 from .kinds import (
     AbstractControllerParams,
     anti_windup_field,
@@ -40,6 +40,7 @@ from .kinds import (
     sign_field,
     sign_width_field,
 )
+from .mlp import MLPBasis, MLPParams, mlp_basis, net_slices
 from .robust import sliding_gains
 from .sign import AbstractSign
 
@@ -53,10 +54,6 @@ __all__ = [
     "PAPER_CENTRES",
 ]
 
-#: The three networks (Eqs. 45-47), inertia, Coriolis, gravity, with their inputs (q; q and dq;
-#: q): the one list of them.
-RBF_INPUTS = {"M": 2, "C": 4, "G": 2}
-RBF_NETS = tuple(RBF_INPUTS)
 #: The paper's centres (section 7.2), on every input of every network.
 PAPER_CENTRES = [-1.3, -1.2, -0.6, 0.0, 0.6, 1.1, 1.6]
 
@@ -65,7 +62,8 @@ class AdaptiveRBFController(AbstractController):
     """The paper's adaptive controller. Gains are 2-vectors; ``gamma_*`` (2,) per output row k.
 
     ``basis_M`` and ``basis_G`` take q (2 inputs), ``basis_C`` takes [q; dq] (4 inputs); their node
-    counts are static sizes. ``leakage`` (scalar, 1/s) None: no leakage (the paper's);
+    counts are static sizes; any basis with ``nodes`` and ``scalars`` serves (the Gaussian RBF,
+    or a learned MLP: ``mlp.py``). ``leakage`` (scalar, 1/s) None: no leakage (the paper's);
     ``anti_windup``: what the integral of r does while the actuator limits the torque.
     """
 
@@ -76,9 +74,9 @@ class AdaptiveRBFController(AbstractController):
     gamma_M: Float[Array, 2]
     gamma_C: Float[Array, 2]
     gamma_G: Float[Array, 2]
-    basis_M: GaussianBasis
-    basis_C: GaussianBasis
-    basis_G: GaussianBasis
+    basis_M: GaussianBasis | MLPBasis
+    basis_C: GaussianBasis | MLPBasis
+    basis_G: GaussianBasis | MLPBasis
     sign: AbstractSign
     leakage: Float[Array, ""] | None = None
     anti_windup: AbstractAntiWindup = NoAntiWindup()
@@ -201,12 +199,18 @@ def _gamma(net: str):
 
 
 class RBFParams(eqx.Module):
-    """``[controller.rbf]``: per network X in M, C, G the ``centres_X`` (inputs, nodes) rad or
+    """``[controller.rbf]``: ``basis`` (the Gaussians, or ``"mlp"``: a learned basis, the
+    ``[controller.mlp]`` table, which has no centres or widths); per network X in M, C, G the
+    ``centres_X`` (inputs, nodes) rad or
     rad/s, ``width_X`` (nodes,) (or a scalar for all), ``gamma_X`` (2,) adaptation gains; ``nodes``
     the active node count (a leaf: node counts share a program) or None for all of them;
     ``leakage`` the sigma-modification gain or None (none, structurally). ``ALIASES``: the keys
     that set every network at once (the configuration expands them)."""
 
+    basis: str = choice(
+        ("gaussian", "mlp"), "gaussian",
+        doc="the networks' basis: the paper's Gaussians, or a learned MLP ([controller.mlp])",
+    )  # fmt: skip
     centres_M: Float[Array, "2 n"] = _centres("M")
     width_M: Float[Array, " n"] = _width("M")
     gamma_M: Float[Array, 2] = _gamma("M")
@@ -275,6 +279,7 @@ class AdaptiveRBFParams(AbstractControllerParams):
     anti_windup: str = anti_windup_field()
     anti_windup_gain: Float[Array, ""] | None = anti_windup_gain_field()
     rbf: RBFParams | None = subtable(RBFParams, "the three networks (Eqs. 45-47)")
+    mlp: MLPParams | None = subtable(MLPParams, "the learned basis (controller.rbf.basis = 'mlp')")
 
     def build(self, plant, dtype):
         a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
@@ -288,10 +293,20 @@ class AdaptiveRBFParams(AbstractControllerParams):
             gamma_M=two(r.gamma_M),
             gamma_C=two(r.gamma_C),
             gamma_G=two(r.gamma_G),
-            basis_M=_basis(r, "M", dtype),
-            basis_C=_basis(r, "C", dtype),
-            basis_G=_basis(r, "G", dtype),
+            **self._bases(dtype),
             sign=controller_sign(self, dtype),
             leakage=None if r.leakage is None else a(r.leakage),
             anti_windup=controller_anti_windup(self, dtype),
         )
+
+    def _bases(self, dtype) -> dict:
+        r = self.rbf
+        if r.basis == "gaussian":
+            return {f"basis_{net}": _basis(r, net, dtype) for net in RBF_NETS}
+        if self.mlp is None:
+            raise ValueError("controller.rbf.basis = 'mlp' needs a [controller.mlp] table")
+        where = net_slices(RBF_INPUTS, self.mlp.hidden, self.mlp.nodes)
+        return {
+            f"basis_{net}": mlp_basis(self.mlp, n_in, where[net][0], dtype)
+            for net, n_in in RBF_INPUTS.items()
+        }

@@ -11,7 +11,12 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["GaussianBasis"]
+__all__ = ["GaussianBasis", "RBF_INPUTS", "RBF_NETS"]
+
+#: The three networks (Eqs. 45-47), inertia, Coriolis, gravity, with their inputs (q; q and dq;
+#: q): the one list of them, whatever their basis.
+RBF_INPUTS = {"M": 2, "C": 4, "G": 2}
+RBF_NETS = tuple(RBF_INPUTS)
 
 
 class GaussianBasis(eqx.Module):

@@ -199,13 +199,19 @@ def prepare(scenario: Scenario) -> Scenario:
 
     Under ``vmap`` each scalar is then a contiguous batch vector; indexing the (batch, n) arrays
     inside the loop instead read them strided at every step (8e6 against 5e6 trajectory-steps/s,
-    measured). Plants become :class:`PreparedPlant` (their lumped parameters, computed once),
+    measured). A module with ``scalarise = False`` (a learned basis's dense layers) keeps its
+    arrays. Plants become :class:`PreparedPlant` (their lumped parameters, computed once),
     except a floating-base plant, which keeps its geometry for the autodiff dynamics.
     """
     is_plant = lambda x: isinstance(x, AbstractPlant)  # noqa: E731
+    # A module that computes on whole arrays (a learned basis's layers: matrix products) says
+    # so with ``scalarise = False`` and keeps its arrays.
+    whole = lambda x: not getattr(x, "scalarise", True)  # noqa: E731
     ctrl = scenario.controller
     ctrl = jax.tree_util.tree_map(
-        lambda x: _prepared_plant(x) if is_plant(x) else _scalars(x), ctrl, is_leaf=is_plant
+        lambda x: _prepared_plant(x) if is_plant(x) else x if whole(x) else _scalars(x),
+        ctrl,
+        is_leaf=lambda x: is_plant(x) or whole(x),
     )
     plant = scenario.plant if scenario.base is not None else _prepared_plant(scenario.plant)
     dist = jax.tree_util.tree_map(_scalars, scenario.disturbance)

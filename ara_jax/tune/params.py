@@ -23,6 +23,7 @@ __all__ = [
     "SharedLogParam",
     "LogScaleParam",
     "CentresParam",
+    "WeightsParam",
     "apply_params",
 ]
 
@@ -110,6 +111,23 @@ class CentresParam(AbstractParam):
                 [theta[:, :1], theta[:, :1] + jnp.cumsum(jnp.exp(theta[:, 1:]), axis=1)], axis=1
             )
         return self.accessor.set(tree, theta)
+
+
+class WeightsParam(AbstractParam):
+    """A flat weights leaf (a learned basis's), or its elements ``[start, stop)`` (one
+    network's), as they are: unconstrained, so ``theta`` is the weights themselves."""
+
+    name: str = eqx.field(static=True)
+    accessor: Accessor = eqx.field(static=True)
+    start: int = eqx.field(static=True, default=0)
+    stop: int | None = eqx.field(static=True, default=None)
+
+    def init(self, tree):
+        return np.asarray(self.accessor.get(tree), float)[self.start : self.stop]
+
+    def apply(self, theta, tree):
+        old = jnp.asarray(self.accessor.get(tree))
+        return self.accessor.set(tree, old.at[self.start : self.stop].set(theta))
 
 
 def apply_params(params: tuple[AbstractParam, ...], theta: dict, tree: ScenarioParams):
