@@ -124,6 +124,19 @@ def c_run(lib, n_state, seen, Tc, double):
             False,
             2_000,
         ),  # fmt: skip
+        # a learned basis (issue 26): the matrix products unrolled, tanh layers, sigmoid outputs
+        (None, ["controller.rbf.basis=mlp", "controller.mlp.hidden=[8, 8]"], False, 2_000),
+        (  # silu (x times the logistic) and a tanh output, in double
+            None,
+            [
+                "controller.rbf.basis=mlp",
+                "controller.mlp.hidden=[6]",
+                "controller.mlp.activation=silu",
+                "controller.mlp.output=tanh",
+            ],
+            True,
+            1_000,
+        ),  # fmt: skip
     ],
 )
 def test_c_step_equals_the_jax_step(tmp_path, config, sets, double, n):

@@ -217,3 +217,19 @@ def test_cli_export_and_validate_carry_the_weights(tmp_path, capsys):
     assert main(["validate", str(tmp_path / "b.json")]) == 2
     err = capsys.readouterr().err
     assert "controller.mlp.activation: expected one of" in err and "Traceback" not in err
+
+
+@pytest.mark.check
+def test_the_shipped_study_is_its_configs_result():
+    """experiments/tuned/tune_learned.json was made by experiments/tune_learned.toml as shipped
+    (the tuner's hash of the whole config), holds a learned basis of its structure, and loads."""
+    from ara_jax.config.load import load_raw
+    from ara_jax.config.tune import tune_hash
+
+    doc = load_gains("experiments/tuned/tune_learned.json")
+    raw = load_raw("experiments/tune_learned.toml")
+    assert doc["provenance"]["tune_sha256"] == tune_hash(raw)
+    mlp = doc["controller"]["mlp"]
+    assert mlp["hidden"] == raw["controller"]["mlp"]["hidden"] and mlp["nodes"] == 7
+    assert len(mlp["weights"]) == n_weights(RBF_INPUTS, mlp["hidden"], 7) == 1349
+    assert doc["metrics"]["after"]["validate"]["diverged"] == 0

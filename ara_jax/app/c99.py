@@ -56,7 +56,8 @@ class CTypes:
 
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
 _COMPARE = {"gt": ">", "lt": "<", "ge": ">=", "le": "<=", "eq": "==", "ne": "!="}
-_MATH = {"exp": "exp", "tanh": "tanh", "sqrt": "sqrt", "sin": "sin", "cos": "cos"}
+_MATH = {"exp": "exp", "tanh": "tanh", "sqrt": "sqrt", "sin": "sin", "cos": "cos",
+         "log": "log", "log1p": "log1p"}  # fmt: skip
 _NESTED = ("pjit", "jit", "closed_call", "core_call", "remat", "checkpoint", "custom_jvp_call",
            "custom_vjp_call", "custom_vjp_call_jaxpr")  # fmt: skip
 
@@ -245,6 +246,30 @@ def _eqn(w: _Writer, eqn, ins):
                 out.append((w.literal(1.0 if name in ("exp", "cos") else 0.0), "real"))
             else:
                 out.append((w.fresh(f"{fn}({x})", "real"), "real"))
+        return [out]
+    if name == "logistic":  # 1 / (1 + exp(-x)), as XLA's CPU backend expands it
+        one, fn = ct.literal(1.0), ct.fn("exp")
+        return [[(w.fresh(f"{one} / ({one} + {fn}(-{x}))", "real"), "real") for x, _ in ins[0]]]
+    if name == "dot_general":  # a learned basis's matrix products: sums in index order
+        (lc, rc), (lb, rb) = p["dimension_numbers"]
+        if lb or rb:
+            raise Unsupported("dot_general with batch dimensions")
+        a_shape, b_shape = eqn.invars[0].aval.shape, eqn.invars[1].aval.shape
+        ia = np.moveaxis(np.arange(len(ins[0])).reshape(a_shape), lc, range(-len(lc), 0))
+        ib = np.moveaxis(np.arange(len(ins[1])).reshape(b_shape), rc, range(len(rc)))
+        k = int(np.prod([a_shape[d] for d in lc], dtype=int))
+        ia, ib = ia.reshape(-1, k), ib.reshape(k, -1)
+        out = []
+        for i in range(ia.shape[0]):
+            for j in range(ib.shape[1]):
+                acc = None
+                for t in range(k):
+                    x, y = ins[0][ia[i, t]][0], ins[1][ib[t, j]][0]
+                    if w.value(x) == 0 or w.value(y) == 0:
+                        continue  # an exact zero term (a zero weight): nothing to add
+                    prod = w.fresh(f"{x} * {y}", "real")
+                    acc = prod if acc is None else w.fresh(f"{acc} + {prod}", "real")
+                out.append((acc if acc is not None else w.literal(0.0), "real"))
         return [out]
     if name in ("stack", "concatenate"):
         join = np.stack if name == "stack" else np.concatenate
