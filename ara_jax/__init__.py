@@ -148,7 +148,11 @@ _SUBPACKAGES = ("app", "batch", "config", "control", "io", "model", "sim", "tune
 def __getattr__(name: str):
     if name in _LAZY:
         module, attr = _LAZY[name]
-        value = getattr(importlib.import_module(f".{module}", __name__), attr)
+        mod = importlib.import_module(f".{module}", __name__)
+        try:
+            value = getattr(mod, attr)
+        except AttributeError:  # a module of the subpackage that it does not import itself
+            value = importlib.import_module(f".{module}.{attr}", __name__)
         globals()[name] = value  # the next lookup is a plain one
         return value
     if name in _SUBPACKAGES:

@@ -167,3 +167,16 @@ def test_importing_the_package_changes_no_process_setting():
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["changed"] == []
     assert out["xla_flags"][0] == out["xla_flags"][1]
+
+
+@pytest.mark.check
+def test_every_public_name_resolves_in_a_fresh_interpreter():
+    """Each name of ``ara_jax.__all__`` is reachable as ``ara_jax.<name>`` first thing in a new
+    process (the face's names are lazy: ``presets``, a module its subpackage does not import
+    itself, once failed unless another import had loaded it first)."""
+    import subprocess
+    import sys
+
+    probe = "import ara_jax as aj\nfor n in aj.__all__:\n    getattr(aj, n)\nprint('ok')\n"
+    res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
