@@ -61,6 +61,21 @@ def measure(fn, theta, batch, repeats=3):
     return {"run_s": min(runs), "compile_s": compile_s, "temp_bytes": temp}
 
 
+def _ways(label, name, n, ways, fwd, theta, batch):
+    """Each way's row (its time against the forward pass ``fwd``), printed as it is measured."""
+    rows = []
+    for way, fn in ways.items():
+        m = measure(fn, theta, batch)
+        m["ratio"] = m["run_s"] / fwd["run_s"]
+        rows.append({"problem": name, "params": n, "way": way, **m})
+        print(
+            f"{label}{n} params: {way}: {m['run_s']:.3f} s = {m['ratio']:.2f}x forward, "
+            f"compile {m['compile_s']:.1f} s, temp {m['temp_bytes'] / 2**20:.1f} MiB",
+            flush=True,
+        )
+    return rows
+
+
 def learned(args):
     """Rows of the learned-basis comparison (``--problem learned``)."""
     from ara_jax.tune.tune import ReverseGradient
@@ -90,15 +105,7 @@ def learned(args):
                 prob.loss_fn(aj.DiscreteAdjoint())
             ),
         }
-        for way, fn in ways.items():
-            m = measure(fn, theta, batch)
-            m["ratio"] = m["run_s"] / fwd["run_s"]
-            rows.append({"problem": name, "params": n, "way": way, **m})
-            print(
-                f"{name}, {n} params: {way}: {m['run_s']:.3f} s = {m['ratio']:.2f}x forward, "
-                f"compile {m['compile_s']:.1f} s, temp {m['temp_bytes'] / 2**20:.1f} MiB",
-                flush=True,
-            )
+        rows += _ways(f"{name}, ", name, n, ways, fwd, theta, batch)
     return rows
 
 
@@ -133,15 +140,7 @@ def main(argv=None):
         ways["reverse, discrete adjoint"] = jax.value_and_grad(prob.loss_fn(aj.DiscreteAdjoint()))
         rows.append({"problem": name, "params": n, "way": "forward pass", **fwd, "ratio": 1.0})
         print(f"{n} params: forward pass {fwd['run_s']:.3f} s", flush=True)
-        for way, fn in ways.items():
-            m = measure(fn, theta, batch)
-            m["ratio"] = m["run_s"] / fwd["run_s"]
-            rows.append({"problem": name, "params": n, "way": way, **m})
-            print(
-                f"{n} params: {way}: {m['run_s']:.3f} s = {m['ratio']:.2f}x forward, "
-                f"compile {m['compile_s']:.1f} s, temp {m['temp_bytes'] / 2**20:.1f} MiB",
-                flush=True,
-            )
+        rows += _ways("", name, n, ways, fwd, theta, batch)
     return _write(args, rows)
 
 
