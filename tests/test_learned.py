@@ -233,3 +233,24 @@ def test_the_shipped_study_is_its_configs_result():
     assert mlp["hidden"] == raw["controller"]["mlp"]["hidden"] and mlp["nodes"] == 7
     assert len(mlp["weights"]) == n_weights(RBF_INPUTS, mlp["hidden"], 7) == 1349
     assert doc["metrics"]["after"]["validate"]["diverged"] == 0
+
+
+@pytest.mark.check
+def test_a_sweep_axis_sets_one_weight_of_the_leaf():
+    """The flat weights are a leaf as any other: a sweep axis on one of its elements sets that
+    element of the built controller's first layer (M's W[0, 0]) and nothing else."""
+    from ara_jax.config.sweep import parse_sweep, sweep_axes, sweep_base
+    from ara_jax.sim.params import apply_axes, build
+
+    raw = {"controller": {"rbf": {"basis": "mlp"}, "mlp": {"hidden": [4]}}}
+    cfg = resolve(raw)
+    table = {"mode": "grid", "axes": {"controller.mlp.weights[0]": {"values": [0.0, 3.0]}}}
+    spec = parse_sweep({"sweep": table}, cfg)
+    base, axes = sweep_base(cfg, spec), sweep_axes(cfg, spec)
+    w0 = cfg["controller.mlp.weights"]
+    for v in (0.0, 3.0):
+        tree = apply_axes(base, axes, jnp.asarray([v]))
+        w = np.asarray(tree.controller.mlp.weights)
+        assert w[0] == v and np.array_equal(w[1:], w0[1:])
+        layer = build(tree, jnp.float64).controller.basis_M.layers[0]
+        assert float(layer.W[0, 0]) == v
