@@ -4,6 +4,7 @@ effector's wrench on the free body."""
 
 import csv
 import json
+import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -110,7 +111,7 @@ BAD = [
     ("rotors", "thrust_max = [50.0, 50.0]", "rotors.thrust_max: expected one number or 8"),
     ("rotors", "thrust_max = 20.0", "rotors.thrust_max: hovering level with the arm at"),
     ("sim", "solver = 'heun'", "sim.solver: a free base runs the manifold"),
-    ("actuator", "time_constant = [0.01, 0.01]", "actuator.time_constant: the motor lag is not"),
+    ("actuator", "rate_max = [1e4, 1e4]", "actuator.rate_max: the slew limit is not run"),
     ("sensor", "q_noise_std = [1e-4, 1e-4]", "sensor: a [sensor] is not run on a free base"),
     ("flight", "rate_hz = 300.0", "flight.rate_hz: expected a rate whose period is a whole"),
     ("sim", "precision = 'compensated'", "sim.precision: a free base runs in 'float64'"),
@@ -142,6 +143,34 @@ def test_torque_limit_on_the_free_base(tmp_path):
     tau = np.asarray(rows[1:], float)[:, rows[0].index("tau_1") : rows[0].index("tau_1") + 2]
     assert np.all(np.abs(tau) <= [12.0, 5.0])
     assert m["diverged"] is False
+
+
+def test_motor_lag_on_the_free_base(tmp_path):
+    """actuator.time_constant on a free base: the joints receive the lag's output, whose rate is
+    (u - tau) / T of the limited command u, and which starts at zero torque as on a prescribed
+    base (trajectory.csv's first tau); the joints' accelerations are those of that torque."""
+    lag = "[actuator]\ntau_max = [12.0, 5.0]\ntime_constant = [0.02, 0.01]"
+    text = FREE.replace('kind = "pd"', 'kind = "pd"\n' + lag)
+    out = tmp_path / "lag"
+    assert main(["simulate", write(tmp_path, text), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["diverged"] is False
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.reader(f))
+    i = rows[0].index("tau_1")
+    tau = np.asarray(rows[1:], float)[:, i : i + 2]
+    assert np.all(tau[0] == 0.0) and np.all(np.abs(tau[1:]) > 0)
+    cfg = resolve(tomllib.loads(text))
+    sc = build_free_scenario(cfg, jnp.float64)
+    x, held = sc.x0, jnp.asarray([3.0, -2.0])
+    aux = Aux(sc.arm.init(jnp.float64), (), held)
+    (_, _, ddq), daux = free_field(sc, 0.0, x, aux)
+    cmd, _ = sc.arm(0.0, x.q, x.dq, sc.reference(0.0), aux.ctrl)
+    u = np.clip(np.asarray(cmd), -np.array([12.0, 5.0]), [12.0, 5.0])
+    np.testing.assert_allclose(daux.arm, (u - np.asarray(held)) / [0.02, 0.01], rtol=1e-12)
+    # the same state with the lag already at u: the joints then see u, and accelerate otherwise
+    (_, _, ddq_u), _ = free_field(sc, 0.0, x, aux._replace(arm=jnp.asarray(u)))
+    assert np.max(np.abs(np.asarray(ddq_u) - np.asarray(ddq))) > 1e-3
 
 
 def test_hover_thrust_line_gives_the_needed_thrust(tmp_path, capsys):

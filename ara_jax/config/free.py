@@ -137,12 +137,11 @@ def resolve_free(
         )
     out["sim.precision"] = precision
     out["sim.x64"] = precision == "float64"
-    for key, what in (("time_constant", "the motor lag"), ("rate_max", "the slew limit")):
-        if out.get(f"actuator.{key}") is not None:
-            problems.append(
-                f"actuator.{key}: {what} is not run on a free base yet (actuator.tau_max is); "
-                "drop the key"
-            )
+    if out.get("actuator.rate_max") is not None:
+        problems.append(
+            "actuator.rate_max: the slew limit is not run on a free base yet (actuator.tau_max "
+            "and actuator.time_constant are); drop the key"
+        )
     if out.get("sensor.present"):
         problems.append("sensor: a [sensor] is not run on a free base yet; drop the table")
     if out["controller.control_rate_hz"] > 0:

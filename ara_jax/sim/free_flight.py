@@ -169,10 +169,12 @@ class FreeFlightScenario(eqx.Module):
 
 
 class Aux(NamedTuple):
-    """What moves with the robot: the arm controller's state and the rotors' lagged thrusts."""
+    """What moves with the robot: the arm controller's state, the rotors' lagged thrusts and
+    the joints' lagged torques (the arm's motor lag, ``actuator.time_constant``; () without)."""
 
     ctrl: object
     thrust: Array | tuple
+    arm: Array | tuple = ()
 
 
 class FreeTrajectory(NamedTuple):
@@ -192,16 +194,21 @@ class FreeTrajectory(NamedTuple):
 
 
 def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None = None, held=None):
-    """The arm's torque, the net joint torque, the arm controller's state rate, the flight
-    command (``held``, a sampled flight controller's last, if given), the rotors' thrusts and
-    their lag's rate."""
+    """The arm's torque (what reaches the joints: after the limit and the motor lag), the net
+    joint torque, the arm controller's state rate, the flight command (``held``, a sampled
+    flight controller's last, if given), the rotors' thrusts and the rates of both lags (the
+    rotors', the arm's: each () without)."""
     ref = sc.reference(t)
     tau, dctrl = sc.arm(t, x.q, x.dq, ref, aux.ctrl)
+    darm = ()
     if sc.actuator is not None:  # the limit, and the controller's anti-windup on its integral
         cmd_arm = (tau[0], tau[1])
         u = sc.actuator.limit(cmd_arm, None, None)
         ds = sc.arm.integral_rate(flatten_scalars(dctrl), cmd_arm, u)
         tau, dctrl = jnp.stack(u), unflatten_scalars(ds, dctrl)
+        if sc.actuator.time_constant is not None:  # the motor lag: the joints get its output
+            darm = (tau - aux.arm) / sc.actuator.time_constant
+            tau = aux.arm
     net = tau - sc.disturbance.friction(x.dq)  # the torque that reaches the links
     cmd = sc.flight(t, x, net, at) if held is None else held
     clipped = jnp.clip(cmd, 0.0, sc.thrust_max)
@@ -210,14 +217,14 @@ def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None 
     else:
         thrust = aux.thrust
         dthrust = (clipped - thrust) / sc.time_constant
-    return tau, net, dctrl, cmd, thrust, dthrust
+    return tau, net, dctrl, cmd, thrust, (dthrust, darm)
 
 
 def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None):
     """The vector field: ``((dv, dw, ddq), daux)`` at time ``t`` (s); ``held`` (k,) the flight
     command a sampled flight controller holds (None: the controller runs continuously)."""
     at = terms(sc.robot, x) if sc.shared_model else None
-    _, net, dctrl, _, thrust, dthrust = _inputs(sc, t, x, aux, at, held)
+    _, net, dctrl, _, thrust, (dthrust, darm) = _inputs(sc, t, x, aux, at, held)
     R = quat_to_rotation(x.quat) if at is None else at.R
     Fw = R.T @ sc.wind(t)  # body axes, at the body's centre of mass
     body = sc.rotors.wrench(thrust)
@@ -229,7 +236,7 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None):
         # minus the inverse dynamics of a robot at rest without gravity under it.
         z = jnp.zeros_like(u)
         u = u - inverse_dynamics(sc.robot, R, x.q, z, z, -sc.disturbance.wrench, gravity=False)
-    return accelerations(sc.robot, x, u, at=at), Aux(dctrl, dthrust)
+    return accelerations(sc.robot, x, u, at=at), Aux(dctrl, dthrust, darm)
 
 
 def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int, hold_steps=None):
@@ -243,7 +250,9 @@ def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int
     dtype = jnp.result_type(sc.x0.v)
     k = sc.rotors.positions.shape[0]
     lag0 = () if sc.time_constant is None else jnp.zeros(k, dtype)
-    aux0 = Aux(sc.arm.init(dtype), lag0)
+    # The arm's motor lag starts at zero torque, as the prescribed loop's does.
+    arm_lag = sc.actuator is not None and sc.actuator.time_constant is not None
+    aux0 = Aux(sc.arm.init(dtype), lag0, jnp.zeros(2, dtype) if arm_lag else ())
     if sc.time_constant is not None:
         # The rotors start at what the controller asks (a robot already flying).
         start = aux0._replace(thrust=jnp.zeros(k, dtype))
