@@ -471,3 +471,32 @@ def test_free_metrics_against_the_papers_kinematics():
     assert 0.45 <= float(m_low["rotor_saturation_fraction"]) <= 0.55
     assert float(m_low["thrust_max_used"]) <= 30.0 + 1e-9
     assert float(m_low["diverged"]) == 1.0
+
+
+def test_sampled_arm_controller_on_the_free_base_holds_its_torque_and_its_slew_limit():
+    """controller.control_rate_hz on a free base: the loop approaches the continuous arm
+    controller as the rate grows (250 Hz and 1 kHz, dt = 1 ms: the joint angles nearer at the
+    higher rate; every rate one program, the hold traced; at 100 Hz this PD arm loses joint 2,
+    as it does on a prescribed base); a 250 Hz controller's torque is renewed every 4 steps and
+    held in between (the torques saved at every step agree within each period, exactly), and
+    with actuator.rate_max it moves at most rate_max Tc from one sample to the next."""
+    import equinox as eqx
+
+    from ara_jax.sim.hardware import Actuator
+
+    sc = flying("full", 0.2)
+    cont = FLY(sc, 1e-3, 8000, 100)
+    gaps = [float(jnp.max(jnp.abs(FLY(sc, 1e-3, 8000, 100, None, h).state.q - cont.state.q)))
+            for h in (4, 1)]  # fmt: skip
+    assert gaps[0] > gaps[1] and gaps[0] < 2e-2, gaps
+    rate = 300.0  # N m/s: 1.2 N m a 4 ms sample
+    act = Actuator(tau_max=jnp.asarray([200.0, 115.0]), rate_max=jnp.asarray([rate, rate]))
+    limited = eqx.tree_at(lambda s: s.actuator, sc, act, is_leaf=lambda x: x is None)
+    tr = FLY(limited, 1e-3, 1000, 1, None, 4)  # saved at every step, renewed every 4
+    assert bool(jnp.all(jnp.isfinite(tr.state.p)))
+    tau = np.asarray(tr.tau)
+    for i in range(len(tau)):
+        if i % 4:
+            np.testing.assert_array_equal(tau[i], tau[4 * (i // 4)])
+    du = np.abs(np.diff(tau[::4], axis=0))
+    assert du.max() <= rate * 4e-3 * (1 + 1e-12) and du.max() > 0.5 * rate * 4e-3, du.max()

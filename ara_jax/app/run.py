@@ -192,8 +192,10 @@ def _free_program(settings, save_trajectory: bool):
     steps = settings.n_steps
     every = settings.save_every
 
+    arm_hold = settings.hold_steps or None  # the arm's sampled controller (a static size)
+
     def go(sc, hold):
-        tr = simulate_free(sc, settings.dt, steps, every, hold)
+        tr = simulate_free(sc, settings.dt, steps, every, hold, arm_hold)
         m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
         m.update(joint_metrics(tr, sc, settings.settle_time))
         return m, (free_samples(tr, sc) if save_trajectory else None)

@@ -137,18 +137,8 @@ def resolve_free(
         )
     out["sim.precision"] = precision
     out["sim.x64"] = precision == "float64"
-    if out.get("actuator.rate_max") is not None:
-        problems.append(
-            "actuator.rate_max: the slew limit is not run on a free base yet (actuator.tau_max "
-            "and actuator.time_constant are); drop the key"
-        )
     if out.get("sensor.present"):
         problems.append("sensor: a [sensor] is not run on a free base yet; drop the table")
-    if out["controller.control_rate_hz"] > 0:
-        problems.append(
-            "controller.control_rate_hz: a free base runs the arm's controller continuously; "
-            f"expected 0, got {out['controller.control_rate_hz']:g}"
-        )
     _check_rate(out, problems)
     _check_rotors(out, problems)
 

@@ -193,19 +193,28 @@ class FreeTrajectory(NamedTuple):
     diagnostics: Array | None = None
 
 
-def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None = None, held=None):
+def _inputs(
+    sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None = None, held=None,
+    arm_held=None,
+):  # fmt: skip
     """The arm's torque (what reaches the joints: after the limit and the motor lag), the net
     joint torque, the arm controller's state rate, the flight command (``held``, a sampled
     flight controller's last, if given), the rotors' thrusts and the rates of both lags (the
-    rotors', the arm's: each () without)."""
-    ref = sc.reference(t)
-    tau, dctrl = sc.arm(t, x.q, x.dq, ref, aux.ctrl)
+    rotors', the arm's: each () without). ``arm_held``: a sampled arm controller's limited
+    command (2,), N m, held since its last sample (its state frozen in between); None: the arm's
+    controller runs continuously."""
     darm = ()
-    if sc.actuator is not None:  # the limit, and the controller's anti-windup on its integral
-        cmd_arm = (tau[0], tau[1])
-        u = sc.actuator.limit(cmd_arm, None, None)
-        ds = sc.arm.integral_rate(flatten_scalars(dctrl), cmd_arm, u)
-        tau, dctrl = jnp.stack(u), unflatten_scalars(ds, dctrl)
+    if arm_held is not None:
+        tau = arm_held
+        dctrl = jax.tree_util.tree_map(jnp.zeros_like, aux.ctrl)
+    else:
+        tau, dctrl = sc.arm(t, x.q, x.dq, sc.reference(t), aux.ctrl)
+        if sc.actuator is not None:  # the limit, and the controller's anti-windup on its integral
+            cmd_arm = (tau[0], tau[1])
+            u = sc.actuator.limit(cmd_arm, None, None)
+            ds = sc.arm.integral_rate(flatten_scalars(dctrl), cmd_arm, u)
+            tau, dctrl = jnp.stack(u), unflatten_scalars(ds, dctrl)
+    if sc.actuator is not None:
         if sc.actuator.time_constant is not None:  # the motor lag: the joints get its output
             darm = (tau - aux.arm) / sc.actuator.time_constant
             tau = aux.arm
@@ -220,11 +229,12 @@ def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, at: Terms | None 
     return tau, net, dctrl, cmd, thrust, (dthrust, darm)
 
 
-def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None):
+def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm_held=None):
     """The vector field: ``((dv, dw, ddq), daux)`` at time ``t`` (s); ``held`` (k,) the flight
-    command a sampled flight controller holds (None: the controller runs continuously)."""
+    command a sampled flight controller holds, ``arm_held`` (2,) the torque command a sampled
+    arm controller holds (None: that controller runs continuously)."""
     at = terms(sc.robot, x) if sc.shared_model else None
-    _, net, dctrl, _, thrust, (dthrust, darm) = _inputs(sc, t, x, aux, at, held)
+    _, net, dctrl, _, thrust, (dthrust, darm) = _inputs(sc, t, x, aux, at, held, arm_held)
     R = quat_to_rotation(x.quat) if at is None else at.R
     Fw = R.T @ sc.wind(t)  # body axes, at the body's centre of mass
     body = sc.rotors.wrench(thrust)
@@ -239,57 +249,95 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None):
     return accelerations(sc.robot, x, u, at=at), Aux(dctrl, dthrust, darm)
 
 
-def simulate_free(sc: FreeFlightScenario, dt: float, steps: int, save_every: int, hold_steps=None):
+def _arm_sample(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, n, prev, hold: int, dt):
+    """A sampled arm controller at step ``n`` (every ``hold``-th step a sample instant, the
+    period ``Tc = hold dt``): there, its torque from the state, limited against ``prev`` (the
+    last sample's limited command: the slew limit), and one Euler step of its state over ``Tc``
+    (after the anti-windup), as the prescribed loop's sampled controller; between samples the
+    state and the command as they were. Returns ``(aux, the command in force)``."""
+    now = n % hold == 0
+    Tc = dt * hold
+    tau, dctrl = sc.arm(t, x.q, x.dq, sc.reference(t), aux.ctrl)
+    ds = flatten_scalars(dctrl)
+    u = tau
+    if sc.actuator is not None:
+        cmd = (tau[0], tau[1])
+        lim = sc.actuator.limit(cmd, (prev[0], prev[1]), Tc)
+        ds = sc.arm.integral_rate(ds, cmd, lim)
+        u = jnp.stack(lim)
+    s = flatten_scalars(aux.ctrl)
+    new = unflatten_scalars(tuple(a + Tc * d for a, d in zip(s, ds)), aux.ctrl)
+    ctrl = jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), new, aux.ctrl)
+    return aux._replace(ctrl=ctrl), jnp.where(now, u, prev)
+
+
+def simulate_free(
+    sc: FreeFlightScenario, dt: float, steps: int, save_every: int, hold_steps=None,
+    arm_hold_steps: int | None = None,
+):  # fmt: skip
     """Run ``steps`` steps of ``dt`` (s), saving every ``save_every`` steps (the start too):
     a :class:`FreeTrajectory` of ``steps // save_every + 1`` samples.
 
     ``hold_steps``: None, the flight controller runs continuously (at every Runge-Kutta
     stage); else (an int, traced or not: every rate is one program) it is sampled at the start
     of every ``hold_steps``-th step, from the state there, and its command held in between
-    (zero-order hold, ``flight.rate_hz = 1 / (hold_steps dt)``)."""
+    (zero-order hold, ``flight.rate_hz = 1 / (hold_steps dt)``). ``arm_hold_steps`` the same
+    for the arm's controller (``controller.control_rate_hz``; :func:`_arm_sample`), its first
+    sample's previous command zero (the slew limit's start, as on a prescribed base)."""
     dtype = jnp.result_type(sc.x0.v)
     k = sc.rotors.positions.shape[0]
     lag0 = () if sc.time_constant is None else jnp.zeros(k, dtype)
     # The arm's motor lag starts at zero torque, as the prescribed loop's does.
     arm_lag = sc.actuator is not None and sc.actuator.time_constant is not None
     aux0 = Aux(sc.arm.init(dtype), lag0, jnp.zeros(2, dtype) if arm_lag else ())
+    sampled = hold_steps is not None
+    arm_sampled = arm_hold_steps is not None
+    t0 = jnp.zeros((), dtype)
+    n0 = jnp.zeros((), jnp.int32)
+    arm0 = jnp.zeros(2, dtype) if arm_sampled else ()
     if sc.time_constant is not None:
-        # The rotors start at what the controller asks (a robot already flying).
+        # The rotors start at what the controller asks (a robot already flying), with the
+        # arm's first command as the loop will give it.
         start = aux0._replace(thrust=jnp.zeros(k, dtype))
-        cmd0 = _inputs(sc, jnp.zeros((), dtype), sc.x0, start)[3]
+        first_arm = None
+        if arm_sampled:
+            start, first_arm = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
+        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_arm)[3]
         aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
 
-    sampled = hold_steps is not None
-
-    def sample(t, x, aux, n, held):
-        # The command in force over the next step: a sampled controller's is renewed at a
-        # sample instant (n a multiple of hold_steps), as the step from here will renew it.
+    def commands(t, x, aux, n, held, arm_held):
+        """The commands in force over the step from here: a sampled controller's renewed at its
+        sample instant (n a multiple of its hold), as the step will renew it."""
+        if arm_sampled:
+            aux, arm_held = _arm_sample(sc, t, x, aux, n, arm_held, arm_hold_steps, dt)
+        arm = arm_held if arm_sampled else None
         if sampled:
-            held = jnp.where(n % hold_steps == 0, _inputs(sc, t, x, aux)[3], held)
-        tau, _, _, cmd, thrust, _ = _inputs(sc, t, x, aux, held=held if sampled else None)
+            fresh = _inputs(sc, t, x, aux, arm_held=arm)[3]
+            held = jnp.where(n % hold_steps == 0, fresh, held)
+        return aux, held, arm_held, (held if sampled else None), arm
+
+    def sample(t, x, aux, n, held, arm_held):
+        aux, _, _, h, arm = commands(t, x, aux, n, held, arm_held)
+        tau, _, _, cmd, thrust, _ = _inputs(sc, t, x, aux, held=h, arm_held=arm)
         if sc.plant is None:
             return t, x, thrust, cmd, tau, None
         view = _ArmView(sc.plant, sc.arm, sc.reference)
         return t, x, thrust, cmd, tau, diagnostics(view, t, _ArmState(x.q, x.dq, aux.ctrl))
 
     def one(carry, _):
-        t, x, aux, n, held = carry
-        if sampled:
-            fresh = _inputs(sc, t, x, aux)[3]
-            held = jnp.where(n % hold_steps == 0, fresh, held)
-        field = lambda y, z, s: free_field(sc, t + s, y, z, held if sampled else None)  # noqa: E731
+        t, x, aux, n, held, arm_held = carry
+        aux, held, arm_held, h, arm = commands(t, x, aux, n, held, arm_held)
+        field = lambda y, z, s: free_field(sc, t + s, y, z, h, arm)  # noqa: E731
         x, aux = rk4_step(field, x, dt, aux=aux)
-        return (t + dt, x, aux, n + 1, held), None
+        return (t + dt, x, aux, n + 1, held, arm_held), None
 
     def block(carry, _):
         carry = jax.lax.scan(one, carry, None, length=save_every)[0]
         return carry, sample(*carry)
 
-    t0 = jnp.zeros((), dtype)
-    n0 = jnp.zeros((), jnp.int32)
     held0 = jnp.zeros(k, dtype) if sampled else ()
-    first = sample(t0, sc.x0, aux0, n0, held0)
-    carry0 = (t0, sc.x0, aux0, n0, held0)
+    first = sample(t0, sc.x0, aux0, n0, held0, arm0)
+    carry0 = (t0, sc.x0, aux0, n0, held0, arm0)
     _, rest = jax.lax.scan(block, carry0, None, length=steps // save_every)
     out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
     return FreeTrajectory(*out)
