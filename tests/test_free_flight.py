@@ -500,3 +500,36 @@ def test_sampled_arm_controller_on_the_free_base_holds_its_torque_and_its_slew_l
             np.testing.assert_array_equal(tau[i], tau[4 * (i // 4)])
     du = np.abs(np.diff(tau[::4], axis=0))
     assert du.max() <= rate * 4e-3 * (1 + 1e-12) and du.max() > 0.5 * rate * 4e-3, du.max()
+
+
+def test_sensor_on_the_free_base_reads_the_arm_at_its_samples():
+    """A [sensor] on a free base (the arm's controller sampled at 1 kHz, dt = 1 ms): encoder
+    noise of 1e-4 rad and the velocity from filtered differences (200 Hz). The same seed gives
+    the same run bit for bit and another seed another; the noise moves the joint angles by
+    little (within 5 mrad of a noise-free sensor's), and without noise the difference
+    estimate keeps the loop near the true-state sampled loop (within 5 mrad). Seeds and noise
+    are values of one program."""
+    import equinox as eqx
+
+    from ara_jax.sim.hardware import Sensor
+
+    sc = flying("full", 0.2)
+    true = FLY(sc, 1e-3, 4000, 100, None, 1)
+
+    def with_sensor(noise, seed):
+        s = Sensor(
+            q_noise_std=jnp.asarray([noise, noise]), q_resolution=jnp.zeros(2),
+            dq_noise_std=jnp.zeros(2), dq_filter_hz=jnp.asarray([200.0, 200.0]),
+            seed=jnp.asarray(float(seed)), dq_estimate="difference",
+        )  # fmt: skip
+        return FLY(eqx.tree_at(lambda x: x.sensor, sc, s, is_leaf=lambda x: x is None),
+                   1e-3, 4000, 100, None, 1)  # fmt: skip
+
+    a, b, c = with_sensor(1e-4, 1), with_sensor(1e-4, 1), with_sensor(1e-4, 2)
+    clean = with_sensor(0.0, 1)
+    assert np.array_equal(np.asarray(a.state.q), np.asarray(b.state.q))
+    assert not np.array_equal(np.asarray(a.state.q), np.asarray(c.state.q))
+    assert bool(jnp.all(jnp.isfinite(a.state.p)))
+    noisy_gap = float(jnp.max(jnp.abs(a.state.q - clean.state.q)))
+    clean_gap = float(jnp.max(jnp.abs(clean.state.q - true.state.q)))
+    assert 0 < noisy_gap < 5e-3 and 0 < clean_gap < 5e-3, (noisy_gap, clean_gap)

@@ -137,8 +137,6 @@ def resolve_free(
         )
     out["sim.precision"] = precision
     out["sim.x64"] = precision == "float64"
-    if out.get("sensor.present"):
-        problems.append("sensor: a [sensor] is not run on a free base yet; drop the table")
     _check_rate(out, problems)
     _check_rotors(out, problems)
 

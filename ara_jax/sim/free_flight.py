@@ -40,7 +40,7 @@ from ..model.floating import (
 from ..model.kinematics import rot_z
 from ..model.plants import PhysicalArm
 from ..model.rotation import quat_to_rotation
-from .hardware import Actuator
+from .hardware import Actuator, Sensor
 from .simulate import diagnostics
 
 __all__ = [
@@ -166,6 +166,9 @@ class FreeFlightScenario(eqx.Module):
     #: Whether ``disturbance.wrench`` acts at the end effector (False: it is zero, and the step
     #: skips it).
     tip_wrench: bool = eqx.field(static=True, default=False)
+    #: What the arm's sampled controller reads (:class:`~.hardware.Sensor`), or None: the true
+    #: joint angles and rates.
+    sensor: Sensor | None = None
 
 
 class Aux(NamedTuple):
@@ -251,13 +254,28 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm
 
 def _arm_sample(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, n, prev, hold: int, dt):
     """A sampled arm controller at step ``n`` (every ``hold``-th step a sample instant, the
-    period ``Tc = hold dt``): there, its torque from the state, limited against ``prev`` (the
-    last sample's limited command: the slew limit), and one Euler step of its state over ``Tc``
-    (after the anti-windup), as the prescribed loop's sampled controller; between samples the
-    state and the command as they were. Returns ``(aux, the command in force)``."""
+    period ``Tc = hold dt``): there, the sensor's reading of the arm (``sc.sensor``: noise,
+    quantisation, the velocity estimate, as on a prescribed base), the controller's torque from
+    it, limited against the last sample's limited command (the slew limit), and one Euler step
+    of its state over ``Tc`` (after the anti-windup), as the prescribed loop's sampled
+    controller; between samples the state and the command as they were. ``prev``: ``(the last
+    limited command (2,), the sensor's estimator state: (last measured angle, filtered
+    difference) or ())``. Returns ``(aux, (the command in force, the estimator's state))``."""
     now = n % hold == 0
     Tc = dt * hold
-    tau, dctrl = sc.arm(t, x.q, x.dq, sc.reference(t), aux.ctrl)
+    prev, sens = prev
+    q, dq = x.q, x.dq
+    if sc.sensor is not None:
+        meas_prev, filt_prev = sens
+        q_m, dq_m, q_p, filt = sc.sensor.measure(
+            n // hold, (q[0], q[1]), (dq[0], dq[1]), meas_prev, filt_prev, Tc, n == 0
+        )
+        q, dq = jnp.stack(q_m), jnp.stack(dq_m)
+        sens = tuple(
+            tuple(jnp.where(now, a, b) for a, b in zip(new, old))
+            for new, old in ((q_p, meas_prev), (filt, filt_prev))
+        )
+    tau, dctrl = sc.arm(t, q, dq, sc.reference(t), aux.ctrl)
     ds = flatten_scalars(dctrl)
     u = tau
     if sc.actuator is not None:
@@ -268,7 +286,7 @@ def _arm_sample(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, n, prev, hold
     s = flatten_scalars(aux.ctrl)
     new = unflatten_scalars(tuple(a + Tc * d for a, d in zip(s, ds)), aux.ctrl)
     ctrl = jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), new, aux.ctrl)
-    return aux._replace(ctrl=ctrl), jnp.where(now, u, prev)
+    return aux._replace(ctrl=ctrl), (jnp.where(now, u, prev), sens)
 
 
 def simulate_free(
@@ -294,7 +312,10 @@ def simulate_free(
     arm_sampled = arm_hold_steps is not None
     t0 = jnp.zeros((), dtype)
     n0 = jnp.zeros((), jnp.int32)
-    arm0 = jnp.zeros(2, dtype) if arm_sampled else ()
+    if sc.sensor is not None and not arm_sampled:
+        raise ValueError("a sensor reads the arm at its controller's samples: give arm_hold_steps")
+    z2 = (jnp.zeros((), dtype), jnp.zeros((), dtype))
+    arm0 = (jnp.zeros(2, dtype), (z2, z2) if sc.sensor is not None else ()) if arm_sampled else ()
     if sc.time_constant is not None:
         # The rotors start at what the controller asks (a robot already flying), with the
         # arm's first command as the loop will give it.
@@ -302,7 +323,9 @@ def simulate_free(
         first_arm = None
         if arm_sampled:
             start, first_arm = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
-        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_arm)[3]
+        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=None if first_arm is None else first_arm[0])[
+            3
+        ]
         aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
 
     def commands(t, x, aux, n, held, arm_held):
@@ -310,7 +333,7 @@ def simulate_free(
         sample instant (n a multiple of its hold), as the step will renew it."""
         if arm_sampled:
             aux, arm_held = _arm_sample(sc, t, x, aux, n, arm_held, arm_hold_steps, dt)
-        arm = arm_held if arm_sampled else None
+        arm = arm_held[0] if arm_sampled else None
         if sampled:
             fresh = _inputs(sc, t, x, aux, arm_held=arm)[3]
             held = jnp.where(n % hold_steps == 0, fresh, held)

@@ -246,6 +246,7 @@ def build_free(params: ScenarioParams, dtype=jnp.float64) -> FreeFlightScenario:
         plant=arm.plant,
         actuator=arm.actuator,
         tip_wrench=not _zero(params.disturbance.wrench),
+        sensor=arm.sensor,
     )
 
 
