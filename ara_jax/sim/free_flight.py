@@ -212,15 +212,12 @@ def _inputs(
         dctrl = jax.tree_util.tree_map(jnp.zeros_like, aux.ctrl)
     else:
         tau, dctrl = sc.arm(t, x.q, x.dq, sc.reference(t), aux.ctrl)
-        if sc.actuator is not None:  # the limit, and the controller's anti-windup on its integral
-            cmd_arm = (tau[0], tau[1])
-            u = sc.actuator.limit(cmd_arm, None, None)
-            ds = sc.arm.integral_rate(flatten_scalars(dctrl), cmd_arm, u)
-            tau, dctrl = jnp.stack(u), unflatten_scalars(ds, dctrl)
-    if sc.actuator is not None:
-        if sc.actuator.time_constant is not None:  # the motor lag: the joints get its output
-            darm = (tau - aux.arm) / sc.actuator.time_constant
-            tau = aux.arm
+        tau, ds = _limited(sc, tau, dctrl)
+        dctrl = unflatten_scalars(ds, dctrl)
+    if sc.actuator is not None and sc.actuator.time_constant is not None:
+        # the motor lag: the joints get its output
+        darm = (tau - aux.arm) / sc.actuator.time_constant
+        tau = aux.arm
     net = tau - sc.disturbance.friction(x.dq)  # the torque that reaches the links
     cmd = sc.flight(t, x, net, at) if held is None else held
     clipped = jnp.clip(cmd, 0.0, sc.thrust_max)
@@ -230,6 +227,19 @@ def _inputs(
         thrust = aux.thrust
         dthrust = (clipped - thrust) / sc.time_constant
     return tau, net, dctrl, cmd, thrust, (dthrust, darm)
+
+
+def _limited(sc: FreeFlightScenario, tau, dctrl, prev=None, Tc=None):
+    """The arm's limited command (2,) and its controller's flat state rate after the
+    anti-windup, from its torque ``tau`` (2,) and state rate ``dctrl``; ``prev`` the last
+    sample's limited command and ``Tc`` the sample period (for the slew limit). Without an
+    actuator, the command as it is."""
+    ds = flatten_scalars(dctrl)
+    if sc.actuator is None:
+        return tau, ds
+    cmd = (tau[0], tau[1])
+    u = sc.actuator.limit(cmd, None if prev is None else (prev[0], prev[1]), Tc)
+    return jnp.stack(u), sc.arm.integral_rate(ds, cmd, u)
 
 
 def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm_held=None):
@@ -276,13 +286,7 @@ def _arm_sample(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, n, prev, hold
             for new, old in ((q_p, meas_prev), (filt, filt_prev))
         )
     tau, dctrl = sc.arm(t, q, dq, sc.reference(t), aux.ctrl)
-    ds = flatten_scalars(dctrl)
-    u = tau
-    if sc.actuator is not None:
-        cmd = (tau[0], tau[1])
-        lim = sc.actuator.limit(cmd, (prev[0], prev[1]), Tc)
-        ds = sc.arm.integral_rate(ds, cmd, lim)
-        u = jnp.stack(lim)
+    u, ds = _limited(sc, tau, dctrl, prev, Tc)
     s = flatten_scalars(aux.ctrl)
     new = unflatten_scalars(tuple(a + Tc * d for a, d in zip(s, ds)), aux.ctrl)
     ctrl = jax.tree_util.tree_map(lambda a, b: jnp.where(now, a, b), new, aux.ctrl)
@@ -320,12 +324,10 @@ def simulate_free(
         # The rotors start at what the controller asks (a robot already flying), with the
         # arm's first command as the loop will give it.
         start = aux0._replace(thrust=jnp.zeros(k, dtype))
-        first_arm = None
+        first_cmd = None
         if arm_sampled:
-            start, first_arm = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
-        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=None if first_arm is None else first_arm[0])[
-            3
-        ]
+            start, (first_cmd, _) = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
+        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_cmd)[3]
         aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
 
     def commands(t, x, aux, n, held, arm_held):
