@@ -14,12 +14,14 @@ the configuration's, in TOML terms, not a dataclass default.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
+import numpy as np
 
 __all__ = [
     "Spec",
@@ -32,6 +34,7 @@ __all__ = [
     "structure",
     "specs",
     "subtables",
+    "resolve_declared",
     "MISSING",
     "POS",
     "NONNEG",
@@ -198,3 +201,24 @@ def subtables(cls) -> dict[str, Any]:
     return {
         f.name: f.metadata["subtable"] for f in dataclasses.fields(cls) if "subtable" in f.metadata
     }
+
+
+def resolve_declared(fields: dict[str, Spec], prefix: str, values: dict) -> dict[str, Any]:
+    """The keys ``fields`` (name -> :class:`Spec`) of the table ``prefix`` resolved, by name:
+    each as given in ``values`` (flat, checked keys), else its default (copied; a TOML list as
+    a float64 array; None where it has no value), a :class:`Derived` one last, from the others.
+    """
+    out, derived = {}, {}
+    for name, f in fields.items():
+        key = f"{prefix}.{name}"
+        if key in values:
+            v = values[key]
+        elif isinstance(f.default, Derived):
+            derived[name] = f.default
+            continue
+        else:
+            v = None if f.default is MISSING else copy.deepcopy(f.default)
+        out[name] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
+    for name, d in derived.items():
+        out[name] = d.fn(out)
+    return out

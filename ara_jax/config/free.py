@@ -8,14 +8,13 @@ an error: a flight controller needs a body that flies.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._declare import MISSING, Derived, specs
+from .._declare import resolve_declared, specs
 from ..control.flight import FLIGHT_KINDS, allocation_rank
 from ..model.base import BASE_KINDS
 from ..sim.simulate import rate_problem, sample_steps
@@ -56,15 +55,8 @@ def free_key(key: str) -> bool:
 
 
 def _table(values: dict, out: dict, table: str, cls) -> None:
-    for name, f in specs(cls).items():
-        key = f"{table}.{name}"
-        if key in values:
-            v = values[key]
-        elif f.default is MISSING or isinstance(f.default, Derived):
-            v = None
-        else:
-            v = copy.deepcopy(f.default)
-        out[key] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
+    fields = resolve_declared(specs(cls), table, values)
+    out.update({f"{table}.{k}": v for k, v in fields.items()})
 
 
 def _per_rotor(out: dict, k: int, problems: list[str]) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .._declare import MISSING, NONNEG, Derived, Spec, specs, subtables
+from .._declare import MISSING, NONNEG, Derived, Spec, resolve_declared, specs, subtables
 from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
 from ..control.flight import FLIGHT_KINDS
@@ -536,20 +536,9 @@ def _resolve_kind(table: str, values: dict, out: dict, problems: list[str]):
     reg = KIND_TABLES[table]
     kind = values.get(f"{table}.{reg.key}", reg.default)
     cls = reg[kind]
-    own = kind_specs(kind, table)
-    derived = {}
-    for key, f in own.items():
-        if key in values:
-            v = values[key]
-        elif isinstance(f.default, Derived):
-            derived[key] = f.default
-            continue
-        else:
-            v = None if f.default is MISSING else copy.deepcopy(f.default)
-        out[key] = np.asarray(v, dtype=np.float64) if isinstance(v, list) else v
-    fields = {k.split(".", 1)[1]: v for k, v in out.items() if k.startswith(f"{table}.")}
-    for key, d in derived.items():
-        out[key] = fields[key.split(".", 1)[1]] = d.fn(fields)
+    own = {k.split(".", 1)[1]: f for k, f in kind_specs(kind, table).items()}
+    fields = resolve_declared(own, table, values)
+    out.update({f"{table}.{k}": v for k, v in fields.items()})
     if not problems:
         problems += cls.problems(fields, out)
     return cls
@@ -678,18 +667,7 @@ def _resolve_rbf(values: dict, problems: list[str]) -> dict:
 def _resolve_mlp(values: dict, problems: list[str]) -> dict:
     """``[controller.mlp]``: each key as given or its default, the weights last (drawn from the
     seed unless given), checked against the structure's length."""
-    fields, derived = {}, {}
-    for name, f in specs(MLPParams).items():
-        key = f"controller.mlp.{name}"
-        if key in values:
-            fields[name] = values[key]
-        elif isinstance(f.default, Derived):
-            derived[name] = f.default
-        else:
-            fields[name] = copy.deepcopy(f.default)
-    fields["hidden"] = tuple(fields["hidden"])
-    for name, d in derived.items():
-        fields[name] = d.fn(fields)
+    fields = resolve_declared(specs(MLPParams), "controller.mlp", values)
     P = n_weights(RBF_INPUTS, fields["hidden"], fields["nodes"])
     w = np.asarray(fields["weights"], np.float64)
     if w.shape != (P,):
