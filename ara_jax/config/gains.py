@@ -44,6 +44,7 @@ from ..control.mlp import ACTIVATIONS, OUTPUTS, n_weights
 from ..control.sign import SIGN_KINDS, SMOOTH_SIGNS
 from ..sim.params import CONTROLLER_KINDS, RBF_INPUTS
 from .build import params_from_config
+from .schema import shown
 
 __all__ = [
     "SCHEMA_NAME",
@@ -148,14 +149,6 @@ def _fail(problems):
     raise ConfigError(problems)
 
 
-def _short(v) -> str:
-    """A value as an error message shows it: a long list by its length (a learned basis's
-    weights run to thousands)."""
-    if isinstance(v, list) and len(v) > 8:
-        return f"a list of {len(v)} values"
-    return repr(v)
-
-
 def _vec(where: str, v, n: int, problems: list, positive=True):
     ok = (
         isinstance(v, list)
@@ -163,12 +156,12 @@ def _vec(where: str, v, n: int, problems: list, positive=True):
         and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
     )
     if not ok:
-        problems.append(f"{where}: expected {n} numbers, got {_short(v)}")
+        problems.append(f"{where}: expected {n} numbers, got {shown(v)}")
         return
     if not all(math.isfinite(x) for x in v):
-        problems.append(f"{where}: expected finite values, got {_short(v)}")
+        problems.append(f"{where}: expected finite values, got {shown(v)}")
     elif positive and not all(x > 0 for x in v):
-        problems.append(f"{where}: expected values > 0, got {_short(v)}")
+        problems.append(f"{where}: expected values > 0, got {shown(v)}")
 
 
 def _fields(where: str, d, required: set, problems: list, optional: set = frozenset()) -> bool:

@@ -22,6 +22,7 @@ from .schema import (
     SCHEMA,
     SENSOR_DEFAULTS,
     apply_override,
+    belongs,
     key_spec,
     load_toml,
     parse_override,
@@ -76,10 +77,6 @@ def _kind_keys() -> dict[str, tuple[str, str, tuple[str, ...]]]:
 KIND_KEYS = _kind_keys()
 
 
-def _belongs(key: str, prefix: str) -> bool:
-    return key == prefix or key.startswith(prefix + ".")
-
-
 def _basis(raw: dict) -> str:
     """The basis a raw config's networks use (``controller.rbf.basis``, else the Gaussians)."""
     c = raw.get("controller") if isinstance(raw, dict) else None
@@ -98,7 +95,7 @@ def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
             who = " or ".join(repr(k) for k in FLYING)
             return f"only base.motion = {who} reads it, and base.motion is {said}", "base.motion"
     for prefix, (kind_key, readers) in KIND_KEYS.items():
-        if not _belongs(key, prefix):
+        if not belongs(key, prefix):
             continue
         kinds = _run_values(raw, kind_key)
         if not kinds & set(readers):
@@ -106,7 +103,7 @@ def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
             who = " or ".join(repr(k) for k in readers)
             return f"only {kind_key} = {who} reads it, and {kind_key} is {said}", kind_key
     basis = _basis(raw)
-    if _belongs(key, "controller.mlp") and basis != "mlp":
+    if belongs(key, "controller.mlp") and basis != "mlp":
         return "only controller.rbf.basis = 'mlp' reads it", False
     if basis == "mlp" and key.split(".")[:2] == ["controller", "rbf"]:
         if key.split(".")[-1].startswith(("centres", "width", "nodes")):
@@ -156,7 +153,7 @@ def _unused_tables(keys: list[str]) -> dict[str, list[str]]:
     groups: dict[str, list[str]] = {}
     for key in keys:
         prefixes = (*KIND_KEYS, *FREE_TABLES)
-        table = next((p for p in prefixes if _belongs(key, p) and p != key), key)
+        table = next((p for p in prefixes if belongs(key, p) and p != key), key)
         groups.setdefault(table, []).append(key)
     return groups
 

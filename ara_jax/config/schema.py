@@ -35,6 +35,8 @@ from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
 
 __all__ = [
+    "belongs",
+    "shown",
     "DEFAULT_CONFIG",
     "SCHEMA",
     "load_toml",
@@ -378,12 +380,23 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def belongs(key: str, prefix: str) -> bool:
+    """Whether ``key`` is ``prefix`` or a key of its table (``controller.mlp.seed`` of
+    ``controller.mlp``)."""
+    return key == prefix or key.startswith(prefix + ".")
+
+
+def shown(v) -> str:
+    """A value as an error message shows it: a long list by its length (a learned basis's
+    weights run to thousands), anything else as its repr."""
+    return f"a list of {len(v)} values" if isinstance(v, list) and len(v) > 8 else repr(v)
+
+
 def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
     """Check one value; return its normalised form (or None after recording a problem)."""
 
     def bad(extra: str = ""):
-        shown = f"a list of {len(v)} values" if isinstance(v, list) and len(v) > 8 else repr(v)
-        problems.append(f"{key}: expected {f.expected()}, got {shown}{extra}")
+        problems.append(f"{key}: expected {f.expected()}, got {shown(v)}{extra}")
         return None
 
     in_range = f.in_range

@@ -90,7 +90,7 @@ from ..tune.tune import (
 )
 from .build import accessor, params_from_config
 from .free import refuse_free
-from .schema import resolve, sim_settings, suggest
+from .schema import belongs, resolve, sim_settings, suggest
 from .sweep import (
     SweepSpec,
     check_p_axes,
@@ -331,7 +331,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
     if cfg is not None:
         mlp = cfg.get("controller.has_mlp", False)
         for k in params:
-            if _belongs(k, "controller.mlp") and not mlp:
+            if belongs(k, "controller.mlp") and not mlp:
                 p.append(f"tune.params: {k} needs controller.rbf.basis = 'mlp'")
             if mlp and k.startswith(("controller.rbf.centre", "controller.rbf.width")):
                 p.append(f"tune.params: {k}: the mlp basis (controller.rbf.basis) has none")
@@ -449,14 +449,10 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
 
 
 # --------------------------------------------------------------------------- to the typed problem
-def _belongs(key: str, prefix: str) -> bool:
-    return key == prefix or key.startswith(prefix + ".")
-
-
 def _keys_of(name: str) -> tuple[str, ...]:
     """The resolved keys a tuned parameter sets (a shared width and the centre scale: every
     network's; a learned basis's weights, all or one network's: the flat weights)."""
-    if _belongs(name, "controller.mlp"):
+    if belongs(name, "controller.mlp"):
         return ("controller.mlp.weights",)
     if name == "controller.rbf.width":
         return tuple(f"controller.rbf.width_{n}" for n in RBF_NETS)
