@@ -410,13 +410,20 @@ def forward_value_and_grad(loss):
     docs/tuning.md)."""
 
     def vg(theta, numeric):
-        flat, unravel = ravel_pytree(theta)
-        f = lambda x: loss(unravel(x), numeric)  # noqa: E731
-        basis = jnp.eye(flat.size, dtype=flat.dtype)
-        val, jac = jax.vmap(lambda v: jax.jvp(f, (flat,), (v,)), out_axes=(None, 0))(basis)
+        val, jac, unravel = _tangents(lambda th: loss(th, numeric), theta)
         return val, unravel(jac)
 
     return vg
+
+
+def _tangents(f, theta):
+    """``(f(theta), the tangents (P, ...) of f along each scalar of theta, theta's unravel)``:
+    forward mode, one batched ``jax.jvp`` with the primal computed once."""
+    flat, unravel = ravel_pytree(theta)
+    g = lambda x: f(unravel(x))  # noqa: E731
+    basis = jnp.eye(flat.size, dtype=flat.dtype)
+    val, jac = jax.vmap(lambda v: jax.jvp(g, (flat,), (v,)), out_axes=(None, 0))(basis)
+    return val, jac, unravel
 
 
 FORWARD_MAX_PARAMS = {"small": 12, "large": 2}
@@ -452,10 +459,7 @@ class ForwardGradient(AbstractGradient):
         losses = problem.losses_fn()
 
         def vg(theta, batch):
-            flat, unravel = ravel_pytree(theta)
-            f = lambda x: losses(unravel(x), batch)  # noqa: E731
-            basis = jnp.eye(flat.size, dtype=flat.dtype)
-            val, jac = jax.vmap(lambda v: jax.jvp(f, (flat,), (v,)), out_axes=(None, 0))(basis)
+            val, jac, unravel = _tangents(lambda th: losses(th, batch), theta)
             return val, jax.vmap(unravel)(jac.T)  # (P, B) tangents -> a gradient a scenario
 
         return vg
