@@ -202,11 +202,14 @@ def test_free_keys_elsewhere_are_notices_and_a_flight_controller_an_error(tmp_pa
         '[plant]\nmodel = "physical"\n[base]\nmotion = "free"\n'
         '[sweep.axes]\n"plant.payload_mass" = {values = [0.0, 1.0]}\n'
     )
-    path = write(tmp_path, sweep)
+    # A free base's sweep validates, and its axes are checked as a prescribed base's are.
+    assert main(["validate", write(tmp_path, sweep)]) == 0
+    capsys.readouterr()
+    path = write(tmp_path, sweep + '"wind.forse[0]" = {values = [0.0, 1.0]}\n')
     for argv in (["validate", path], ["sweep", path, "--out", str(tmp_path / "o")]):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "base.motion: 'free' runs in ara-jax simulate" in err[0]
+        assert len(err) == 1 and "sweep.axes.wind.forse[0]: unknown key" in err[0], err
     assert not (tmp_path / "o").exists()
 
 

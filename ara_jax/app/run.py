@@ -29,10 +29,8 @@ from ..model.rotation import euler_from_quat, quat_to_rotation
 from ..sim.free_flight import (
     FREE_JOINT_METRICS,
     FREE_METRIC_UNITS,
-    free_metrics,
-    joint_metrics,
+    free_outcome,
     reference_peaks,
-    simulate_free,
 )
 from ..sim.params import build, build_free
 from ..sim.simulate import (
@@ -188,24 +186,13 @@ FREE_RUN_METRIC_UNITS = {
 }
 
 
-def _free_program(settings, save_trajectory: bool):
-    steps = settings.n_steps
-    every = settings.save_every
-
-    arm_hold = settings.hold_steps or None  # the arm's sampled controller (a static size)
-
-    def go(sc, hold):
-        tr = simulate_free(sc, settings.dt, steps, every, hold, arm_hold)
-        m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
-        m.update(joint_metrics(tr, sc, settings.settle_time))
-        return m, (free_samples(tr, sc) if save_trajectory else None)
-
-    return go
+def _free_program(sc, settings, save_trajectory: bool, hold):
+    m, tr = free_outcome(sc, settings, hold)
+    m.pop("nonfinite")
+    return m, (free_samples(tr, sc) if save_trajectory else None)
 
 
-_FREE = jax.jit(
-    lambda sc, settings, save, hold: _free_program(settings, save)(sc, hold), static_argnums=(1, 2)
-)
+_FREE = jax.jit(_free_program, static_argnums=(1, 2))
 _PEAKS = jax.jit(reference_peaks, static_argnums=(1,))
 
 

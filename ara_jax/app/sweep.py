@@ -13,7 +13,8 @@ import numpy as np
 
 from .._errors import AraNotice, ConfigError
 from .._version import __version__
-from ..batch.run import GROUP_LANES, STATUS, ChunkStore, SweepResult, run_batch
+from ..batch.run import GROUP_LANES, STATUS, ChunkStore, SweepResult, rate_text, run_batch
+from ..config.free import flies
 from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve, sim_settings
 from ..config.sweep import (
@@ -25,6 +26,7 @@ from ..config.sweep import (
     sweep_base,
 )
 from ..io.files import mark_out_dir, prepare_out_dir, save_figure, write_csv, write_json, write_npz
+from ..sim.free_flight import FREE_METRIC_UNITS, FREE_SWEEP_METRICS
 from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
 from .run import config_jsonable
 
@@ -33,6 +35,7 @@ __all__ = [
     "run_structured_sweep",
     "results_table",
     "results_units",
+    "metric_names",
     "write_results",
     "run_sweep_command",
     "sweep_plots",
@@ -74,30 +77,55 @@ def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices)
     write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
 
 
+def metric_names(res: SweepResult) -> tuple[str, ...]:
+    """The metrics of a sweep's results in results.csv's order: a prescribed base's
+    (:data:`~ara_jax.sim.simulate.METRIC_NAMES`) or a free base's
+    (:data:`~ara_jax.sim.free_flight.FREE_SWEEP_METRICS`)."""
+    return FREE_SWEEP_METRICS if "tilt_max" in res.metrics else METRIC_NAMES
+
+
+def _metric_unit(name: str) -> str:
+    return FREE_METRIC_UNITS.get(name) or METRIC_UNITS[name]
+
+
+def _columns(res: SweepResult) -> list[tuple[str, str, int | None]]:
+    """``(column, metric, joint index or None)`` for each metric column of results.csv: a
+    joint's metric a column per joint (``_1``, ``_2``: 1-based), the whole robot's one."""
+    cols = []
+    for name in metric_names(res):
+        if np.ndim(res.metrics[name]) == 2:
+            cols += [(f"{name}_{j + 1}", name, j) for j in range(res.metrics[name].shape[1])]
+        else:
+            cols.append((name, name, None))
+    return cols
+
+
 def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[list[Any]]]:
     labels = res.labels or {}
+    cols = _columns(res)
     header = ["index"] + [a.key for a in spec.structure] + [a.key for a in spec.axes]
-    for name in METRIC_NAMES:
-        header += [f"{name}_1", f"{name}_2"]
-    header += ["t_diverged", "status"]
+    header += [c for c, _, _ in cols] + ["t_diverged", "status"]
     rows = []
     m = res.metrics
     for i in range(res.values.shape[0]):
         row: list[Any] = [i, *(labels[a.key][i] for a in spec.structure), *res.values[i].tolist()]
-        for name in METRIC_NAMES:
-            row += [float(m[name][i, 0]), float(m[name][i, 1])]
+        row += [float(m[name][i] if j is None else m[name][i, j]) for _, name, j in cols]
         row += [float(m["t_diverged"][i]), res.status[i]]
         rows.append(row)
     return header, rows
 
 
-def results_units(spec: SweepSpec) -> dict[str, str]:
-    """The unit of every results.csv column ("" for a count, a status or a unitless key)."""
+def results_units(spec: SweepSpec, res: SweepResult | None = None) -> dict[str, str]:
+    """The unit of every results.csv column ("" for a count, a status or a unitless key); a
+    prescribed base's metrics unless ``res`` (a free base's) says otherwise."""
     units = {"index": ""}
     units.update({a.key: "" for a in spec.structure})
     units.update({a.key: key_unit(a.key) for a in spec.axes})
-    for name in METRIC_NAMES:
-        units[f"{name}_1"] = units[f"{name}_2"] = METRIC_UNITS[name]
+    if res is None:
+        for name in METRIC_NAMES:
+            units[f"{name}_1"] = units[f"{name}_2"] = METRIC_UNITS[name]
+    else:
+        units.update({c: _metric_unit(name) for c, name, _ in _columns(res)})
     units.update(t_diverged="s", status="")
     return units
 
@@ -116,7 +144,7 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
             "precision": cfg["sim.precision"],
             "group_width": GROUP_LANES,
             "status_counts": counts,
-            "units": results_units(spec),
+            "units": results_units(spec, res),
             "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
             "devices": [str(d) for d in devices],
             "processes": jax.process_count(),
@@ -208,57 +236,63 @@ def _init_distributed(args) -> None:
     jax.distributed.initialize(coordinator_address=coord, num_processes=nproc, process_id=pid)
 
 
+def _series(res: SweepResult, metric: str) -> list[tuple[str, np.ndarray]]:
+    """``(column name, values (n,))`` of ``metric``: a column per joint of a joint metric, one
+    of the whole robot's."""
+    v = np.asarray(res.metrics[metric])
+    if v.ndim == 2:
+        return [(f"{metric}_{j + 1}", v[:, j]) for j in range(v.shape[1])]
+    return [(metric, v)]
+
+
 def sweep_plots(out_dir: Path, spec, res, metric="rms_error_settled") -> list[Path]:
-    """The figures of a finished sweep for one metric (each joint): a grid sweep gets the metric
-    against its first axis (a line per value of the second) and, with two axes or more, a
-    heatmap of the first two; a random one a scatter over its first two axes. A structural sweep
-    gets these for each combination of its structural values, the combination in the title and
-    the file name, and ``METRIC_J_side_by_side.png``: every combination in one figure."""
+    """The figures of a finished sweep for one metric (each joint of a joint metric): a grid
+    sweep gets the metric against its first axis (a line per value of the second) and, with two
+    axes or more, a heatmap of the first two; a random one a scatter over its first two axes. A
+    structural sweep gets these for each combination of its structural values, the combination
+    in the title and the file name, and ``METRIC_side_by_side.png``: every combination in one
+    figure."""
     if spec.structure and res.parts:
-        written, panels = [], {0: [], 1: []}
+        written, panels = [], {}
         for combo, part in zip(spec.combinations(), res.parts):
             said = ", ".join(f"{a.key} = {v}" for a, v in zip(spec.structure, combo))
             tag = "_" + _safe("_".join(f"{a.key}={v}" for a, v in zip(spec.structure, combo)))
             written += _plots(out_dir, spec.numeric(), part, metric, said, tag)
             ok = np.asarray([s == "ok" for s in part.status])
-            for j in range(2):
-                y = np.where(ok, part.metrics[metric][:, j], np.nan)
-                panels[j].append((said, part.values, y, ok))
+            for col, y in _series(part, metric):
+                panels.setdefault(col, []).append((said, part.values, np.where(ok, y, np.nan), ok))
         if spec.axes:
             from ..config.schema import key_unit
-            from ..sim.simulate import METRIC_UNITS
             from .sweep_plots import plot_side_by_side
 
             names = [a.key for a in spec.axes]
-            for j in range(2):
+            for col, panel in panels.items():
                 fig = plot_side_by_side(
-                    panels[j],
+                    panel,
                     names,
-                    metric=f"{metric}_{j + 1}",
+                    metric=col,
                     units=[key_unit(k) for k in names],
-                    metric_unit=METRIC_UNITS[metric],
+                    metric_unit=_metric_unit(metric),
                     grid=spec.mode == "grid",
                 )
-                written.append(save_figure(fig, out_dir / f"{metric}_{j + 1}_side_by_side.png"))
+                written.append(save_figure(fig, out_dir / f"{col}_side_by_side.png"))
         return written
     return _plots(out_dir, spec, res, metric)
 
 
 def _plots(out_dir: Path, spec, res, metric, said: str = "", tag: str = "") -> list[Path]:
     from ..config.schema import key_unit
-    from ..sim.simulate import METRIC_UNITS
     from .sweep_plots import plot_heatmap, plot_metric_lines, plot_scatter
 
     if not spec.axes:
         return []
     names = [a.key for a in spec.axes]
     units = [key_unit(k) for k in names]
-    unit = METRIC_UNITS[metric]
+    unit = _metric_unit(metric)
     ok = np.asarray([s == "ok" for s in res.status])
     written = []
-    for j in range(2):
-        y = np.where(ok, res.metrics[metric][:, j], np.nan)
-        m = f"{metric}_{j + 1}"
+    for m, y in _series(res, metric):
+        y = np.where(ok, y, np.nan)
         kw = dict(metric=m, units=units, metric_unit=unit)
         if spec.mode != "grid":
             fig = plot_scatter(res.values, y, ok, names, **kw)
@@ -292,7 +326,7 @@ def sweep_summary(res, out: Path) -> str:
             f"in {out}/ left as they were"
         )
     done = f"{res.chunks_computed} chunks computed in {res.wall_s:.1f} s"
-    done += f" ({res.scenarios_per_s:,.0f} scenarios/s)"
+    done += f" ({rate_text(res.scenarios_per_s)} scenarios/s)"
     if res.chunks_skipped:
         done += f", {res.chunks_skipped} skipped (finished by an earlier run)"
     return f"done: {n} scenarios ({counts}); {done}; results in {out}/results.csv"
@@ -304,16 +338,20 @@ def _safe(s: str) -> str:
 
 def run_sweep_command(args, progress=print) -> int:
     _init_distributed(args)
-    from ..sim.simulate import METRIC_NAMES
-
     metric = getattr(args, "metric", "rms_error_settled")
-    if metric not in METRIC_NAMES:
-        raise ConfigError(f"--metric: expected one of {', '.join(METRIC_NAMES)}, got {metric!r}")
+    every = dict.fromkeys((*METRIC_NAMES, *FREE_SWEEP_METRICS))
+    if metric not in every:
+        raise ConfigError(f"--metric: expected one of {', '.join(every)}, got {metric!r}")
     threads = getattr(args, "threads", None)
     if threads is not None and threads < 1:
         raise ConfigError(f"--threads: expected an integer >= 1, got {threads}")
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg, spec = check_sweep(raw)  # every problem, before anything is computed or written
+    free = flies(cfg)
+    known = FREE_SWEEP_METRICS if free else METRIC_NAMES
+    if metric not in known:
+        base = "a free base" if free else "a prescribed base"
+        raise ConfigError(f"--metric: {base} reports {', '.join(known)}; got {metric!r}")
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     if jax.process_index() == 0:
         progress(
@@ -322,10 +360,17 @@ def run_sweep_command(args, progress=print) -> int:
             + f"), chunks of {spec.chunk_size}, "
             f"{len(jax.devices())} device(s), {jax.process_count()} process(es) -> {out}/"
         )
-    if jax.process_index() == 0 and cfg.get("actuator.tau_max") is not None:
-        from .run import feasibility
+    if jax.process_index() == 0 and (free or cfg.get("actuator.tau_max") is not None):
+        from .run import feasibility, free_feasibility
 
-        _, message = feasibility(cfg)
+        if free:
+            from ..config.build import build_free_scenario
+            from ..config.load import config_dtype
+
+            scenario = build_free_scenario(cfg, config_dtype(cfg))
+            _, message = free_feasibility(cfg, scenario)
+        else:
+            _, message = feasibility(cfg)
         if message:  # checked on the config's own values; the sweep's scenarios vary them
             warnings.warn(f"{message} (at the config's own values)", AraNotice, stacklevel=2)
     res = run_structured_sweep(raw, spec, out, threads=getattr(args, "threads", None))

@@ -20,13 +20,15 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ConfigError
 from ..io.files import read_npz, write_json, write_npz
-from ..sim.params import ScenarioParams, apply_axes, build, cast
+from ..sim.free_flight import free_outcome
+from ..sim.params import ScenarioParams, apply_axes, build, build_free, cast
 from ..sim.simulate import SimSettings, simulate_trajectory
 
 __all__ = [
@@ -37,6 +39,8 @@ __all__ = [
     "GROUP_LANES",
     "STATUS",
     "ChunkStore",
+    "flies",
+    "rate_text",
 ]
 
 STATUS = ("ok", "diverged", "non-finite")
@@ -65,13 +69,41 @@ class SweepResult(NamedTuple):
 GROUP_LANES = 128
 
 
+def flies(base: ScenarioParams) -> bool:
+    """Whether a sweep's base tree is a free base's (the whole robot flies)."""
+    return base.rotors is not None
+
+
+def _free_one(params: ScenarioParams, settings: SimSettings, dtype, save: bool = False):
+    """A free base's scenario: its metrics (a dict: every :data:`~ara_jax.sim.free_flight.
+    FREE_SWEEP_METRICS` entry, NaN where it diverged as a prescribed sweep's are, ``diverged``,
+    ``t_diverged``, ``nonfinite``), or with ``save`` its saved samples (a dict of arrays)."""
+    sc = build_free(params, dtype)
+    # The diagnostics of trajectory.csv are not a sweep's
+    sc = eqx.tree_at(lambda s: s.plant, sc, None)
+    m, tr = free_outcome(sc, settings)
+    if save:
+        st = tr.state
+        return {"t": tr.t, "base_p": st.p, "base_quat": st.quat, "base_v": st.v, "base_w": st.w,
+                "q": st.q, "dq": st.dq, "thrust": tr.thrust, "thrust_cmd": tr.thrust_cmd,
+                "tau": tr.tau}  # fmt: skip
+    bad = m["diverged"] > 0
+    out = {k: jnp.where(bad, jnp.nan, v) for k, v in m.items() if k not in _STATUS_KEYS}
+    return {**out, "diverged": bad, "t_diverged": m["t_diverged"], "nonfinite": m["nonfinite"]}
+
+
+_STATUS_KEYS = ("diverged", "t_diverged", "nonfinite")
+
+
 def _grouped(values, base: ScenarioParams, axes, settings: SimSettings, dtype_name: str):
     dtype = np.dtype(dtype_name)
     g = GROUP_LANES
 
     def one(row, base):
-        scenario = build(apply_axes(base, axes, row), dtype)
-        return simulate_trajectory(scenario, settings, False).metrics
+        params = apply_axes(base, axes, row)
+        if flies(params):
+            return _free_one(params, settings, dtype)
+        return simulate_trajectory(build(params, dtype), settings, False).metrics
 
     # The base enters unbatched: what depends on values no axis sets (the reference's sines at a
     # time step, products of gains) is computed once per group, not once per lane.
@@ -114,6 +146,12 @@ def make_chunk_runner(axes, settings: SimSettings, dtype):
     return runner
 
 
+def rate_text(rate: float) -> str:
+    """A rate as a progress line shows it: whole numbers from 10 up, two digits below (a free
+    base's sweep may run a few scenarios a second)."""
+    return f"{rate:,.0f}" if rate >= 10 else f"{rate:.2g}"
+
+
 class Progress:
     """One line on stderr: chunks done, scenarios per second, time left."""
 
@@ -142,7 +180,8 @@ class Progress:
         fill = int(width * chunks_done / max(self.n_chunks, 1))
         bar = "#" * fill + "-" * (width - fill)
         eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-        msg = f"[{bar}] {chunks_done}/{self.n_chunks} chunks  {rate:,.0f} scenarios/s  left {eta_s}"
+        msg = f"[{bar}] {chunks_done}/{self.n_chunks} chunks  {rate_text(rate)} scenarios/s"
+        msg += f"  left {eta_s}"
         if self.tty:
             print("\r" + msg, end="", file=self.stream, flush=True)
             if chunks_done == self.n_chunks:
@@ -376,7 +415,8 @@ def run_batch(
 
                 m = multihost_utils.process_allgather(m, tiled=True)
             m = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], m)
-            arrays = {name: np.asarray(getattr(m, name)) for name in m._fields}
+            items = m._asdict() if hasattr(m, "_asdict") else m
+            arrays = {name: np.asarray(v) for name, v in items.items()}
             results[c] = arrays
             computed += 1
             n_computed += hi - lo
@@ -405,18 +445,15 @@ def run_batch(
     traj = None
     k = min(save_trajectories, n)
     if k > 0 and writer:
-        single = jax.jit(
-            jax.vmap(
-                lambda row, base: (
-                    simulate_trajectory(
-                        build(apply_axes(base, axes, row), dtype), settings, True
-                    ).trajectory
-                ),
-                in_axes=(0, None),
-            )
-        )
-        out = single(jnp.asarray(values[:k], dtype), shared)
-        traj = {f: np.asarray(x) for f, x in out._asdict().items()}
+
+        def saved(row, base):
+            params = apply_axes(base, axes, row)
+            if flies(params):
+                return _free_one(params, settings, np.dtype(dtype), save=True)
+            return simulate_trajectory(build(params, dtype), settings, True).trajectory._asdict()
+
+        out = jax.jit(jax.vmap(saved, in_axes=(0, None)))(jnp.asarray(values[:k], dtype), shared)
+        traj = {f: np.asarray(x) for f, x in out.items()}
 
     return SweepResult(
         values, metrics, status, wall, rate, traj, store.out_dir if store else None, computed,

@@ -810,6 +810,7 @@ def sim_settings(cfg: dict, cls=None):
         save_dt=float(cfg["sim.save_dt"]),
         settle_time=float(cfg["sim.settle_time"]),
         control_rate_hz=float(cfg["controller.control_rate_hz"]),
+        flight_rate_hz=float(cfg.get("flight.rate_hz", 0.0)),
         q_bound=float(cfg["sim.q_bound"]),
         dq_bound=float(cfg["sim.dq_bound"]),
         tilt_bound=float(cfg["sim.tilt_bound"]),

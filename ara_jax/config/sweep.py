@@ -420,7 +420,8 @@ def check_sweep(raw: dict, table: str = "sweep") -> tuple[dict, SweepSpec]:
                 continue
             if combo:
                 collect(parse_sweep, r, cfg_k, table)
-            collect(refuse_free, cfg_k, "a sweep" if table == "sweep" else "tuning")
+            if table != "sweep":
+                collect(refuse_free, cfg_k, "tuning")
             collect(check_p_axes, cfg_k, numeric, values, table)
     collect.raise_any()
     return cfg, spec

@@ -60,6 +60,9 @@ __all__ = [
     "FREE_METRIC_UNITS",
     "set_point",
     "free_metrics",
+    "FREE_SWEEP_METRICS",
+    "free_outcome",
+    "ee_error",
 ]
 
 
@@ -448,6 +451,7 @@ FREE_METRIC_UNITS = {
     "thrust_min": "N",
     "thrust_max_used": "N",
     "diverged": "1",
+    "t_diverged": "s",
 }
 
 
@@ -459,6 +463,23 @@ def set_point(sc: FreeFlightScenario):
         return fl_.position, fl_.yaw
     R = quat_to_rotation(sc.x0.quat)
     return sc.x0.p, jnp.arctan2(R[1, 0], R[0, 0])
+
+
+def ee_error(tr: FreeTrajectory, sc: FreeFlightScenario, R=None):
+    """The end effector's distance (T,), m, at each saved sample from where the reference
+    joint angles would put it with the body level at its set point, yawed to the set yaw
+    (earth frame). ``R``: the samples' body rotations (T, 3, 3), if computed already."""
+    p_set, yaw = set_point(sc)
+    chain = sc.robot.chain
+    if R is None:
+        R = jax.vmap(quat_to_rotation)(tr.state.quat)
+    ee = tr.state.p + jnp.einsum(
+        "tij,tj->ti", R, jax.vmap(lambda q: tip_position(chain, q))(tr.state.q)
+    )
+    qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
+    Ry = rot_z(yaw)
+    ee_ref = p_set + jax.vmap(lambda q: Ry @ tip_position(chain, q))(qd)
+    return jnp.linalg.norm(ee - ee_ref, axis=-1)
 
 
 def free_metrics(
@@ -476,27 +497,27 @@ def free_metrics(
     (s). Tilt: the angle between body z and earth z. ``rotor_saturation_fraction``: the share
     of (sample, rotor) pairs whose command lay outside ``[0, thrust_max]``. ``diverged``: a
     non-finite state, a tilt past ``tilt_bound`` (rad) or the body past ``position_bound`` (m)
-    from the set point at any sample.
+    from the set point at any sample; ``t_diverged`` the first such sample's time (s, NaN if
+    none); ``nonfinite`` whether the state became non-finite (not in
+    :data:`FREE_METRIC_UNITS`: a sweep's status).
     """
-    p_set, yaw = set_point(sc)
-    chain = sc.robot.chain
+    p_set, _ = set_point(sc)
     R = jax.vmap(quat_to_rotation)(tr.state.quat)
     e_base = jnp.linalg.norm(tr.state.p - p_set, axis=-1)
     tilt = jnp.arccos(jnp.clip(R[:, 2, 2], -1.0, 1.0))
-    ee = tr.state.p + jnp.einsum(
-        "tij,tj->ti", R, jax.vmap(lambda q: tip_position(chain, q))(tr.state.q)
-    )
-    Ry = rot_z(yaw)
-    qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
-    ee_ref = p_set + jax.vmap(lambda q: Ry @ tip_position(chain, q))(qd)
-    e_ee = jnp.linalg.norm(ee - ee_ref, axis=-1)
+    e_ee = ee_error(tr, sc, R)
     settled = tr.t >= settle_time - 1e-9
     rms_settled = jnp.sqrt(
         jnp.sum(jnp.where(settled, e_ee**2, 0.0)) / jnp.maximum(jnp.sum(settled), 1)
     )
     out_of_range = (tr.thrust_cmd < 0.0) | (tr.thrust_cmd > sc.thrust_max)
-    finite = jnp.all(jnp.isfinite(tr.state.p)) & jnp.all(jnp.isfinite(tr.state.quat))
-    diverged = (~finite) | jnp.any(tilt > tilt_bound) | jnp.any(e_base > position_bound)
+    finite_t = jnp.all(jnp.isfinite(tr.state.p), axis=-1) & jnp.all(
+        jnp.isfinite(tr.state.quat), axis=-1
+    )
+    # (a NaN tilt or distance compares False: the finite test catches those samples)
+    bad = (~finite_t) | (tilt > tilt_bound) | (e_base > position_bound)
+    diverged = jnp.any(bad)
+    t_diverged = jnp.where(diverged, tr.t[jnp.argmax(bad)], jnp.nan)
     return {
         "base_position_error_rms": jnp.sqrt(jnp.mean(e_base**2)),
         "base_position_error_max": jnp.max(e_base),
@@ -507,6 +528,8 @@ def free_metrics(
         "thrust_min": jnp.min(tr.thrust),
         "thrust_max_used": jnp.max(tr.thrust),
         "diverged": diverged.astype(tr.thrust.dtype),
+        "t_diverged": t_diverged,
+        "nonfinite": ~jnp.all(finite_t),
     }
 
 
@@ -535,3 +558,26 @@ def joint_metrics(tr: FreeTrajectory, sc: FreeFlightScenario, settle_time: float
         "max_abs_error": jnp.max(e, axis=0),
         "max_abs_torque": jnp.max(jnp.abs(tr.tau), axis=0),
     }
+
+
+#: A free base's metrics per scenario in a sweep's results.csv and the tuner, in order: the whole
+#: robot's (one column each) and the arm's joint metrics (a column per joint).
+FREE_SWEEP_METRICS = (
+    *(k for k in FREE_METRIC_UNITS if k not in ("diverged", "t_diverged")),
+    *FREE_JOINT_METRICS,
+)
+
+
+def free_outcome(sc: FreeFlightScenario, settings, flight_hold=None):
+    """One run of ``sc`` under ``settings`` (a :class:`~.simulate.SimSettings`: ``dt``, the
+    horizon, the saved samples, the arm's control rate, ``settle_time`` and the divergence
+    bounds): ``(metrics, trajectory)``, the metrics :func:`free_metrics` and
+    :func:`joint_metrics` of the saved samples, the trajectory a :class:`FreeTrajectory`.
+    ``flight_hold``: the flight controller's steps per sample (an int, traced or not), else
+    ``settings.flight_hold_steps``."""
+    hold = settings.flight_hold_steps if flight_hold is None else flight_hold
+    arm_hold = settings.hold_steps or None  # the arm's sampled controller (a static size)
+    tr = simulate_free(sc, settings.dt, settings.n_steps, settings.save_every, hold, arm_hold)
+    m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
+    m.update(joint_metrics(tr, sc, settings.settle_time))
+    return m, tr

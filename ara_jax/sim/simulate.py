@@ -143,6 +143,7 @@ class SimSettings:
         "float", 2.0, unit="s", doc="the *_settled metrics start here", **NONNEG
     )
     control_rate_hz: float = 0.0  # the [controller] table's key
+    flight_rate_hz: float = 0.0  # a free base's flight controller ([flight] rate_hz)
     q_bound: float = setting("float", 50.0, unit="rad", doc="|q| past it: diverged", **POS)
     dq_bound: float = setting("float", 1000.0, unit="rad/s", doc="|dq| past it: diverged", **POS)
     tilt_bound: float = setting(
@@ -189,9 +190,13 @@ class SimSettings:
             raise ValueError(
                 f"controller.control_rate_hz: expected >= 0, got {self.control_rate_hz}"
             )
-        problem = rate_problem(self.control_rate_hz, self.dt, "controller.control_rate_hz")
-        if problem:
-            raise ValueError(problem)
+        for rate, key in (
+            (self.control_rate_hz, "controller.control_rate_hz"),
+            (self.flight_rate_hz, "flight.rate_hz"),
+        ):
+            problem = rate_problem(rate, self.dt, key)
+            if problem:
+                raise ValueError(problem)
 
     @property
     def n_steps(self) -> int:
@@ -212,6 +217,11 @@ class SimSettings:
     @property
     def hold_steps(self) -> int:
         return sample_steps(self.control_rate_hz, self.dt)
+
+    @property
+    def flight_hold_steps(self) -> int | None:
+        """A free base's flight controller's steps per sample (None: continuous)."""
+        return sample_steps(self.flight_rate_hz, self.dt) or None
 
     @property
     def solver_type(self) -> type | None:
