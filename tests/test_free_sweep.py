@@ -112,3 +112,138 @@ def test_free_sweep_from_the_command(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
     assert err[0].startswith("ara-jax: error: --metric: a free base reports base_position_error")
+
+
+TUNE = """
+[tune]
+method = "cmaes"
+params = ["flight.kx", "flight.kv", "controller.Kp"]
+population = 8
+steps = 2
+t_final = 0.3
+loss_from = 0.1
+aggregate = "cvar"
+pieces = 2
+[tune.train]
+mode = "random"
+samples = 8
+seed = 1
+[tune.train.axes]
+"plant.payload_mass" = { start = 0.0, stop = 2.0 }
+"wind.force[0]" = { start = 0.0, stop = 10.0 }
+[tune.validate]
+mode = "grid"
+[tune.validate.axes]
+"plant.payload_mass" = { values = [0.0, 2.0] }
+"wind.force[0]" = { values = [0.0, 10.0, 5.0] }
+"""
+
+
+def test_free_tuning_exports_flight_gains_that_reproduce_its_evaluation(tmp_path, capsys):
+    """CMA-ES on the flight gains and the arm's together: tuned.json carries a ``flight`` block
+    (the tuned kx, kv; kR, kW as configured), ``--gains`` applies it with no notice, and a sweep
+    of the exported gains over the validation set gives the reported figures exactly."""
+    from ara_jax.app.tuning import evaluate
+    from ara_jax.config.gains import apply_gains, load_gains
+    from ara_jax.config.tune import parse_tune
+
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(FREE + TUNE)
+    out = tmp_path / "o"
+    assert main(["tune", str(cfg), "--out", str(out)]) == 0
+    said = capsys.readouterr()
+    assert "settled end-effector RMS error" in said.out and "notice" not in said.err
+    doc = load_gains(out / "tuned.json")
+    fl = doc["flight"]
+    assert fl["kind"] == "geometric" and fl["arm_compensation"] == "static"
+    assert fl["kR"] == [1500.0] * 3 and fl["kW"] == [200.0] * 3
+    assert fl["kx"] != [72.0] * 3 and fl["kv"] != [25.2] * 3  # tuned
+    after = doc["metrics"]["after"]["validate"]
+    assert after["scenarios"] == 6 and after["diverged"] == 0
+    raw = tomllib.loads(FREE + TUNE)
+    spec = parse_tune(raw, resolve(raw))
+    applied = apply_gains({k: v for k, v in raw.items() if k != "tune"}, doc)
+    assert resolve(applied)["flight.kx"].tolist() == fl["kx"]
+    again = evaluate(applied, spec.validate)
+    for k in ("ee_error_rms_settled_median", "ee_error_rms_settled_worst", "tilt_max_worst"):
+        assert again[k] == pytest.approx(after[k], rel=1e-12), k
+    # The same file drives a simulation of the tuned robot without a notice.
+    sim = tmp_path / "s"
+    assert main(["simulate", str(cfg), "--gains", str(out / "tuned.json"), "--out", str(sim)]) == 0
+    assert "notice" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("change", "line"),
+    [
+        ('gradient = "reverse"\nmethod = "gradient"', "tune.gradient: a free base's loop"),
+        ("t_final = 0.33", "tune.t_final: a free base's loss reads the saved samples"),
+        ('params = ["flight.kx", "flight.position"]', "tune.params: 'flight.position' is not"),
+    ],
+)
+def test_bad_free_tuning_is_one_line(tmp_path, capsys, change, line):
+    keys = tuple(ln.split(" = ")[0] + " = " for ln in change.splitlines())
+    text = "\n".join(ln for ln in TUNE.splitlines() if not ln.startswith(keys))
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(FREE + text.replace("[tune]\n", f"[tune]\n{change}\n", 1))
+    assert main(["validate", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and line in err[0], err
+
+
+def test_flight_gains_on_a_prescribed_base_are_refused(tmp_path, capsys):
+    text = TUNE.replace('"wind.force[0]" = { start = 0.0, stop = 10.0 }', "")
+    text = text.replace('"wind.force[0]" = { values = [0.0, 10.0, 5.0] }', "")
+    cfg = tmp_path / "t.toml"
+    cfg.write_text("[controller]\nkind = 'pd'\n" + text)
+    assert main(["validate", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2, err  # a line for each flight key
+    for key, e in zip(("flight.kx", "flight.kv"), err):
+        assert f"tune.params: {key} needs base.motion = 'free'" in e
+
+
+def test_free_forward_gradient_equals_finite_differences():
+    """float64: the tuner's forward-mode gradient of the free base's loss (the flight gains and
+    the arm's) against central differences, each component; and the loss's tracking term is
+    the end effector's settled error of the single run (its RMS squared times the settled
+    samples' span)."""
+    import jax.numpy as jnp
+
+    from ara_jax.config.tune import make_problem, parse_tune
+    from ara_jax.tune import tune as tune_mod
+
+    text = TUNE.replace('method = "cmaes"', 'method = "gradient"').replace(
+        'aggregate = "cvar"', 'aggregate = "mean"\nweight_torque = 0.0\nweight_variation = 0.0'
+    )
+    raw = tomllib.loads(FREE + text)
+    prob = make_problem(raw, parse_tune(raw, resolve(raw))).problem
+    prob.min_lanes = prob.min_lanes_gradient = 1
+    loss_j, vg_j, _ = tune_mod._compiled(prob, programs=tune_mod.Programs(threads=1))
+    train = prob.batches["train"]
+    th = {k: jnp.asarray(v, jnp.float64) for k, v in prob.theta0.items()}
+    val, g = vg_j(th, train)
+    np.testing.assert_allclose(val, loss_j(th, train), rtol=1e-12)
+    for k in prob.theta0:
+        for idx in np.ndindex(np.shape(th[k])):
+            h = 1e-5
+            tp = {**th, k: th[k].at[idx].add(h)}
+            tm = {**th, k: th[k].at[idx].add(-h)}
+            fd = (loss_j(tp, train) - loss_j(tm, train)) / (2 * h)
+            np.testing.assert_allclose(g[k][idx], fd, rtol=1e-4, atol=1e-12, err_msg=k)
+    assert abs(float(g["flight.kx"][0])) > 0 and abs(float(g["controller.Kp"][1])) > 0
+    # The tracking term against the single run of the first training scenario.
+    mass, wind = parse_tune(raw, resolve(raw)).train.values()[0]
+    one = tomllib.loads(FREE.replace("t_final = 0.3", "t_final = 0.3"))
+    r = apply_override(one, "plant.payload_mass", float(mass))
+    m = run(resolve(apply_override(r, "wind.force", [float(wind), 0.0, 0.0])), False).metrics
+    settled = 5  # samples at 0.1, 0.15, ..., 0.3 s, every 0.05 s
+    want = m["ee_error_rms_settled"] ** 2 * settled * 0.05
+    losses = prob.losses_fn()(th, jax_tree_take(train, 1))
+    assert float(losses[0]) == pytest.approx(want, rel=1e-10)
+
+
+def jax_tree_take(tree, n):
+    import jax
+
+    return jax.tree_util.tree_map(lambda x: x[:n], tree)

@@ -70,15 +70,20 @@ def run_tune_command(args, progress=print) -> int:
             f"gradient compiled in {t['compile_gradient_s']:.1f} s"
         )
 
-    def rad(v):
-        return "n/a (every scenario diverged)" if v is None else f"{v:.6g} rad"
+    def val(v, unit):
+        return "n/a (every scenario diverged)" if v is None else f"{v:.6g} {unit}"
 
     if "holdout" in m["before"]:
         for line in holdout_table(m["before"]["holdout"], m["after"]["holdout"]):
             progress(line)
+    if "ee_error_rms_settled_mean" in b:  # a free base: the end effector's error
+        what, key, unit = "end-effector", "ee_error_rms_settled_mean", "m"
+        over = "scenarios"
+    else:
+        what, key, unit, over = "", "rms_error_settled_mean", "rad", "scenarios and joints"
     print(
-        f"validation settled RMS error (mean over scenarios and joints): "
-        f"before {rad(b['rms_error_settled_mean'])}, after {rad(a['rms_error_settled_mean'])}; "
+        f"validation settled {what + ' ' if what else ''}RMS error (mean over {over}): "
+        f"before {val(b[key], unit)}, after {val(a[key], unit)}; "
         f"tuned gains in {out}/tuned.json"
     )
     return 0
@@ -101,8 +106,23 @@ def holdout_table(before: dict, after: dict) -> list[str]:
     worst), the worst |e| of the whole run and divergences, before and after."""
 
     def fmt(v):
-        return "n/a" if v is None else "/".join(f"{x:.4g}" for x in v)
+        if v is None:
+            return "n/a"
+        return f"{v:.4g}" if isinstance(v, float) else "/".join(f"{x:.4g}" for x in v)
 
+    if "ee_error_rms_settled_median" in before:  # a free base
+        lines = [
+            f"held-out set ({before['scenarios']} scenarios), settled end-effector RMS error (m):",
+            "           median      p95         worst       body max (m)  tilt max (rad)  diverged",
+        ]
+        for name, d in (("before", before), ("after", after)):
+            cols = [fmt(d[f"ee_error_rms_settled_{s}"]) for s in ("median", "p95", "worst")]
+            cols += [fmt(d["base_position_error_max_worst"]), fmt(d["tilt_max_worst"])]
+            lines.append(
+                f"  {name:7s}  " + "  ".join(f"{c:10s}" for c in cols[:3])
+                + f"  {cols[3]:12s}  {cols[4]:14s}  {d['diverged']}"
+            )  # fmt: skip
+        return lines
     lines = [
         f"held-out set ({before['scenarios']} scenarios), settled RMS error per joint (rad):",
         "           median              p95                 worst               "
@@ -128,7 +148,8 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
     ax.set_xlabel("step" if spec.method == "gradient" else "generation")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
-    ax.set_ylabel("loss (rad^2 s, plus the weighted torque terms)")
+    unit = "m^2 s" if res.tree is not None and res.tree.rotors is not None else "rad^2 s"
+    ax.set_ylabel(f"loss ({unit}, plus the weighted torque terms)")
     ax.set_title(f"Tuning ({spec.method}): loss")
     ax.grid(alpha=0.3)
     ax.legend()

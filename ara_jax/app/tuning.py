@@ -45,6 +45,8 @@ def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = Non
     def per_joint(x, fn):
         return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
 
+    if "tilt_max" in res.metrics:  # a free base: the whole robot's figures, then the arm's
+        return {**_free_figures(res.metrics, ok), **_joint_figures(res.metrics, ok, per_joint)}
     return {
         "scenarios": int(len(ok)),
         "diverged": int((~ok).sum()),
@@ -62,6 +64,47 @@ def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = Non
         "torque_variation_mean": float(np.mean(res.metrics["torque_variation"][ok]))
         if ok.any()
         else None,
+    }
+
+
+def _p95(x, axis=0):
+    return np.percentile(x, 95, axis=axis)
+
+
+def _free_figures(m: dict, ok: np.ndarray) -> dict:
+    """A free base's scenario-set figures: the end effector's settled RMS error (m) median,
+    95th percentile, worst and mean; the body's largest excursion (m) and tilt (rad); the share
+    of saturated rotor commands; divergences."""
+
+    def stat(name, fn):
+        return float(fn(m[name][ok])) if ok.any() else None
+
+    return {
+        "scenarios": int(len(ok)),
+        "diverged": int((~ok).sum()),
+        "ee_error_rms_settled_median": stat("ee_error_rms_settled", np.median),
+        "ee_error_rms_settled_p95": stat("ee_error_rms_settled", _p95),
+        "ee_error_rms_settled_worst": stat("ee_error_rms_settled", np.max),
+        "ee_error_rms_settled_mean": stat("ee_error_rms_settled", np.mean),
+        "ee_error_max_worst": stat("ee_error_max", np.max),
+        "base_position_error_max_median": stat("base_position_error_max", np.median),
+        "base_position_error_max_worst": stat("base_position_error_max", np.max),
+        "tilt_max_worst": stat("tilt_max", np.max),
+        "rotor_saturation_fraction_mean": stat("rotor_saturation_fraction", np.mean),
+        "thrust_max_used_worst": stat("thrust_max_used", np.max),
+    }
+
+
+def _joint_figures(m: dict, ok: np.ndarray, per_joint) -> dict:
+    """The arm's joint figures a free base's samples give (rad, N m)."""
+    e = m["rms_error_settled"]
+    return {
+        "rms_error_settled_median": per_joint(e, np.median),
+        "rms_error_settled_p95": per_joint(e, _p95),
+        "rms_error_settled_worst": per_joint(e, np.max),
+        "max_abs_error_worst": per_joint(m["max_abs_error"], np.max),
+        "max_abs_torque_worst": per_joint(m["max_abs_torque"], np.max),
+        "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
     }
 
 
@@ -193,7 +236,7 @@ def tune_config(
         "timing": timing,
         "structure": structure or None,
     }
-    gains = gains_from_params(tree.controller, prov, metrics)
+    gains = gains_from_params(tree.controller, prov, metrics, tree.flight)
     nodes = getattr(getattr(tree.controller, "rbf", None), "nodes", None)
     return TuneResult(
         config_values(setup, theta),

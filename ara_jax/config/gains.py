@@ -18,6 +18,8 @@ Schema ``ara-jax/tuned-gains``, version 1::
         # "mlp": {"hidden": [16, 16], "nodes": 7, "activation": "tanh", "output": "sigmoid",
         #         "weights": [P]}      # inline, flat (docs/learned.md: the layout)
       },
+      "flight": {"kind": "geometric", "kx": [3], "kv": [3], "kR": [3], "kW": [3],
+                 "arm_compensation": "static"},   # a free base's tuned flight gains (optional)
       "provenance": {...},   # ara_jax version, config sha256, scenario sets, steps, wall time
       "metrics": {...}       # before and after, train and validation sets
     }
@@ -42,7 +44,7 @@ from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
 from ..control.mlp import ACTIVATIONS, OUTPUTS, n_weights
 from ..control.sign import SIGN_KINDS, SMOOTH_SIGNS
-from ..sim.params import CONTROLLER_KINDS, RBF_INPUTS
+from ..sim.params import CONTROLLER_KINDS, FLIGHT_KINDS, RBF_INPUTS
 from .build import params_from_config
 from .schema import shown
 
@@ -51,6 +53,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "gains_from_config",
     "gains_from_params",
+    "flight_gains",
     "load_gains",
     "validate_gains",
     "apply_gains",
@@ -62,6 +65,8 @@ __all__ = [
 SCHEMA_NAME = "ara-jax/tuned-gains"
 SCHEMA_VERSION = 1
 TOP = {"schema", "version", "controller", "provenance", "metrics"}
+#: Optional top-level blocks: a free base's flight controller (its kind, gains, compensation).
+OPTIONAL_TOP = {"flight"}
 NETS = RBF_INPUTS
 SIGNS = tuple(SIGN_KINDS)
 
@@ -87,9 +92,30 @@ def _has_rbf(kind) -> bool:
     return kind in CONTROLLER_KINDS and "rbf" in subtables(CONTROLLER_KINDS[kind])
 
 
-def gains_from_params(ctrl, provenance: dict | None = None, metrics: dict | None = None):
+def flight_gains(kind: str) -> tuple[str, ...]:
+    """The gains a flight controller kind writes to tuned.json: its fields declared
+    ``gain=True``."""
+    return tuple(k for k, f in specs(FLIGHT_KINDS[kind]).items() if f.gain)
+
+
+def _flight_block(flight) -> dict:
+    """tuned.json's ``flight`` block of a flight controller's parameters (a flight kind's
+    module of the tree, concrete): its kind, gains and arm compensation."""
+    kind = type(flight).kind
+    out: dict[str, Any] = {"kind": kind}
+    for g in flight_gains(kind):
+        out[g] = [float(v) for v in np.asarray(getattr(flight, g), float).reshape(-1)]
+    if hasattr(flight, "arm_compensation"):
+        out["arm_compensation"] = flight.arm_compensation
+    return out
+
+
+def gains_from_params(
+    ctrl, provenance: dict | None = None, metrics: dict | None = None, flight=None
+):  # fmt: skip
     """The tuned.json document of a controller's parameters (a kind's parameter module of the
-    tree, its values concrete): the kind's gains, its sign, anti-windup and networks."""
+    tree, its values concrete): the kind's gains, its sign, anti-windup and networks; with
+    ``flight`` (a free base's flight parameters) its gains in a ``flight`` block."""
     kind = type(ctrl).kind
     own = specs(type(ctrl))
     vec = lambda x: [float(v) for v in np.asarray(x, float).reshape(-1)]  # noqa: E731
@@ -131,18 +157,17 @@ def gains_from_params(ctrl, provenance: dict | None = None, metrics: dict | None
         if r.leakage is not None:
             rbf["leakage"] = float(r.leakage)
         c["rbf"] = rbf
-    return {
-        "schema": SCHEMA_NAME,
-        "version": SCHEMA_VERSION,
-        "controller": c,
-        "provenance": provenance or {},
-        "metrics": metrics or {},
-    }
+    doc = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, "controller": c}
+    if flight is not None and flight_gains(type(flight).kind):
+        doc["flight"] = _flight_block(flight)
+    return {**doc, "provenance": provenance or {}, "metrics": metrics or {}}
 
 
 def gains_from_config(cfg: dict, provenance: dict | None = None, metrics: dict | None = None):
-    """The gains of a resolved config as a tuned.json document (its tree's controller)."""
-    return gains_from_params(params_from_config(cfg).controller, provenance, metrics)
+    """The gains of a resolved config as a tuned.json document (its tree's controller, and a
+    free base's flight controller)."""
+    tree = params_from_config(cfg)
+    return gains_from_params(tree.controller, provenance, metrics, tree.flight)
 
 
 def _fail(problems):
@@ -185,8 +210,10 @@ def _number(where: str, v, problems: list, lo: float = 0.0, open_: bool = True) 
 def validate_gains(doc: Any, source: str = "gains") -> dict:
     """Check a tuned.json document strictly; raise ConfigError naming each bad field."""
     p: list[str] = []
-    if not _fields(source, doc, TOP, p):
+    if not _fields(source, doc, TOP, p, OPTIONAL_TOP):
         _fail(p)
+    if "flight" in doc:
+        _flight(source, doc["flight"], p)
     if doc.get("schema") != SCHEMA_NAME:
         p.append(f"{source}.schema: expected {SCHEMA_NAME!r}, got {doc.get('schema')!r}")
     v = doc.get("version")
@@ -275,6 +302,32 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
     return doc
 
 
+def _flight(source: str, f: Any, p: list) -> None:
+    """Check a ``flight`` block: a known flight kind with gains, each a positive 3-vector, and
+    a known arm compensation where the kind has one."""
+    where = f"{source}.flight"
+    if not isinstance(f, dict):
+        p.append(f"{where}: expected an object")
+        return
+    kind = f.get("kind")
+    with_gains = [k for k in FLIGHT_KINDS if flight_gains(k)]
+    if kind not in with_gains:
+        p.append(f"{where}.kind: expected one of {with_gains}, got {kind!r}")
+        return
+    own = specs(FLIGHT_KINDS[kind])
+    opt = {"arm_compensation"} & set(own)
+    if not _fields(where, f, {"kind", *flight_gains(kind)}, p, opt):
+        return
+    for g in flight_gains(kind):
+        if g in f:
+            _vec(f"{where}.{g}", f[g], own[g].n, p)
+    if "arm_compensation" in f and f["arm_compensation"] not in own["arm_compensation"].choices:
+        p.append(
+            f"{where}.arm_compensation: expected one of "
+            f"{list(own['arm_compensation'].choices)}, got {f['arm_compensation']!r}"
+        )
+
+
 def _learned(source: str, c: dict, p: list) -> None:
     """Check a learned basis's networks (their gammas) and its ``mlp`` block (the structure and
     the weights, whose length the structure fixes)."""
@@ -360,6 +413,9 @@ def apply_gains(raw: dict, doc: dict) -> dict:
         if "leakage" in c["rbf"]:
             rbf["leakage"] = c["rbf"]["leakage"]
         ctrl["rbf"] = rbf
+    if "flight" in doc:  # a free base's flight controller (a prescribed base refuses [flight])
+        fl = raw.setdefault("flight", {})
+        fl.update({k: (list(v) if isinstance(v, list) else v) for k, v in doc["flight"].items()})
     return raw
 
 

@@ -67,7 +67,14 @@ from .._errors import ConfigError, Problems
 from ..control.adaptive_rbf import RBF_ALIASES, RBF_INPUTS
 from ..control.mlp import MLPParams, net_slices
 from ..control.sign import SIGN_KINDS
-from ..sim.params import CONTROLLER_KINDS, RBF_NETS, RBFParams, ScenarioParams, apply_axes
+from ..sim.params import (
+    CONTROLLER_KINDS,
+    FLIGHT_KINDS,
+    RBF_NETS,
+    RBFParams,
+    ScenarioParams,
+    apply_axes,
+)
 from ..tune.params import (
     AbstractParam,
     CentresParam,
@@ -89,7 +96,7 @@ from ..tune.tune import (
     TuneProblem,
 )
 from .build import accessor, params_from_config
-from .free import refuse_free
+from .free import flies
 from .schema import belongs, resolve, sim_settings, suggest
 from .sweep import (
     SweepSpec,
@@ -149,6 +156,9 @@ def _tunable() -> dict[str, tuple[str, str, tuple[str, ...]]]:
                     add("controller.mlp", f, kind)
                     for net in RBF_NETS:
                         add(f"controller.mlp.{net}", f, kind)
+    for kind, cls in FLIGHT_KINDS.items():  # a free base's flight gains
+        for name, f in specs(cls).items():
+            add(f"flight.{name}", f, kind)
     return {k: (t, d, tuple(kinds)) for k, (t, d, kinds) in out.items()}
 
 
@@ -324,10 +334,28 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         p.append("tune.params: a shared width and per-network widths cannot be tuned together")
     if cfg is not None:
         for k in params:
-            kinds = _TUNABLE[k][2] if k in _TUNABLE else (cfg["controller.kind"],)
-            if cfg["controller.kind"] not in kinds:
+            table = k.split(".", 1)[0]
+            if table == "flight" and "flight.kind" not in cfg:
+                p.append(f"tune.params: {k} needs base.motion = 'free' (a flight controller)")
+                continue
+            own = cfg.get(f"{table}.kind")
+            kinds = _TUNABLE[k][2] if k in _TUNABLE else (own,)
+            if own not in kinds:
                 who = " or ".join(repr(x) for x in kinds)
-                p.append(f"tune.params: {k} needs controller.kind = {who}")
+                p.append(f"tune.params: {k} needs {table}.kind = {who}")
+        if cfg.get("flight.kind") and t.get("gradient") == "reverse":
+            p.append(
+                "tune.gradient: a free base's loop is differentiated in forward mode ('auto' "
+                "or 'forward'; it has no adjoint here), got 'reverse'"
+            )
+        horizon = vals.get("t_final", TuneSpec.t_final)  # a dataclass field's default
+        if cfg.get("flight.kind") and isinstance(horizon, (int, float)):
+            h, T = float(cfg["sim.save_dt"]), float(horizon)
+            if abs(T / h - round(T / h)) > 1e-6 * max(1.0, T / h):
+                p.append(
+                    f"tune.t_final: a free base's loss reads the saved samples (sim.save_dt = "
+                    f"{h:g} s); expected a multiple of it, got {T:g}"
+                )
     if cfg is not None:
         mlp = cfg.get("controller.has_mlp", False)
         for k in params:
@@ -337,11 +365,17 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                 p.append(f"tune.params: {k}: the mlp basis (controller.rbf.basis) has none")
     if cfg is not None:
         for k in params:
+            if k not in PARAM_KEYS:  # said above
+                continue
             if k in ("controller.rbf.leakage", "controller.anti_windup_gain") and (
                 cfg.get(k) is None or cfg[k] <= 0
             ):
                 p.append(f"tune.params: {k} is tuned from its config value; give one > 0")
-            elif k.startswith("controller.") and not k.startswith("controller.rbf.") and k in cfg:
+            elif (
+                k.startswith(("controller.", "flight."))
+                and not k.startswith("controller.rbf.")
+                and k in cfg
+            ):
                 if np.any(np.asarray(cfg[k]) <= 0):
                     p.append(
                         f"tune.params: {k} starts at {np.asarray(cfg[k]).tolist()}; its log "
@@ -436,8 +470,6 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
     collect = Problems()
     cfg = collect(resolve, raw)
     spec = collect(parse_tune, raw, cfg)
-    if cfg is not None:
-        collect(refuse_free, cfg, "tuning")
     if cfg is not None and spec is not None:
         for name in ("train", "validate", "holdout"):
             sset = getattr(spec, name)
@@ -523,7 +555,8 @@ def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSet
     c["sign"], c["sign_width"] = spec.train_sign, spec.train_sign_width
     sim = train_raw.setdefault("sim", {})
     sim["t_final"] = spec.t_final
-    sim["save_dt"] = spec.t_final
+    if not flies(cfg_eval):  # a free base's loss reads its saved samples (sim.save_dt)
+        sim["save_dt"] = spec.t_final
     loss_from = spec.loss_start(cfg_eval["sim.settle_time"])
     sim["settle_time"] = loss_from
     cfg_train = resolve(train_raw)
@@ -642,6 +675,8 @@ def tuned_raw(setup: TuneSetup, theta) -> dict:
             rbf[name] = v.tolist()
         elif k.startswith("controller.mlp."):
             mlp[name] = v.tolist()
+        elif k.startswith("flight."):
+            raw.setdefault("flight", {})[name] = v.tolist()
         else:
             ctrl[name] = v.tolist()
     return raw

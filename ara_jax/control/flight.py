@@ -214,6 +214,12 @@ class AbstractFlightParams(eqx.Module):
 FLIGHT_KINDS = KindRegistry("flight", "kind", "geometric")
 
 
+def _gain(unit: str, default, doc: str):
+    """A flight gain (3,), one per axis: written to tuned.json, tuned through its logarithm."""
+    return param("vec", 3, unit=unit, default=default, doc=doc, gain=True, tunable="log",
+                 tune_doc="log {name}, per axis", **NONNEG)  # fmt: skip
+
+
 @FLIGHT_KINDS.register
 class GeometricFlightParams(AbstractFlightParams):
     """``flight.kind = "geometric"``: :class:`GeometricFlight` holding a set point. It knows the
@@ -224,14 +230,10 @@ class GeometricFlightParams(AbstractFlightParams):
     3.8 kg m^2 roll inertia alone, slower with the arm's inertia."""
 
     kind = "geometric"
-    kx: Float[Array, 3] = param("vec", 3, unit="N/m", default=[72.0] * 3,
-                                doc="position gain per earth axis", **NONNEG)  # fmt: skip
-    kv: Float[Array, 3] = param("vec", 3, unit="N s/m", default=[25.2] * 3,
-                                doc="velocity gain per earth axis", **NONNEG)  # fmt: skip
-    kR: Float[Array, 3] = param("vec", 3, unit="N m/rad", default=[1500.0] * 3,
-                                doc="attitude gain per body axis", **NONNEG)  # fmt: skip
-    kW: Float[Array, 3] = param("vec", 3, unit="N m s/rad", default=[200.0] * 3,
-                                doc="angular-velocity gain per body axis", **NONNEG)  # fmt: skip
+    kx: Float[Array, 3] = _gain("N/m", [72.0] * 3, "position gain per earth axis")
+    kv: Float[Array, 3] = _gain("N s/m", [25.2] * 3, "velocity gain per earth axis")
+    kR: Float[Array, 3] = _gain("N m/rad", [1500.0] * 3, "attitude gain per body axis")
+    kW: Float[Array, 3] = _gain("N m s/rad", [200.0] * 3, "angular-velocity gain per body axis")
     position: Float[Array, 3] = param(
         "vec", 3, unit="m", default=[0.0, 0.0, 0.0], doc="the set point, earth frame"
     )

@@ -41,7 +41,8 @@ from jax.flatten_util import ravel_pytree
 
 from .._errors import ConfigError
 from ..io.files import mark_out_dir, read_npz, write_npz
-from ..sim.params import ScenarioParams, build
+from ..sim.free_flight import ee_error, free_outcome
+from ..sim.params import ScenarioParams, build, build_free
 from ..sim.simulate import AbstractAdjoint, DiscreteAdjoint, SimSettings, simulate_batch
 from .params import AbstractParam, apply_params
 
@@ -56,6 +57,7 @@ __all__ = [
     "Programs",
     "optimise",
     "aggregate",
+    "free_loss",
     "forward_value_and_grad",
     "gradient_mode",
     "AbstractGradient",
@@ -191,7 +193,19 @@ class TuneProblem:
             scenarios = jax.vmap(one, in_axes=(0 if per_lane else None, 0))(theta, batch)
             return jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint))
 
-        return losses
+        def free_losses(theta, batch):
+            def one(th, t):
+                return free_loss(build_free(apply_params(params, th, t), dtype), settings, spec)
+
+            return jax.vmap(one, in_axes=(0 if per_lane else None, 0))(theta, batch)
+
+        return free_losses if self.flies else losses
+
+    @property
+    def flies(self) -> bool:
+        """Whether the scenarios are a free base's (the whole robot's loop, its loss the end
+        effector's error: :func:`free_loss`)."""
+        return self.batches["train"].rotors is not None
 
     def loss_fn(self, adjoint: AbstractAdjoint | None = None):
         """``loss(theta, batch)``: the aggregate loss over a batch of trees, in one program
@@ -200,6 +214,31 @@ class TuneProblem:
         gradient-cost measurements."""
         losses, spec = self.losses_fn(adjoint), self.loss
         return lambda theta, batch: aggregate(losses(theta, batch), spec.aggregate, spec.cvar_alpha)
+
+
+def free_loss(sc, settings: SimSettings, spec: LossSpec):
+    """One free-base scenario's loss (docs/free_flight.md §12), from its saved samples (every
+    ``settings.save_dt``): the tracking term is the end effector's squared error
+    (:func:`~ara_jax.sim.free_flight.ee_error`, m^2 s) summed over the samples from the settle
+    time (or weighted by time from 0: ITSE), the torque terms the arm's ``int |tau|^2 dt`` and
+    its total variation over the samples; a diverged run (a non-finite state, past
+    ``sim.tilt_bound`` or ``sim.position_bound``) costs the penalty ``(1 + (T - t_div) / T)``
+    plus its tracking term, as on a prescribed base."""
+    T = settings.t_final
+    m, tr = free_outcome(sc, settings)
+    h = settings.save_dt
+    e2 = ee_error(tr, sc) ** 2
+    if spec.weighting == "time":
+        track = jnp.sum(tr.t * e2) * h
+    else:
+        track = jnp.sum(jnp.where(tr.t >= settings.settle_time - 1e-9, e2, 0.0)) * h
+    tau2 = jnp.sum(tr.tau**2) * h
+    tv = jnp.sum(jnp.abs(jnp.diff(tr.tau, axis=0)))
+    track = jnp.nan_to_num(track)
+    L = jnp.nan_to_num(track + spec.weight_torque * tau2 + spec.weight_variation * tv)
+    early = (T - jnp.nan_to_num(m["t_diverged"], nan=T)) / T
+    L_div = spec.divergence_penalty * (1.0 + early) + track
+    return jnp.where(m["diverged"] > 0, L_div, L)
 
 
 def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
@@ -473,6 +512,11 @@ class ReverseGradient(AbstractGradient):
     name: ClassVar[str] = "reverse"
 
     def scenario_value_and_grad(self, problem):
+        if problem.flies:
+            raise ValueError(
+                "ReverseGradient: a free base's loop has no adjoint here; differentiate it in "
+                "forward mode (ForwardGradient or AutoGradient)"
+            )
         losses = problem.losses_fn(self.adjoint, per_lane=True)
 
         def vg(theta, batch):
@@ -493,6 +537,8 @@ class AutoGradient(AbstractGradient):
     name: ClassVar[str] = "auto"
 
     def resolve(self, problem, n_stacked=1):
+        if problem.flies:  # no adjoint of the free loop: forward mode whatever the count
+            return ForwardGradient()
         n = sum(int(np.size(v)) for v in problem.theta0.values())
         b = n_stacked * int(jax.tree_util.tree_leaves(problem.batches["train"])[0].shape[0])
         limit = FORWARD_MAX_PARAMS["small" if b <= SMALL_BATCH else "large"]
