@@ -27,7 +27,6 @@ __all__ = [
     "free_key",
     "resolve_free",
     "hover_thrust",
-    "refuse_free",
 ]
 
 #: The base kinds whose body flies (``base.motion``), and their names as messages say them.
@@ -89,6 +88,11 @@ def resolve_free(
     from ..sim.free_flight import RotorParams, Wind
 
     motion = out["base.motion"]
+    if not flies(out) and out.get("base.preset") is not None:
+        problems.append(
+            f"base.preset: {out['base.preset']!r} is a free-flying robot; it needs base.motion "
+            f"= {_FLYING} (or no base.motion), got {motion!r}"
+        )
     if not flies(out):
         if isinstance(raw.get("flight"), dict) or any(k.startswith("flight.") for k in values):
             problems.append(
@@ -222,15 +226,3 @@ def hover_thrust(cfg: dict) -> np.ndarray:
     robot = free_flyer(build_plant(params.plant, dtype), params.base.build(dtype))
     rotors = params.rotors.build(dtype)[0]
     return np.asarray(_hover(robot, rotors, jnp.asarray(cfg["initial.q"], dtype)), np.float64)
-
-
-def refuse_free(cfg: dict, command: str) -> None:
-    """A ConfigError for a free base where ``command`` (``sweep``, ``tune``) does not run one
-    yet (``ara-jax simulate`` does)."""
-    from .._errors import ConfigError
-
-    if flies(cfg):
-        raise ConfigError(
-            f"base.motion: {cfg['base.motion']!r} runs in ara-jax simulate; {command} of the "
-            "free-flying robot is not built yet (use a prescribed base here)"
-        )

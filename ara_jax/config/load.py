@@ -16,6 +16,7 @@ from ..sim.simulate import (
 )
 from .free import FLYING, FREE_TABLES, free_key
 from .gains import apply_gains, load_gains
+from .presets import apply_preset
 from .schema import (
     DEFAULT_CONFIG,
     KIND_TABLES,
@@ -178,8 +179,10 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
             continue
         raw = apply_override(raw, key, value)
         config_keys.append(base_key)
+    # The keys a run reads are those of the config with its preset's values under it.
+    view = apply_preset(raw)
     for key in config_keys:
-        why = _unused(raw, key)
+        why = _unused(view, key)
         if why and why[1]:
             problems.append(f"{key}: {why[0]} (set {why[1]} too, or drop this --set)")
     if problems:
@@ -198,8 +201,9 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
         raw = apply_gains(raw, doc)
     given = [k for k in _given_keys(raw) if k in SCHEMA or k.split(".")[0] == "controller"]
     unused = {}
+    view = apply_preset(raw)
     for key in given:
-        why = _unused(raw, key)
+        why = _unused(view, key)
         if why:
             unused[key] = why[0]
     for table, keys in _unused_tables(list(unused)).items():

@@ -33,6 +33,7 @@ from ..sim.free_flight import RotorParams, Wind
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
+from .presets import PRESETS, apply_preset
 
 __all__ = [
     "belongs",
@@ -125,8 +126,14 @@ KIND_COMMON = {
                                 doc="0: continuous control; else sampled, zero-order hold",
                                 **NONNEG),
     },
-    "base": {"motion": _kind_key(BASE_KINDS, "the body: fixed, a prescribed hover, or free "
-                                              "(the whole robot flies: [rotors], [flight])")},
+    "base": {
+        "motion": _kind_key(BASE_KINDS, "the body: fixed, a prescribed hover, or free "
+                                        "(the whole robot flies: [rotors], [flight])"),
+        "preset": Spec("str", choices=tuple(PRESETS), numeric=False, default=None,
+                       default_text="none",
+                       doc="a whole free-flying robot the other keys default to "
+                           "(docs/free_flight.md §9)"),
+    },
     "flight": {
         "kind": _kind_key(FLIGHT_KINDS, "a free base's flight controller"),
         "rate_hz": Spec("float", numeric=False, unit="Hz", default=0.0,
@@ -698,6 +705,7 @@ def resolve(raw: dict) -> dict[str, Any]:
 
     Raises :class:`ConfigError` listing every problem, each naming its key.
     """
+    raw = apply_preset(raw)  # a whole robot's values under the config's own
     values, problems = validate_raw(raw)
     d = DEFAULT_CONFIG
     out: dict[str, Any] = {}

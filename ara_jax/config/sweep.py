@@ -40,7 +40,6 @@ from .._errors import ConfigError, Problems
 from ..model.plants import LUMPED_P_RULE, lumped_p_ok
 from ..sim.params import RBF_NETS, ScenarioParams
 from .build import accessor, params_from_config
-from .free import refuse_free
 from .schema import SCHEMA, apply_override, cfg_kinds, key_spec, resolve, suggest
 
 __all__ = [
@@ -420,8 +419,6 @@ def check_sweep(raw: dict, table: str = "sweep") -> tuple[dict, SweepSpec]:
                 continue
             if combo:
                 collect(parse_sweep, r, cfg_k, table)
-            if table != "sweep":
-                collect(refuse_free, cfg_k, "tuning")
             collect(check_p_axes, cfg_k, numeric, values, table)
     collect.raise_any()
     return cfg, spec
