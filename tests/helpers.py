@@ -36,3 +36,25 @@ def make(flat: dict | None = None, dtype=jnp.float64, short=True):
         flat["sim.precision"] = "float64" if dtype == jnp.float64 else "compensated"
     cfg = resolve(nested({**base, **flat}))
     return cfg, build_scenario(cfg, dtype), sim_settings(cfg)
+
+
+#: A small free-flying robot as TOML: the Table 2 arm (friction off, a PD controller) under the
+#: default heavy body at [0, 0, 2] m, 0.2 s (tests/test_free_cli.py, test_free_sweep.py).
+FREE_PD = """
+[plant]
+model = "physical"
+mount = [0.0, 0.0, -0.15]
+payload_mass = 0.5
+[disturbance]
+coulomb = [0.0, 0.0]
+[controller]
+kind = "pd"
+[base]
+motion = "free"
+[flight]
+position = [0.0, 0.0, 2.0]
+[sim]
+t_final = 0.2
+save_dt = 0.05
+settle_time = 0.1
+"""

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import nested
+from helpers import FREE_PD, nested
 
 from ara_jax.app.main import main
 from ara_jax.config.build import build_free_scenario
@@ -19,24 +19,7 @@ from ara_jax.model import floating as fl
 from ara_jax.model.rotation import euler_from_quat, quat_from_euler, quat_to_rotation
 from ara_jax.sim.free_flight import Aux, free_field
 
-FREE = """
-[plant]
-model = "physical"
-mount = [0.0, 0.0, -0.15]
-payload_mass = 0.5
-[disturbance]
-coulomb = [0.0, 0.0]
-[controller]
-kind = "pd"
-[base]
-motion = "free"
-[flight]
-position = [0.0, 0.0, 2.0]
-[sim]
-t_final = 0.2
-save_dt = 0.05
-settle_time = 0.1
-"""
+FREE = FREE_PD  # the robot every test here starts from (helpers.py)
 
 #: trajectory.csv of a prescribed base, which a free base's keeps first.
 TODAY = (
