@@ -6,11 +6,15 @@ The model: an 8 kg quad (rotors 0.5 m out), the paper's Table 2 arm 0.15 m under
 (tests/test_free_flight.py::flying), dt = 2e-4 s, no contacts.
 
 1. ara-jax: the closed loop, geometric flight controller (full arm compensation) and the
-   adaptive RBF arm controller, the manifold RK4 step, ``vmap`` over B payloads (0-2 kg), in
-   float64 and float32 (float32's error against float64 at the end is printed beside it);
+   adaptive RBF arm controller, the manifold RK4 step, ``vmap`` over B lanes (each its own
+   initial height), in float64 and float32 (float32's error against float64 at the end is
+   printed beside it);
 2. ``mujoco.rollout`` of the same robot (``ara_jax.model.mjcf.to_mjcf``) open loop (thrusts
    and torques held at their hover values), Euler and RK4, on every core and on one thread;
-   each lane its own initial state.
+   each lane its own initial state;
+3. MJX on this CPU (``mjx.step``, where ``mujoco.mjx`` imports: :func:`mjx_loop`), the same
+   controllers in the loop, Euler and RK4, float64 (MuJoCo's own precision, and MJX's with
+   x64 on, as here).
 
 Reported: trajectory-steps/s of the median run, wall and CPU time per run.
 """
@@ -41,13 +45,11 @@ from machine import cpu_model  # noqa: E402
 DT = 2e-4
 
 
-def ours(B: int, steps: int, dtype):
-    """A compiled function of the payloads (B,) returning the final body positions (B, 3)."""
+def _scenario(dtype):
+    """The benchmark's robot and controllers (the adaptive RBF arm controller following a sine
+    about a pose, the geometric flight controller with the full compensation), in ``dtype``."""
     from helpers import make
     from test_free_flight import flying
-
-    from ara_jax.model.floating import rk4_step
-    from ara_jax.sim.free_flight import Aux, free_field
 
     sc = flying("full", 0.2)
     _, arm, _ = make(
@@ -62,14 +64,24 @@ def ours(B: int, steps: int, dtype):
         }
     )
     sc = eqx.tree_at(lambda s: s.arm, sc, arm.controller)
-    sc = jax.tree_util.tree_map(
+    return jax.tree_util.tree_map(
         lambda a: jnp.asarray(a, dtype) if eqx.is_inexact_array(a) else a, sc
     )
+
+
+def ours(B: int, steps: int, dtype):
+    """A compiled function of the lanes' initial heights (B,) returning the final body
+    positions (B, 3). (Lanes of payloads 0-2 kg, as this benchmark had, put the heavier ones
+    past this 8 kg quad's authority, docs/free_flight.md §9: their rotors saturate, the body
+    tips, and float32 parted from float64 by centimetres; each lane its own start instead.)"""
+    from ara_jax.model.floating import rk4_step
+    from ara_jax.sim.free_flight import Aux, free_field
+
+    sc = _scenario(dtype)
     h = jnp.asarray(DT, dtype)
 
-    def run(pm):
-        s = eqx.tree_at(lambda s: s.robot.chain.payload_mass, sc, pm)
-        s = eqx.tree_at(lambda s: s.flight.model.chain.payload_mass, s, pm)
+    def run(z0):
+        s = eqx.tree_at(lambda s: s.x0.p, sc, sc.x0.p.at[2].set(z0))
         lag0 = jnp.clip(s.flight(0.0, s.x0, jnp.zeros(2, dtype)), 0.0, s.thrust_max)
         aux0 = Aux(s.arm.init(dtype), lag0)
 
@@ -81,9 +93,9 @@ def ours(B: int, steps: int, dtype):
         c0 = (jnp.zeros((), dtype), s.x0, aux0)
         return jax.lax.scan(one, c0, None, length=steps)[0][1].p
 
-    payload = jnp.linspace(0.0, 2.0, B, dtype=dtype)
-    compiled = jax.jit(jax.vmap(run)).lower(payload).compile()
-    return lambda: np.asarray(compiled(payload))
+    z0 = 1.0 + 1e-3 * jnp.arange(B, dtype=dtype)
+    compiled = jax.jit(jax.vmap(run)).lower(z0).compile()
+    return lambda: np.asarray(compiled(z0))
 
 
 def mujoco_rollout(B: int, steps: int, integrator: str, nthread: int):
@@ -118,6 +130,69 @@ def mujoco_rollout(B: int, steps: int, integrator: str, nthread: int):
     return go
 
 
+def mjx_loop(B: int, steps: int, integrator: str, dtype):
+    """MJX on this CPU: the same robot as MJCF (``to_mjcf``) stepped by ``mjx.step``, with the
+    same controllers in JAX in the loop (the geometric flight controller with the full arm
+    compensation and the adaptive RBF arm controller, its state and the rotors' lag advanced
+    by Euler steps of dt beside MuJoCo's own), ``vmap`` over B lanes each with its own initial
+    height and ``scan`` over the steps; None when ``mujoco.mjx`` does not import (it is not a
+    dependency: docs/free_flight.md §8 says how it was measured)."""
+    try:
+        import mujoco
+        from mujoco import mjx
+    except ImportError:
+        return None
+    from ara_jax.control.base import flatten_scalars, unflatten_scalars
+    from ara_jax.model.floating import FreeState
+    from ara_jax.model.mjcf import to_mjcf
+
+    sc = _scenario(dtype)
+    model = mujoco.MjModel.from_xml_string(
+        to_mjcf(sc.robot, sc.rotors, timestep=DT, integrator=integrator)
+    )
+    m = mjx.put_model(model)
+    m = jax.tree_util.tree_map(
+        lambda a: a.astype(dtype) if eqx.is_inexact_array(a) else a, m
+    )  # MJX's float32, or float64
+    h = jnp.asarray(DT, dtype)
+
+    def run(z0):
+        d = jax.tree_util.tree_map(
+            lambda a: a.astype(dtype) if eqx.is_inexact_array(a) else a, mjx.make_data(m)
+        )
+        qpos = d.qpos.at[2].set(z0).at[3].set(1.0).at[7:9].set(jnp.asarray([-0.5, 0.3], dtype))
+        d = d.replace(qpos=qpos)
+        ctrl0 = sc.arm.init(dtype)
+
+        def state(d):
+            return FreeState(
+                p=d.qpos[:3], quat=d.qpos[3:7], v=d.qvel[:3], w=d.qvel[3:6], q=d.qpos[7:9],
+                dq=d.qvel[6:8],
+            )  # fmt: skip
+
+        x0 = state(d)
+        lag0 = jnp.clip(sc.flight(0.0, x0, jnp.zeros(2, dtype)), 0.0, sc.thrust_max)
+
+        def one(c, _):
+            t, d, ctrl, lag = c
+            x = state(d)
+            tau, dctrl = sc.arm(t, x.q, x.dq, sc.reference(t), ctrl)
+            cmd = jnp.clip(sc.flight(t, x, tau), 0.0, sc.thrust_max)
+            s = flatten_scalars(ctrl)
+            ds = flatten_scalars(dctrl)
+            ctrl = unflatten_scalars(tuple(a + h * b for a, b in zip(s, ds)), ctrl)
+            d = mjx.step(m, d.replace(ctrl=jnp.concatenate([lag, tau])))
+            lag = lag + h * (cmd - lag) / sc.time_constant
+            return (t + h, d, ctrl, lag), None
+
+        c0 = (jnp.zeros((), dtype), d, ctrl0, lag0)
+        return jax.lax.scan(one, c0, None, length=steps)[0][1].qpos[:3]
+
+    z0 = 1.0 + 1e-3 * jnp.arange(B, dtype=dtype)
+    compiled = jax.jit(jax.vmap(run)).lower(z0).compile()
+    return lambda: np.asarray(compiled(z0))
+
+
 def timed(fn):
     c0, t0 = time.process_time(), time.perf_counter()
     fn()
@@ -129,6 +204,7 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-mjx", action="store_true", help="leave MJX out")
     a = ap.parse_args(argv)
     B, N = a.batch, a.steps
     cores = len(os.sched_getaffinity(0))
@@ -139,10 +215,25 @@ def main(argv=None):
     paths["ara-jax float32"] = ours(B, N, jnp.float32)
     print(f"compiled both in {time.perf_counter() - t:.1f} s")
     p64, p32 = paths["ara-jax float64"](), paths["ara-jax float32"]()
-    print(f"float32 final body position against float64: {np.abs(p32 - p64).max():.2e} m")
+    gap = np.abs(p32 - p64).max(axis=1)
+    print(
+        f"float32 final body position against float64: median {np.median(gap):.2e} m, worst "
+        f"{gap.max():.2e} m (the arm controller's exact sign switches differently in a few "
+        "lanes; with a smooth sign every lane is within 1e-5 m)"
+    )
     for integ in ("Euler", "RK4"):
         paths[f"mujoco.rollout {integ}, {cores} threads"] = mujoco_rollout(B, N, integ, cores)
         paths[f"mujoco.rollout {integ}, 1 thread"] = mujoco_rollout(B, N, integ, 1)
+    if not a.no_mjx:
+        for integ in ("Euler", "RK4"):
+            t = time.perf_counter()
+            # float64: MJX computes in float64 whenever x64 is on, as it is here
+            fn = mjx_loop(B, N, integ, jnp.float64)
+            if fn is None:
+                print("MJX: mujoco.mjx does not import here; its rows are left out")
+                break
+            paths[f"MJX {integ} + our controllers, float64"] = fn
+            print(f"MJX {integ}: compiled in {time.perf_counter() - t:.1f} s")
     times = {k: [] for k in paths}
     for _ in range(a.repeat):
         for k, fn in paths.items():
