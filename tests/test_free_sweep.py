@@ -8,6 +8,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from helpers import FREE_PD
 
 from ara_jax.app.main import main
 from ara_jax.app.run import run
@@ -16,26 +17,8 @@ from ara_jax.config.schema import apply_override, resolve
 from ara_jax.config.sweep import parse_sweep
 from ara_jax.sim.free_flight import FREE_JOINT_METRICS, FREE_METRIC_UNITS, FREE_SWEEP_METRICS
 
-FREE = """
-[plant]
-model = "physical"
-mount = [0.0, 0.0, -0.15]
-payload_mass = 0.5
-[disturbance]
-coulomb = [0.0, 0.0]
-[controller]
-kind = "pd"
-[base]
-motion = "free"
-[flight]
-position = [0.0, 0.0, 2.0]
-[sim]
-t_final = 0.3
-dt = 1e-3
-save_dt = 0.05
-settle_time = 0.1
-position_bound = 0.5
-"""
+# helpers.FREE_PD at a 1 ms step for 0.3 s, with a bound the strongest wind crosses.
+FREE = FREE_PD.replace("t_final = 0.2", "t_final = 0.3\ndt = 1e-3") + "position_bound = 0.5\n"
 
 SWEEP = """
 [sweep]
@@ -247,3 +230,21 @@ def jax_tree_take(tree, n):
     import jax
 
     return jax.tree_util.tree_map(lambda x: x[:n], tree)
+
+
+@pytest.mark.check
+def test_the_shipped_coupled_studies_are_their_configs_results():
+    """experiments/tuned/coupled_hover*.json were made by the configs as shipped (the tuner's
+    hash of the whole config): the co-tuned one carries its flight gains and its held-out grid
+    of 1,000 scenarios, the prescribed-base one the arm's gains alone."""
+    from ara_jax.config.gains import load_gains
+    from ara_jax.config.load import load_raw
+    from ara_jax.config.tune import tune_hash
+
+    for name, flies in (("coupled_hover", True), ("coupled_hover_prescribed", False)):
+        doc = load_gains(f"experiments/tuned/{name}.json")
+        assert doc["provenance"]["tune_sha256"] == tune_hash(load_raw(f"experiments/{name}.toml"))
+        assert ("flight" in doc) == flies, name
+        if flies:
+            held = doc["metrics"]["after"]["holdout"]
+            assert held["scenarios"] == 1000 and held["diverged"] == 0
