@@ -263,28 +263,6 @@ def _with_precision(precision):
     return RANDOM.replace('precision = "float32"', f'precision = "{precision}"')
 
 
-@pytest.mark.parametrize("precision", PRECISIONS)
-def test_sharding_over_4_devices_equals_one(tmp_path, precision):
-    """The same results.csv, bit for bit, on 1 and on 4 host devices (the group kernel)."""
-    cfg_path = tmp_path / "r.toml"
-    cfg_path.write_text(_with_precision(precision))
-    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ONE_SPLIT})
-    four = _sweep_subprocess(
-        cfg_path,
-        tmp_path / "four",
-        {"XLA_FLAGS": f"{ONE_SPLIT} --xla_force_host_platform_device_count=4"},
-    )
-    for p in (one, four):
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err
-    import json
-
-    man = json.loads((tmp_path / "four" / "manifest.json").read_text())
-    assert len(man["devices"]) == 4
-    assert man["precision"] == precision
-    _same_results(tmp_path / "one" / "results.csv", tmp_path / "four" / "results.csv", 9)
-
-
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -299,8 +277,12 @@ def _same_results(a_path, b_path, n):
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_two_processes_equal_one(tmp_path, precision):
-    """Each process runs half of every chunk; results.csv is the same, bit for bit."""
+def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
+    """The same results.csv, bit for bit, on one host device, on 4 host devices (the group
+    kernel) and in two processes that each run half of every chunk; the three runs share the
+    one-device reference (one command process fewer than a test each)."""
+    import json
+
     cfg_path = tmp_path / "r.toml"
     cfg_path.write_text(_with_precision(precision))
     port = _free_port()
@@ -318,17 +300,24 @@ def test_two_processes_equal_one(tmp_path, precision):
         )
         for i in range(2)
     ]
-    single = _sweep_subprocess(cfg_path, tmp_path / "sp", {"XLA_FLAGS": ONE_SPLIT})
-    for p in (*procs, single):
+    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ONE_SPLIT})
+    four = _sweep_subprocess(
+        cfg_path,
+        tmp_path / "four",
+        {"XLA_FLAGS": f"{ONE_SPLIT} --xla_force_host_platform_device_count=4"},
+    )
+    for p in (*procs, one, four):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
-    import json
-
+    man = json.loads((tmp_path / "four" / "manifest.json").read_text())
+    assert len(man["devices"]) == 4
+    assert man["precision"] == precision
+    _same_results(tmp_path / "one" / "results.csv", tmp_path / "four" / "results.csv", 9)
     manifest = json.loads((tmp_path / "mp" / "manifest.json").read_text())
     assert manifest["processes"] == 2
     # The command's processes run with XLA's small-loop option, and say so.
     assert "xla_cpu_small_while_loop_byte_threshold" in manifest["xla_flags"]
-    _same_results(tmp_path / "mp" / "results.csv", tmp_path / "sp" / "results.csv", 9)
+    _same_results(tmp_path / "mp" / "results.csv", tmp_path / "one" / "results.csv", 9)
 
 
 BAD_SPECS = [
