@@ -21,7 +21,7 @@ import numpy as np
 
 from .._errors import AraNotice
 from ..config.build import build_free_scenario, build_scenario
-from ..config.free import flies, hold_steps
+from ..config.free import flies
 from ..config.load import config_dtype
 from ..config.schema import sim_settings
 from ..model.floating import arm_points
@@ -186,8 +186,8 @@ FREE_RUN_METRIC_UNITS = {
 }
 
 
-def _free_program(sc, settings, save_trajectory: bool, hold):
-    m, tr = free_outcome(sc, settings, hold)
+def _free_program(sc, settings, save_trajectory: bool):
+    m, tr = free_outcome(sc, settings)
     m.pop("nonfinite")
     return m, (free_samples(tr, sc) if save_trajectory else None)
 
@@ -196,11 +196,14 @@ _FREE = jax.jit(_free_program, static_argnums=(1, 2))
 _PEAKS = jax.jit(reference_peaks, static_argnums=(1,))
 
 
-def free_feasibility(cfg: dict, scenario) -> tuple[dict, str | None]:
+def free_feasibility(cfg: dict, scenario=None) -> tuple[dict, str | None]:
     """``({reference_peak_torque, reference_peak_thrust}, warning)`` of a free base: what
     following the reference demands with the body held still and level (the coupled inverse
     dynamics, :func:`~ara_jax.sim.free_flight.reference_peaks`), and a one-line warning naming
-    ``rotors.thrust_max`` when a rotor would need more (else None)."""
+    ``rotors.thrust_max`` when a rotor would need more (else None). ``scenario``: the config's,
+    if already built."""
+    if scenario is None:
+        scenario = build_free_scenario(cfg, config_dtype(cfg))
     torque, thrust = (np.asarray(x, float) for x in _PEAKS(scenario, float(cfg["sim.t_final"])))
     t_max = np.broadcast_to(np.asarray(cfg["rotors.thrust_max"], float), thrust.shape)
     message = None
@@ -227,7 +230,7 @@ def run_free(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
     if message:
         warnings.warn(message, AraNotice, stacklevel=2)
     t0 = time.perf_counter()
-    m, samples = jax.block_until_ready(_FREE(scenario, settings, save_trajectory, hold_steps(cfg)))
+    m, samples = jax.block_until_ready(_FREE(scenario, settings, save_trajectory))
     wall = time.perf_counter() - t0
     metrics: dict[str, Any] = {}
     for k, v in m.items():

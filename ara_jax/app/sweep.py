@@ -363,14 +363,7 @@ def run_sweep_command(args, progress=print) -> int:
     if jax.process_index() == 0 and (free or cfg.get("actuator.tau_max") is not None):
         from .run import feasibility, free_feasibility
 
-        if free:
-            from ..config.build import build_free_scenario
-            from ..config.load import config_dtype
-
-            scenario = build_free_scenario(cfg, config_dtype(cfg))
-            _, message = free_feasibility(cfg, scenario)
-        else:
-            _, message = feasibility(cfg)
+        _, message = (free_feasibility if free else feasibility)(cfg)
         if message:  # checked on the config's own values; the sweep's scenarios vary them
             warnings.warn(f"{message} (at the config's own values)", AraNotice, stacklevel=2)
     res = run_structured_sweep(raw, spec, out, threads=getattr(args, "threads", None))

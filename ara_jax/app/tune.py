@@ -148,7 +148,7 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
     ax.set_xlabel("step" if spec.method == "gradient" else "generation")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
-    unit = "m^2 s" if res.tree is not None and res.tree.rotors is not None else "rad^2 s"
+    unit = "m^2 s" if res.tree is not None and res.tree.base.flies else "rad^2 s"
     ax.set_ylabel(f"loss ({unit}, plus the weighted torque terms)")
     ax.set_title(f"Tuning ({spec.method}): loss")
     ax.grid(alpha=0.3)

@@ -40,30 +40,27 @@ def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = Non
         cfg = resolve(cfg)
     res = sweep_config(cfg, sspec, None, progress=False, params=params, threads=threads)
     ok = np.asarray([s == "ok" for s in res.status])
-    e = res.metrics["rms_error_settled"]
+    m = res.metrics
+    out = {"scenarios": int(len(ok)), "diverged": int((~ok).sum())}
+    if "tilt_max" in m:  # a free base: the whole robot's figures, then the arm's
+        return {**out, **_free_figures(m, ok), **_joint_figures(m, ok)}
 
     def per_joint(x, fn):
-        return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
+        return _per_joint(x, ok, fn)
 
-    if "tilt_max" in res.metrics:  # a free base: the whole robot's figures, then the arm's
-        return {**_free_figures(res.metrics, ok), **_joint_figures(res.metrics, ok, per_joint)}
+    def mean(x):
+        return float(np.mean(x[ok])) if ok.any() else None
+
+    e = m["rms_error_settled"]
     return {
-        "scenarios": int(len(ok)),
-        "diverged": int((~ok).sum()),
-        "rms_error_settled_median": per_joint(e, np.median),
-        "rms_error_settled_p95": per_joint(e, lambda x, axis: np.percentile(x, 95, axis=axis)),
-        "rms_error_settled_worst": per_joint(e, np.max),
-        "max_abs_error_median": per_joint(res.metrics["max_abs_error"], np.median),
-        "max_abs_error_worst": per_joint(res.metrics["max_abs_error"], np.max),
-        "torque_variation_median": per_joint(res.metrics["torque_variation"], np.median),
-        "max_abs_torque_worst": per_joint(res.metrics["max_abs_torque"], np.max),
-        "saturation_fraction_mean": per_joint(res.metrics["saturation_fraction"], np.mean),
-        "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
+        **out,
+        **_joint_figures(m, ok),
+        "max_abs_error_median": per_joint(m["max_abs_error"], np.median),
+        "torque_variation_median": per_joint(m["torque_variation"], np.median),
+        "saturation_fraction_mean": per_joint(m["saturation_fraction"], np.mean),
         "rms_error_settled_max": float(np.max(e[ok])) if ok.any() else None,
-        "rms_torque_mean": float(np.mean(res.metrics["rms_torque"][ok])) if ok.any() else None,
-        "torque_variation_mean": float(np.mean(res.metrics["torque_variation"][ok]))
-        if ok.any()
-        else None,
+        "rms_torque_mean": mean(m["rms_torque"]),
+        "torque_variation_mean": mean(m["torque_variation"]),
     }
 
 
@@ -71,17 +68,20 @@ def _p95(x, axis=0):
     return np.percentile(x, 95, axis=axis)
 
 
+def _per_joint(x, ok, fn):
+    """``fn`` over the scenarios that did not diverge, a value per joint (None if none)."""
+    return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
+
+
 def _free_figures(m: dict, ok: np.ndarray) -> dict:
     """A free base's scenario-set figures: the end effector's settled RMS error (m) median,
     95th percentile, worst and mean; the body's largest excursion (m) and tilt (rad); the share
-    of saturated rotor commands; divergences."""
+    of saturated rotor commands; the largest thrust."""
 
     def stat(name, fn):
         return float(fn(m[name][ok])) if ok.any() else None
 
     return {
-        "scenarios": int(len(ok)),
-        "diverged": int((~ok).sum()),
         "ee_error_rms_settled_median": stat("ee_error_rms_settled", np.median),
         "ee_error_rms_settled_p95": stat("ee_error_rms_settled", _p95),
         "ee_error_rms_settled_worst": stat("ee_error_rms_settled", np.max),
@@ -95,15 +95,16 @@ def _free_figures(m: dict, ok: np.ndarray) -> dict:
     }
 
 
-def _joint_figures(m: dict, ok: np.ndarray, per_joint) -> dict:
-    """The arm's joint figures a free base's samples give (rad, N m)."""
+def _joint_figures(m: dict, ok: np.ndarray) -> dict:
+    """The arm's joint figures either base reports (rad, N m): the settled RMS error's median,
+    95th percentile, worst and mean, the worst |e| and |tau|."""
     e = m["rms_error_settled"]
     return {
-        "rms_error_settled_median": per_joint(e, np.median),
-        "rms_error_settled_p95": per_joint(e, _p95),
-        "rms_error_settled_worst": per_joint(e, np.max),
-        "max_abs_error_worst": per_joint(m["max_abs_error"], np.max),
-        "max_abs_torque_worst": per_joint(m["max_abs_torque"], np.max),
+        "rms_error_settled_median": _per_joint(e, ok, np.median),
+        "rms_error_settled_p95": _per_joint(e, ok, _p95),
+        "rms_error_settled_worst": _per_joint(e, ok, np.max),
+        "max_abs_error_worst": _per_joint(m["max_abs_error"], ok, np.max),
+        "max_abs_torque_worst": _per_joint(m["max_abs_torque"], ok, np.max),
         "rms_error_settled_mean": float(np.mean(e[ok])) if ok.any() else None,
     }
 

@@ -39,7 +39,6 @@ __all__ = [
     "GROUP_LANES",
     "STATUS",
     "ChunkStore",
-    "flies",
     "rate_text",
 ]
 
@@ -69,11 +68,6 @@ class SweepResult(NamedTuple):
 GROUP_LANES = 128
 
 
-def flies(base: ScenarioParams) -> bool:
-    """Whether a sweep's base tree is a free base's (the whole robot flies)."""
-    return base.rotors is not None
-
-
 def _free_one(params: ScenarioParams, settings: SimSettings, dtype, save: bool = False):
     """A free base's scenario: its metrics (a dict: every :data:`~ara_jax.sim.free_flight.
     FREE_SWEEP_METRICS` entry, NaN where it diverged as a prescribed sweep's are, ``diverged``,
@@ -101,7 +95,7 @@ def _grouped(values, base: ScenarioParams, axes, settings: SimSettings, dtype_na
 
     def one(row, base):
         params = apply_axes(base, axes, row)
-        if flies(params):
+        if params.base.flies:
             return _free_one(params, settings, dtype)
         return simulate_trajectory(build(params, dtype), settings, False).metrics
 
@@ -448,7 +442,7 @@ def run_batch(
 
         def saved(row, base):
             params = apply_axes(base, axes, row)
-            if flies(params):
+            if params.base.flies:
                 return _free_one(params, settings, np.dtype(dtype), save=True)
             return simulate_trajectory(build(params, dtype), settings, True).trajectory._asdict()
 

@@ -17,10 +17,9 @@ import numpy as np
 from .._declare import resolve_declared, specs
 from ..control.flight import FLIGHT_KINDS, allocation_rank
 from ..model.base import BASE_KINDS
-from ..sim.simulate import rate_problem, sample_steps
+from ..sim.simulate import rate_problem
 
 __all__ = [
-    "hold_steps",
     "FREE_TABLES",
     "FLYING",
     "flies",
@@ -135,11 +134,6 @@ def resolve_free(
     out["sim.x64"] = precision == "float64"
     _check_rate(out, problems)
     _check_rotors(out, problems)
-
-
-def hold_steps(cfg: dict) -> int | None:
-    """The flight controller's steps of ``sim.dt`` per sample (None: continuous)."""
-    return sample_steps(float(cfg["flight.rate_hz"]), float(cfg["sim.dt"])) or None
 
 
 def _check_rate(out: dict, problems: list[str]) -> None:

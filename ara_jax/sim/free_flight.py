@@ -568,14 +568,12 @@ FREE_SWEEP_METRICS = (
 )
 
 
-def free_outcome(sc: FreeFlightScenario, settings, flight_hold=None):
+def free_outcome(sc: FreeFlightScenario, settings):
     """One run of ``sc`` under ``settings`` (a :class:`~.simulate.SimSettings`: ``dt``, the
-    horizon, the saved samples, the arm's control rate, ``settle_time`` and the divergence
-    bounds): ``(metrics, trajectory)``, the metrics :func:`free_metrics` and
-    :func:`joint_metrics` of the saved samples, the trajectory a :class:`FreeTrajectory`.
-    ``flight_hold``: the flight controller's steps per sample (an int, traced or not), else
-    ``settings.flight_hold_steps``."""
-    hold = settings.flight_hold_steps if flight_hold is None else flight_hold
+    horizon, the saved samples, the arm's and the flight controller's rates, ``settle_time``
+    and the divergence bounds): ``(metrics, trajectory)``, the metrics :func:`free_metrics`
+    and :func:`joint_metrics` of the saved samples, the trajectory a :class:`FreeTrajectory`."""
+    hold = settings.flight_hold_steps
     arm_hold = settings.hold_steps or None  # the arm's sampled controller (a static size)
     tr = simulate_free(sc, settings.dt, settings.n_steps, settings.save_every, hold, arm_hold)
     m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)

@@ -183,10 +183,7 @@ class TuneProblem:
                 track = jnp.sum(m.e2_settled_integral)
             tau2 = jnp.sum(m.rms_torque**2) * T
             tv = jnp.sum(m.torque_variation) * T
-            L = jnp.nan_to_num(track + spec.weight_torque * tau2 + spec.weight_variation * tv)
-            early = (T - jnp.nan_to_num(m.t_diverged, nan=T)) / T
-            L_div = spec.divergence_penalty * (1.0 + early) + jnp.nan_to_num(track)
-            return jnp.where(m.diverged, L_div, L)
+            return _combined(spec, T, track, tau2, tv, m.diverged, m.t_diverged)
 
         def losses(theta, batch):
             one = lambda th, t: build(apply_params(params, th, t), dtype)  # noqa: E731
@@ -205,7 +202,7 @@ class TuneProblem:
     def flies(self) -> bool:
         """Whether the scenarios are a free base's (the whole robot's loop, its loss the end
         effector's error: :func:`free_loss`)."""
-        return self.batches["train"].rotors is not None
+        return self.batches["train"].base.flies
 
     def loss_fn(self, adjoint: AbstractAdjoint | None = None):
         """``loss(theta, batch)``: the aggregate loss over a batch of trees, in one program
@@ -224,7 +221,6 @@ def free_loss(sc, settings: SimSettings, spec: LossSpec):
     its total variation over the samples; a diverged run (a non-finite state, past
     ``sim.tilt_bound`` or ``sim.position_bound``) costs the penalty ``(1 + (T - t_div) / T)``
     plus its tracking term, as on a prescribed base."""
-    T = settings.t_final
     m, tr = free_outcome(sc, settings)
     h = settings.save_dt
     e2 = ee_error(tr, sc) ** 2
@@ -234,11 +230,17 @@ def free_loss(sc, settings: SimSettings, spec: LossSpec):
         track = jnp.sum(jnp.where(tr.t >= settings.settle_time - 1e-9, e2, 0.0)) * h
     tau2 = jnp.sum(tr.tau**2) * h
     tv = jnp.sum(jnp.abs(jnp.diff(tr.tau, axis=0)))
-    track = jnp.nan_to_num(track)
+    return _combined(spec, settings.t_final, track, tau2, tv, m["diverged"] > 0, m["t_diverged"])
+
+
+def _combined(spec: LossSpec, T: float, track, tau2, tv, diverged, t_diverged):
+    """One scenario's loss from its terms (either loop's): ``track + w_tau tau2 + w_tv tv``, or
+    where it ``diverged`` the penalty ``divergence_penalty (1 + (T - t_diverged) / T)`` plus its
+    tracking term up to its last good state."""
     L = jnp.nan_to_num(track + spec.weight_torque * tau2 + spec.weight_variation * tv)
-    early = (T - jnp.nan_to_num(m["t_diverged"], nan=T)) / T
-    L_div = spec.divergence_penalty * (1.0 + early) + track
-    return jnp.where(m["diverged"] > 0, L_div, L)
+    early = (T - jnp.nan_to_num(t_diverged, nan=T)) / T
+    L_div = spec.divergence_penalty * (1.0 + early) + jnp.nan_to_num(track)
+    return jnp.where(diverged, L_div, L)
 
 
 def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
