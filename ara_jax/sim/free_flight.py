@@ -41,7 +41,7 @@ from ..model.kinematics import rot_z
 from ..model.plants import PhysicalArm
 from ..model.rotation import quat_to_rotation
 from .hardware import Actuator, Sensor
-from .simulate import diagnostics
+from .simulate import batched_as, diagnostics
 
 __all__ = [
     "Wind",
@@ -365,7 +365,8 @@ def simulate_free(
 
     held0 = jnp.zeros(k, dtype) if sampled else ()
     first = sample(t0, sc.x0, aux0, n0, held0, arm0)
-    carry0 = (t0, sc.x0, aux0, n0, held0, arm0)
+    x0, aux0, held0, arm0 = batched_as((sc.x0, aux0, held0, arm0), sc.x0.v)
+    carry0 = (t0, x0, aux0, n0, held0, arm0)
     _, rest = jax.lax.scan(block, carry0, None, length=steps // save_every)
     out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
     return FreeTrajectory(*out)

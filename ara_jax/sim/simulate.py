@@ -429,6 +429,21 @@ def _loop_start(scenario: Scenario, settings: SimSettings):
     return (y0, lo0, acc0), prepare(scenario)
 
 
+def batched_as(tree, ref):
+    """``tree``, every leaf made a function of ``ref`` (its value unchanged: a select whose
+    predicate is constant true). Under ``vmap`` a leaf of the loop's initial carry built from
+    constants (zeros, flags) is unbatched, and the batching rule of ``scan`` and ``fori_loop``
+    retraces the loop's body until it finds which carries the batch reaches, one pass per link
+    of the chain; with the carry batched as ``ref`` from the start, one pass does."""
+    r = jnp.ravel(ref)[0]
+    return jax.tree_util.tree_map(
+        lambda x: jax.lax.select(
+            jnp.ones(jnp.shape(x), bool), x, jnp.broadcast_to(r.astype(x.dtype), jnp.shape(x))
+        ),
+        tree,
+    )
+
+
 def _finish(settings: SimSettings, scenario: Scenario, carry) -> Metrics:
     yT, loT, accT = carry
     if loT:  # the compensated state's value, rounded once
@@ -572,6 +587,7 @@ def simulate_trajectory(
     if not settings.fixed_step:
         return _simulate_adaptive(scenario, settings)
     carry0, prepared = _loop_start(scenario, settings)
+    carry0 = batched_as(carry0, scenario.q0)
     y0, _, acc0 = carry0
     template = _initial_state(scenario)
     dtype = jnp.result_type(scenario.q0)
