@@ -22,8 +22,14 @@ import pytest
 # module for parallel code generation is only overhead: one split costs 20% less compile on
 # the robust loop (0.94 -> 0.75 s) and 8% on the free-flying robot's (18.7 -> 17.3 s), the
 # programs running as fast (2-core AMD EPYC, one core, 2026-12-17).
+# XLA's backend optimisation level 1 instead of its default: four of the suite's programs (a
+# closed loop, its gradient and forward mode, the free loop) compiled in 5-12% less time in
+# paired runs (40.5 -> 35.9 s, 26.7 -> 25.5 s) and ran as fast; level 0 halved the compiles
+# but ran the tuning loops slower (the actuated CVaR tuning test, whole: 65 -> 113 s).
 os.environ.setdefault(
-    "XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1"
+    "XLA_FLAGS",
+    "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1"
+    " --xla_backend_optimization_level=1",
 )
 os.environ.setdefault("MPLBACKEND", "Agg")
 _CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ara-jax" / "jax"
