@@ -54,6 +54,19 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 
+def pytest_collection_modifyitems(config, items):
+    """The long units of work first: an ``xdist_group`` (one worker runs a group whole; the
+    sweeps' is about 4 minutes cold) and the tests marked ``long``, then the rest in their
+    order. pytest-xdist hands each worker the next unit as it runs short of work, so the short
+    tests at the end fill the gaps and the two workers finish together; in file order the
+    tuning files' long tests came last and one worker ran alone for a minute at the end."""
+
+    def first(item):
+        return item.get_closest_marker("xdist_group") or item.get_closest_marker("long")
+
+    items.sort(key=lambda item: 0 if first(item) else 1)  # stable: each part keeps its order
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_sessionfinish(session, exitstatus):
     """A pytest-xdist worker frees its compiled programs before it tells the controller it is

@@ -61,6 +61,7 @@ def problem(text, **over):
     return raw, parse_tune(raw, resolve(raw))
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("mode", ["forward", "reverse"])
 def test_tuner_gradient_equals_finite_differences(mode):
     # float64, and a smooth friction sign too: the plant's own sgn(dq) is not differentiable.
@@ -92,6 +93,7 @@ def test_tuner_gradient_equals_finite_differences(mode):
             assert abs(float(fd)) > 0
 
 
+@pytest.mark.long
 def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
     p = tmp_path / "t.toml"
     p.write_text(TUNE)
@@ -148,6 +150,7 @@ class Interrupted(Exception):
     """Raised from ``on_step``: the run stops there, as a killed one would."""
 
 
+@pytest.mark.long
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     """Interrupted after step 3 of 4 with a checkpoint due every 2 steps: the interrupt writes
     the checkpoint of step 3 (the state is in memory), --resume continues from it and ends where
@@ -195,6 +198,7 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     assert files(full) == before
 
 
+@pytest.mark.long
 def test_cmaes_and_structure_search(tmp_path):
     """A structure search by CMA-ES, both node counts one batch: one program for both; the
     population's pieces on 1 and 3 threads give the same tuned.json bits (issue 27)."""
@@ -225,6 +229,7 @@ def test_cmaes_and_structure_search(tmp_path):
     assert (tmp_path / "o" / "structure.png").exists()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(
     "method, mode",
     # CMA-ES's batch is the same vmap over node counts; make test has its structure search
