@@ -61,8 +61,7 @@ def problem(text, **over):
     return raw, parse_tune(raw, resolve(raw))
 
 
-@pytest.mark.long
-@pytest.mark.parametrize("mode", ["forward", "reverse"])
+@pytest.mark.parametrize("mode", ["forward", pytest.param("reverse", marks=pytest.mark.long)])
 def test_tuner_gradient_equals_finite_differences(mode):
     # float64, and a smooth friction sign too: the plant's own sgn(dq) is not differentiable.
     text = TUNE.replace('precision = "float32"', "x64 = true").replace(
