@@ -72,21 +72,26 @@ def test_an_interrupt_inside_a_gc_callback_arrives_after_it():
     nothing there and interrupts the main thread again once out of it."""
     guard = Interrupts()
 
+    ends = []
+
     def callback(phase, info):
         if phase == "start":
             guard._handler(signal.SIGINT, sys._getframe())
+        else:
+            ends.append(time.monotonic())
 
     before = signal.signal(signal.SIGINT, guard._handler)  # the redelivery's handler too
     gc.collect()
     gc.callbacks.append(callback)
     try:
-        t0 = time.monotonic()
         with pytest.raises(KeyboardInterrupt):
             gc.collect()
             gc.callbacks.remove(callback)
             for _ in range(100):  # the interrupt comes 50 ms after the callback, here
                 time.sleep(0.05)
-        assert time.monotonic() - t0 < 2
+        # Counted from the collection's end: in a process holding many compiled programs the
+        # collection itself took 3 s (the whole suite in one process).
+        assert time.monotonic() - ends[0] < 2
     finally:
         if callback in gc.callbacks:
             gc.callbacks.remove(callback)
