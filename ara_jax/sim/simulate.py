@@ -434,7 +434,11 @@ def batched_as(tree, ref):
     predicate is constant true). Under ``vmap`` a leaf of the loop's initial carry built from
     constants (zeros, flags) is unbatched, and the batching rule of ``scan`` and ``fori_loop``
     retraces the loop's body until it finds which carries the batch reaches, one pass per link
-    of the chain; with the carry batched as ``ref`` from the start, one pass does."""
+    of the chain; with the carry batched as ``ref`` from the start, one pass does.
+
+    ``tree``: a pytree of arrays of any shapes and dtypes; ``ref``: an array of the trajectory
+    (its first element is read); the result has ``tree``'s structure, shapes, dtypes and values.
+    """
     r = jnp.ravel(ref)[0]
     return jax.tree_util.tree_map(
         lambda x: jax.lax.select(
