@@ -225,10 +225,11 @@ def test_changed_config_refuses_to_resume(tmp_path, capsys):
     )
 
 
-#: The command's processes of these tests compile on the one core of their pytest-xdist worker
-#: (they inherit its affinity), where one LLVM module is cheaper than parallel splits
-#: (tests/conftest.py); the command adds its own options to these.
-ONE_SPLIT = "--xla_cpu_parallel_codegen_split_count=1"
+#: The command's processes of these tests compile with the suite's XLA options (tests/conftest.py:
+#: one LLVM module on the one core of their pytest-xdist worker, whose affinity they inherit, and
+#: the cheaper compile); the command adds its own options to these. The three runs compared
+#: below share the options, so their programs differ only in the split under test.
+SUITE_FLAGS = os.environ.get("XLA_FLAGS", "--xla_cpu_parallel_codegen_split_count=1")
 
 
 def _sweep_subprocess(cfg_path, out, env_extra, *extra):
@@ -290,7 +291,7 @@ def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
         _sweep_subprocess(
             cfg_path,
             tmp_path / "mp",
-            {"XLA_FLAGS": ONE_SPLIT},
+            {"XLA_FLAGS": SUITE_FLAGS},
             "--coordinator",
             f"127.0.0.1:{port}",
             "--num-processes",
@@ -300,11 +301,11 @@ def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
         )
         for i in range(2)
     ]
-    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": ONE_SPLIT})
+    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": SUITE_FLAGS})
     four = _sweep_subprocess(
         cfg_path,
         tmp_path / "four",
-        {"XLA_FLAGS": f"{ONE_SPLIT} --xla_force_host_platform_device_count=4"},
+        {"XLA_FLAGS": f"{SUITE_FLAGS} --xla_force_host_platform_device_count=4"},
     )
     for p in (*procs, one, four):
         _, err = p.communicate(timeout=600)
