@@ -24,13 +24,19 @@ import pytest
 # programs running as fast (2-core AMD EPYC, one core, 2026-12-17).
 # XLA's backend optimisation level 1 instead of its default: four of the suite's programs (a
 # closed loop, its gradient and forward mode, the free loop) compiled in 5-12% less time in
-# paired runs (40.5 -> 35.9 s, 26.7 -> 25.5 s) and ran as fast; level 0 halved the compiles
-# but ran the tuning loops slower (the actuated CVaR tuning test, whole: 65 -> 113 s).
+# paired runs (40.5 -> 35.9 s, 26.7 -> 25.5 s) and ran as fast.
 os.environ.setdefault(
     "XLA_FLAGS",
     "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1"
     " --xla_backend_optimization_level=1",
 )
+# Most tests run their programs for well under a second: for them JAX's
+# ``jax_disable_most_optimizations`` (XLA's optimisation level 0 and no expensive LLVM passes)
+# halves the compile (one closed loop's gradient 12.6 -> 7.8 s, the free loop 2.4 -> 1.2 s) at a
+# program 1.1-1.9x slower. The tests that run long enough for the optimisation to pay, the
+# tuning runs above all, are marked ``optimized`` and compile at level 1 (the fixture below;
+# the flag is read at each compile). The CLI processes the tests start inherit the setting.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 _CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ara-jax" / "jax"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
@@ -52,6 +58,22 @@ if _WORKER.startswith("gw") and hasattr(os, "sched_setaffinity"):
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture(autouse=True)
+def _optimized(request):
+    """A test marked ``optimized`` compiles its programs with XLA's optimisation (see above).
+    A program already compiled in this worker is reused as it is (JAX's in-memory caches do not
+    key on the flag; the persistent cache does)."""
+    if request.node.get_closest_marker("optimized") is None:
+        yield
+        return
+    before = jax.config.values["jax_disable_most_optimizations"]
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
 
 
 def pytest_collection_modifyitems(config, items):

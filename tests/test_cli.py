@@ -276,6 +276,7 @@ def test_command_process_compiles_loops_into_one_function(tmp_path):
         "print('xla_cpu_small_call' in f.lower(jnp.ones(128)).compile().as_text())"
     )
     env = {**os.environ, "XLA_FLAGS": ""}
+    env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)  # the suite's cheaper compile (conftest)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "True"

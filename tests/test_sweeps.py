@@ -143,6 +143,7 @@ def test_nodes_axis_masks_nodes():
     assert abs(res.metrics["rms_error"][j, 0] - res.metrics["rms_error"][i, 0]) > 0
 
 
+@pytest.mark.optimized
 def test_sweep_compiles_once(tmp_path):
     # A settle time of its own: a structure no other test has built in this process.
     text = GRID.replace("settle_time = 0.1", "settle_time = 0.1234")
@@ -170,6 +171,7 @@ def stop_after(n):
     return on_progress
 
 
+@pytest.mark.optimized
 def test_resume_after_interruption_is_identical(tmp_path, capsys):
     cfg_path = tmp_path / "g.toml"
     cfg_path.write_text(GRID.replace("chunk_size = 4", "chunk_size = 2"))
@@ -559,6 +561,7 @@ def test_float64_sweep_compiles_within_memory_under_the_commands_xla_options(tmp
         "runpy.run_module('ara_jax', run_name='__main__')"
     )
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": ""}
+    env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)  # the suite's cheaper compile (conftest)
     r = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
     )

@@ -92,6 +92,7 @@ def test_tuner_gradient_equals_finite_differences(mode):
             assert abs(float(fd)) > 0
 
 
+@pytest.mark.optimized
 @pytest.mark.long
 def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
     p = tmp_path / "t.toml"
@@ -149,6 +150,7 @@ class Interrupted(Exception):
     """Raised from ``on_step``: the run stops there, as a killed one would."""
 
 
+@pytest.mark.optimized
 @pytest.mark.long
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     """Interrupted after step 3 of 4 with a checkpoint due every 2 steps: the interrupt writes
@@ -197,6 +199,7 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     assert files(full) == before
 
 
+@pytest.mark.optimized
 @pytest.mark.long
 def test_cmaes_and_structure_search(tmp_path):
     """A structure search by CMA-ES, both node counts one batch: one program for both; the

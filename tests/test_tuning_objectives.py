@@ -119,6 +119,7 @@ mode = "grid"
 )
 
 
+@pytest.mark.optimized
 @pytest.mark.long
 def test_actuated_tuning_with_cvar_leakage_and_anti_windup(tmp_path):
     """End to end on the actuated, noisy plant: CVaR over the scenarios, leakage and the
