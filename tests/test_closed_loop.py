@@ -88,7 +88,8 @@ def test_every_controller_runs_and_the_papers_beat_the_baselines():
 
 
 def test_jit_equals_disable_jit():
-    flat = {"sim.t_final": 0.004, "sim.save_dt": 0.002, "sim.settle_time": 0.002}
+    # 20 steps: without jit every operation of every step is dispatched on its own.
+    flat = {"sim.t_final": 0.002, "sim.save_dt": 0.001, "sim.settle_time": 0.001}
     _, sc, st = make(flat)
     fast = SIM(sc, st, True)
     with jax.disable_jit():

@@ -287,7 +287,10 @@ def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
     import json
 
     cfg_path = tmp_path / "r.toml"
-    cfg_path.write_text(_with_precision(precision))
+    # A 0.1 s horizon: the splits are what is under test, and each of the four processes runs
+    # its 9 scenarios in a third of the time of RANDOM's 0.3 s.
+    text = _with_precision(precision).replace("t_final = 0.3", "t_final = 0.1")
+    cfg_path.write_text(text.replace("settle_time = 0.1", "settle_time = 0.05"))
     port = _free_port()
     procs = [
         _sweep_subprocess(
