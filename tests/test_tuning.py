@@ -92,6 +92,13 @@ def test_tuner_gradient_equals_finite_differences(mode):
             assert abs(float(fd)) > 0
 
 
+#: The two runs of TUNE's gradient tuning in one worker, one after the other: started together on
+#: two workers, each compiled the same programs (19 s of compile each, cold); in one, the second
+#: loads them from the persistent cache.
+TUNE_RUNS = pytest.mark.xdist_group("tune_runs")
+
+
+@TUNE_RUNS
 @pytest.mark.optimized
 @pytest.mark.long
 def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
@@ -150,6 +157,7 @@ class Interrupted(Exception):
     """Raised from ``on_step``: the run stops there, as a killed one would."""
 
 
+@TUNE_RUNS
 @pytest.mark.optimized
 @pytest.mark.long
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
