@@ -1,0 +1,132 @@
+"""Where the free-flying robot's step spends its time: the loop of benchmarks/free_flight.py with
+its parts taken away one at a time (#23).
+
+    python benchmarks/free_flight_stages.py [--batch 256] [--steps 2000] [--repeat 3]
+
+The same robot, dt and manifold RK4 step as benchmarks/free_flight.py, float64, ``vmap`` over B
+lanes, each lane its own initial shoulder angle (1e-4 rad apart), so that no part of the step is
+the same in every lane (XLA computes such a part once for all). Rows:
+
+- the geometric flight controller with the ``full``, ``static`` and ``none`` arm compensation,
+  each with the adaptive RBF arm controller, then ``full`` and ``none`` with the PD controller;
+- the coupled dynamics alone: ``accelerations`` under a constant input (the controllers, the
+  rotors' lag and the allocation taken out), the open loop of ``mujoco.rollout``'s rows.
+
+Reported: trajectory-steps/s of the median run, its wall and CPU time, and the CPU time per
+lane-step (the four Runge-Kutta evaluations together). The runs are interleaved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "tests"))
+sys.path.insert(1, str(HERE.parent))
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+from free_flight import DT  # noqa: E402
+from machine import cpu_model  # noqa: E402
+
+ARM = {
+    "plant.model": "physical",
+    "plant.mount": [0.0, 0.0, -0.15],
+    "reference.offset": [-0.5, 0.3],
+    "reference.amplitude": [0.2, 0.3],
+    "initial.q": [-0.5, 0.3],
+    "disturbance.coulomb": [0.0, 0.0],
+}
+
+
+def scenario(compensation: str, arm_kind: str):
+    """The benchmark's robot with the flight controller's ``compensation`` and the arm
+    controller ``arm_kind``, float64."""
+    from helpers import make
+    from test_free_flight import flying
+
+    sc = flying(compensation, 0.2)
+    _, arm, _ = make({**ARM, "controller.kind": arm_kind})
+    return eqx.tree_at(lambda s: s.arm, sc, arm.controller)
+
+
+def program(sc, B: int, steps: int, dynamics_only: bool = False):
+    """A compiled run of B lanes over ``steps`` steps; returns the lanes' final joint angles."""
+    from ara_jax.model.floating import accelerations, rk4_step
+    from ara_jax.sim.free_flight import Aux, free_field
+
+    dtype = jnp.float64
+    h = jnp.asarray(DT, dtype)
+
+    def run(dq0):
+        s = eqx.tree_at(lambda s: s.x0.q, sc, sc.x0.q.at[0].add(dq0))
+        lag0 = jnp.clip(s.flight(0.0, s.x0, jnp.zeros(2, dtype)), 0.0, s.thrust_max)
+        aux0 = Aux(s.arm.init(dtype), lag0)
+        n = s.x0.q.shape[0]
+        # hover thrust along body z, the arm unactuated: the open loop's constant input
+        u0 = jnp.zeros(6 + n, dtype).at[5].set(jnp.sum(lag0))
+
+        def field(t, y, z):
+            if dynamics_only:
+                return accelerations(s.robot, y, u0), jax.tree_util.tree_map(jnp.zeros_like, z)
+            return free_field(s, t, y, z)
+
+        def one(c, _):
+            t, x, aux = c
+            x, aux = rk4_step(lambda y, z, st: field(t + st, y, z), x, h, aux=aux)
+            return (t + h, x, aux), None
+
+        c0 = (jnp.zeros((), dtype), s.x0, aux0)
+        return jax.lax.scan(one, c0, None, length=steps)[0][1].q
+
+    dq0 = 1e-4 * jnp.arange(B, dtype=dtype)
+    compiled = jax.jit(jax.vmap(run)).lower(dq0).compile()
+    return lambda: np.asarray(compiled(dq0))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    rows = {
+        "geometric full + adaptive RBF": scenario("full", "adaptive_rbf"),
+        "geometric static + adaptive RBF": scenario("static", "adaptive_rbf"),
+        "geometric none + adaptive RBF": scenario("none", "adaptive_rbf"),
+        "geometric full + PD": scenario("full", "pd"),
+        "geometric none + PD": scenario("none", "pd"),
+    }
+    fns = {k: program(sc, a.batch, a.steps) for k, sc in rows.items()}
+    fns["coupled dynamics alone (constant input)"] = program(
+        rows["geometric none + PD"], a.batch, a.steps, dynamics_only=True
+    )
+    for f in fns.values():
+        f()  # compiled and run once before timing
+    times = {k: [] for k in fns}
+    for _ in range(a.repeat):
+        for k, f in fns.items():
+            w, c = time.perf_counter(), time.process_time()
+            f()
+            times[k].append((time.perf_counter() - w, time.process_time() - c))
+    n = a.batch * a.steps
+    print(f"{cpu_model()}; B = {a.batch}, {a.steps} steps of {DT} s, float64, RK4")
+    print(f"{'path':42s} {'traj-steps/s':>12s} {'wall s':>7s} {'CPU s':>7s} {'CPU us/step':>11s}")
+    for k, v in times.items():
+        w = statistics.median(x[0] for x in v)
+        c = statistics.median(x[1] for x in v)
+        print(f"{k:42s} {n / w:12.3g} {w:7.3f} {c:7.3f} {1e6 * c / n:11.2f}")
+
+
+if __name__ == "__main__":
+    main()
