@@ -78,7 +78,7 @@ def _optimized(request):
 
 def pytest_collection_modifyitems(config, items):
     """The long units of work first: an ``xdist_group`` (one worker runs a group whole; the
-    sweeps' is about 4 minutes cold) and the tests marked ``long``, then the rest in their
+    sweeps' took 2 minutes cold at d24b126) and the tests marked ``long``, then the rest in their
     order. pytest-xdist hands each worker the next unit as it runs short of work, so the short
     tests at the end fill the gaps and the two workers finish together; in file order the
     tuning files' long tests came last and one worker ran alone for a minute at the end."""

@@ -1,5 +1,7 @@
 """Shared helpers: short-horizon scenarios built from config dicts."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 
@@ -13,6 +15,13 @@ SIM = jax.jit(simulate, static_argnums=(1, 2))
 #: compiles in half the time (4.0 s against 8.7 s, traced in 3.3 s against 6.1 s: the adaptive
 #: loop's gradient, one core of the 2-core AMD EPYC, 2026-12-17).
 THREE_NODES = {"controller.rbf.centres": [-1.2, 0.0, 1.2]}
+
+
+def command_environment(**extra) -> dict:
+    """This process's environment without the suite's XLA options and compile level
+    (tests/conftest.py): a process started with it runs as the command runs for a user."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_DISABLE_MOST_OPTIMIZATIONS"}
+    return {**env, "XLA_FLAGS": "", **extra}
 
 
 def nested(flat: dict) -> dict:

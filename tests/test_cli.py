@@ -2,11 +2,11 @@
 
 import csv
 import json
-import os
 import subprocess
 import sys
 
 import pytest
+from helpers import command_environment
 
 from ara_jax.app.main import main
 
@@ -275,8 +275,7 @@ def test_command_process_compiles_loops_into_one_function(tmp_path):
         "f = jax.jit(lambda x: jax.lax.fori_loop(0, 10, lambda i, x: jnp.sin(x) * x, x)); "
         "print('xla_cpu_small_call' in f.lower(jnp.ones(128)).compile().as_text())"
     )
-    env = {**os.environ, "XLA_FLAGS": ""}
-    env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)  # the suite's cheaper compile (conftest)
+    env = command_environment()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "True"

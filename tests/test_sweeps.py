@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import command_environment
 
 from ara_jax.app.main import main
 from ara_jax.app.run import run
@@ -227,14 +228,10 @@ def test_changed_config_refuses_to_resume(tmp_path, capsys):
     )
 
 
-#: The command's processes of these tests compile with the suite's XLA options (tests/conftest.py:
-#: one LLVM module on the one core of their pytest-xdist worker, whose affinity they inherit, and
-#: the cheaper compile); the command adds its own options to these. The three runs compared
-#: below share the options, so their programs differ only in the split under test.
-SUITE_FLAGS = os.environ.get("XLA_FLAGS", "--xla_cpu_parallel_codegen_split_count=1")
-
-
 def _sweep_subprocess(cfg_path, out, env_extra, *extra):
+    """The command in a process of its own. It inherits the suite's XLA options and compile
+    level (tests/conftest.py: one LLVM module on the one core of its pytest-xdist worker, whose
+    affinity it inherits, and the cheaper compile) and adds its own; ``env_extra`` on top."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu", **env_extra}
     return subprocess.Popen(
         [
@@ -296,7 +293,7 @@ def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
         _sweep_subprocess(
             cfg_path,
             tmp_path / "mp",
-            {"XLA_FLAGS": SUITE_FLAGS},
+            {},
             "--coordinator",
             f"127.0.0.1:{port}",
             "--num-processes",
@@ -306,11 +303,11 @@ def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
         )
         for i in range(2)
     ]
-    one = _sweep_subprocess(cfg_path, tmp_path / "one", {"XLA_FLAGS": SUITE_FLAGS})
+    one = _sweep_subprocess(cfg_path, tmp_path / "one", {})
     four = _sweep_subprocess(
         cfg_path,
         tmp_path / "four",
-        {"XLA_FLAGS": f"{SUITE_FLAGS} --xla_force_host_platform_device_count=4"},
+        {"XLA_FLAGS": os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=4"},
     )
     for p in (*procs, one, four):
         _, err = p.communicate(timeout=600)
@@ -563,8 +560,7 @@ def test_float64_sweep_compiles_within_memory_under_the_commands_xla_options(tmp
         f"sys.argv = ['ara-jax', 'sweep', *{args!r}]; "
         "runpy.run_module('ara_jax', run_name='__main__')"
     )
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": ""}
-    env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)  # the suite's cheaper compile (conftest)
+    env = command_environment(JAX_PLATFORMS="cpu")
     r = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
     )
