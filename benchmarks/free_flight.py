@@ -45,18 +45,19 @@ from machine import cpu_model  # noqa: E402
 DT = 2e-4
 
 
-def _scenario(dtype):
+def _scenario(dtype, compensation: str = "full", arm_kind: str = "adaptive_rbf"):
     """The benchmark's robot and controllers (the adaptive RBF arm controller following a sine
-    about a pose, the geometric flight controller with the full compensation), in ``dtype``."""
+    about a pose, the geometric flight controller with the full compensation), in ``dtype``;
+    benchmarks/free_flight_stages.py names other ``compensation`` and ``arm_kind``."""
     from helpers import make
     from test_free_flight import flying
 
-    sc = flying("full", 0.2)
+    sc = flying(compensation, 0.2)
     _, arm, _ = make(
         {
             "plant.model": "physical",
             "plant.mount": [0.0, 0.0, -0.15],
-            "controller.kind": "adaptive_rbf",
+            "controller.kind": arm_kind,
             "reference.offset": [-0.5, 0.3],
             "reference.amplitude": [0.2, 0.3],
             "initial.q": [-0.5, 0.3],

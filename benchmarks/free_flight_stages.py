@@ -36,28 +36,8 @@ import jax.numpy as jnp  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from free_flight import DT  # noqa: E402
+from free_flight import DT, _scenario  # noqa: E402
 from machine import cpu_model  # noqa: E402
-
-ARM = {
-    "plant.model": "physical",
-    "plant.mount": [0.0, 0.0, -0.15],
-    "reference.offset": [-0.5, 0.3],
-    "reference.amplitude": [0.2, 0.3],
-    "initial.q": [-0.5, 0.3],
-    "disturbance.coulomb": [0.0, 0.0],
-}
-
-
-def scenario(compensation: str, arm_kind: str):
-    """The benchmark's robot with the flight controller's ``compensation`` and the arm
-    controller ``arm_kind``, float64."""
-    from helpers import make
-    from test_free_flight import flying
-
-    sc = flying(compensation, 0.2)
-    _, arm, _ = make({**ARM, "controller.kind": arm_kind})
-    return eqx.tree_at(lambda s: s.arm, sc, arm.controller)
 
 
 def program(sc, B: int, steps: int, dynamics_only: bool = False):
@@ -100,12 +80,13 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
+    f64 = jnp.float64
     rows = {
-        "geometric full + adaptive RBF": scenario("full", "adaptive_rbf"),
-        "geometric static + adaptive RBF": scenario("static", "adaptive_rbf"),
-        "geometric none + adaptive RBF": scenario("none", "adaptive_rbf"),
-        "geometric full + PD": scenario("full", "pd"),
-        "geometric none + PD": scenario("none", "pd"),
+        "geometric full + adaptive RBF": _scenario(f64, "full", "adaptive_rbf"),
+        "geometric static + adaptive RBF": _scenario(f64, "static", "adaptive_rbf"),
+        "geometric none + adaptive RBF": _scenario(f64, "none", "adaptive_rbf"),
+        "geometric full + PD": _scenario(f64, "full", "pd"),
+        "geometric none + PD": _scenario(f64, "none", "pd"),
     }
     fns = {k: program(sc, a.batch, a.steps) for k, sc in rows.items()}
     fns["coupled dynamics alone (constant input)"] = program(
