@@ -196,6 +196,10 @@ def run_export_c_command(args, progress=print) -> int:
     else:
         config = str(source) if source is not None else None
     cfg = load_config(config, args.set or (), gains)
+    if gains:
+        from .envelope import warn_outside
+
+        warn_outside(gains, cfg)
     kind = cfg["controller.kind"]
     if CONTROLLER_KINDS[kind].reads_clock:
         raise ConfigError(

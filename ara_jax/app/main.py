@@ -92,6 +92,10 @@ def cmd_simulate(args) -> int:
 
     cfg = load_config(args.config, args.set or (), args.gains)
     free = flies(cfg)
+    if args.gains:
+        from .envelope import warn_outside
+
+        warn_outside(args.gains, cfg)
     if args.animate and not free:
         return _err([f"--animate: the side view is a free base's, got base.motion = "
                      f"{cfg['base.motion']!r}"])  # fmt: skip
@@ -201,6 +205,12 @@ def cmd_tune(args) -> int:
     from .tune import run_tune_command
 
     return run_tune_command(args, progress=_progress)
+
+
+def cmd_envelope(args) -> int:
+    from .envelope import run_envelope_command
+
+    return run_envelope_command(args, progress=_progress)
 
 
 def cmd_export_c(args) -> int:
@@ -387,6 +397,23 @@ def build_parser() -> argparse.ArgumentParser:
         "process may use; tune.pieces sets the cut, and results are the same bits whatever N)",
     )
     s.set_defaults(func=cmd_tune)
+
+    s = command(
+        "envelope", "where the reference can be followed within the actuator's (and rotors') limits"
+    )
+    _config_arguments(s, optional=False)
+    s.add_argument(
+        "--axis",
+        action="append",
+        metavar="KEY=START:STOP[:NUM]",
+        help="an axis to map (repeatable; default: [tune.envelope], else the training ranges, "
+        "else the [sweep] axes)",
+    )
+    s.add_argument(
+        "--num", type=int, default=None, metavar="N", help="grid points an axis without its own"
+    )
+    _out_argument(s, "out/envelope", "output folder (envelope.csv, envelope.png)")
+    s.set_defaults(func=cmd_envelope)
 
     s = command("export", "write the gains of a config as tuned.json")
     _config_arguments(s, optional=True)

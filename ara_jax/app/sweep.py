@@ -51,8 +51,10 @@ def run_sweep(
     mesh_devices=None,
     on_chunk=None,
     threads: int | None = None,
+    columns: dict[str, np.ndarray] | None = None,
 ) -> SweepResult:
-    """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json.
+    """Run a sweep; with ``out_dir`` it is resumable and writes results.csv and manifest.json
+    (``columns``: more columns of results.csv, a value a scenario, after its own).
 
     ``on_chunk(index, computed)``, if given, is called after each chunk computed by this call
     (and written, with ``out_dir``): ``index`` of the chunk, ``computed`` so far. An exception
@@ -61,11 +63,11 @@ def run_sweep(
     ``threads``: host threads per device (:func:`~ara_jax.batch.run_batch`); default one per
     CPU this process may use. The results do not depend on it, bit for bit."""
     res = sweep_config(cfg, spec, out_dir, progress, mesh_devices, on_chunk, threads)
-    _write_unless_finished(res, cfg, spec, mesh_devices)
+    _write_unless_finished(res, cfg, spec, mesh_devices, columns)
     return res
 
 
-def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices) -> None:
+def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices, columns=None):
     """results.csv and manifest.json of a sweep with an ``out_dir`` (the writing process only);
     a re-run of a finished sweep leaves them (and their timing) alone."""
     out_dir = res.out_dir
@@ -74,7 +76,7 @@ def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices)
     if res.chunks_computed == 0 and (out_dir / "manifest.json").exists():
         return
     devices = mesh_devices if mesh_devices is not None else jax.devices()
-    write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec))
+    write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec), columns)
 
 
 def metric_names(res: SweepResult) -> tuple[str, ...]:
@@ -100,19 +102,30 @@ def _columns(res: SweepResult) -> list[tuple[str, str, int | None]]:
     return cols
 
 
-def results_table(spec: SweepSpec, res: SweepResult) -> tuple[list[str], list[list[Any]]]:
+def results_table(
+    spec: SweepSpec, res: SweepResult, columns: dict[str, np.ndarray] | None = None
+) -> tuple[list[str], list[list[Any]]]:
+    """results.csv's header and rows: the index, the structural and numeric axes' values, the
+    metrics (a column per joint of a joint metric), ``t_diverged``, ``status``, then
+    ``columns`` (name -> a value a scenario: ``in_envelope`` with gains that have one)."""
     labels = res.labels or {}
+    columns = columns or {}
     cols = _columns(res)
     header = ["index"] + [a.key for a in spec.structure] + [a.key for a in spec.axes]
-    header += [c for c, _, _ in cols] + ["t_diverged", "status"]
+    header += [c for c, _, _ in cols] + ["t_diverged", "status", *columns]
     rows = []
     m = res.metrics
     for i in range(res.values.shape[0]):
         row: list[Any] = [i, *(labels[a.key][i] for a in spec.structure), *res.values[i].tolist()]
         row += [float(m[name][i] if j is None else m[name][i, j]) for _, name, j in cols]
         row += [float(m["t_diverged"][i]), res.status[i]]
+        row += [_cell(v[i]) for v in columns.values()]
         rows.append(row)
     return header, rows
+
+
+def _cell(v):
+    return bool(v) if isinstance(v, (bool, np.bool_)) else v
 
 
 def results_units(spec: SweepSpec, res: SweepResult | None = None) -> dict[str, str]:
@@ -130,8 +143,10 @@ def results_units(spec: SweepSpec, res: SweepResult | None = None) -> dict[str, 
     return units
 
 
-def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices, version, h):
-    header, rows = results_table(spec, res)
+def write_results(
+    out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices, version, h, columns=None
+):
+    header, rows = results_table(spec, res, columns)
     write_csv(out_dir / "results.csv", header, rows)
     counts = {s: res.status.count(s) for s in STATUS}
     write_json(
@@ -144,7 +159,7 @@ def write_results(out_dir: Path, cfg, spec: SweepSpec, res: SweepResult, devices
             "precision": cfg["sim.precision"],
             "group_width": GROUP_LANES,
             "status_counts": counts,
-            "units": results_units(spec, res),
+            "units": {**results_units(spec, res), **dict.fromkeys(columns or {}, "")},
             "versions": {"ara_jax": version, "jax": jax.__version__, "numpy": np.__version__},
             "devices": [str(d) for d in devices],
             "processes": jax.process_count(),
@@ -170,14 +185,18 @@ def run_structured_sweep(
     mesh_devices=None,
     on_chunk=None,
     threads: int | None = None,
+    columns: dict[str, np.ndarray] | None = None,
 ) -> SweepResult:
     """A sweep whose axes may be structural (``spec.structure``: the controller's kind, a sign,
     the solver): each combination of their values is resolved from ``raw`` and run as its own
     sweep of the numeric axes (its own compiled program, resumable in ``out_dir/parts/NN``),
     and the rows come together in one results.csv, a column per structural key, the
-    combinations outermost in the order given. Without structural axes, :func:`run_sweep`."""
+    combinations outermost in the order given. Without structural axes, :func:`run_sweep`.
+    ``columns``: more columns of results.csv (:func:`run_sweep`), a value a row."""
     if not spec.structure:
-        return run_sweep(resolve(raw), spec, out_dir, progress, mesh_devices, on_chunk, threads)
+        return run_sweep(
+            resolve(raw), spec, out_dir, progress, mesh_devices, on_chunk, threads, columns
+        )
     out_dir = Path(out_dir) if out_dir is not None else None
     writer = jax.process_index() == 0
     if out_dir is not None and writer:
@@ -215,7 +234,7 @@ def run_structured_sweep(
         scenarios_computed=sum(n_done),
     )
     if out_dir is not None:
-        _write_unless_finished(res, resolve(raw), spec, mesh_devices)
+        _write_unless_finished(res, resolve(raw), spec, mesh_devices, columns)
     return res
 
 
@@ -372,7 +391,17 @@ def run_sweep_command(args, progress=print) -> int:
         _, message = (free_feasibility if free else feasibility)(cfg)
         if message:  # checked on the config's own values; the sweep's scenarios vary them
             warnings.warn(f"{message} (at the config's own values)", AraNotice, stacklevel=2)
-    res = run_structured_sweep(raw, spec, out, threads=getattr(args, "threads", None))
+    columns = None
+    if jax.process_index() == 0 and args.gains:
+        from .envelope import warn_outside
+
+        numeric = spec.numeric()
+        inside = warn_outside(args.gains, cfg, numeric, numeric.values())
+        if inside is not None:  # every structural combination runs the same numeric lanes
+            columns = {"in_envelope": np.tile(inside, len(spec.combinations()))}
+    res = run_structured_sweep(
+        raw, spec, out, threads=getattr(args, "threads", None), columns=columns
+    )
     if jax.process_index() == 0:
         if not args.no_plots:
             for name in (metric,) if metric is not None else DEFAULT_PLOTS[free]:

@@ -14,6 +14,7 @@ from ..config.sweep import sweep_axes
 from ..config.tune import TuneSpec, check_tune, tune_hash
 from ..io.files import prepare_out_dir, save_figure, write_csv
 from ..sim.params import apply_axes
+from .envelope import envelope_table, plot_envelope
 from .figures import plot_errors
 from .run import run
 from .tuning import TuneResult, tune_config
@@ -75,6 +76,9 @@ def run_tune_command(args, progress=print) -> int:
 
     if "holdout" in m["before"]:
         for line in holdout_table(m["before"]["holdout"], m["after"]["holdout"]):
+            progress(line)
+    if res.gains.get("envelope"):
+        for line in envelope_table(res.gains["envelope"]):
             progress(line)
     if "ee_error_rms_settled_mean" in b:  # a free base: the end effector's error
         what, key, unit = "end-effector", "ee_error_rms_settled_mean", "m"
@@ -149,11 +153,16 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     ax.set_xlabel("step" if spec.method == "gradient" else "generation")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
     unit = "m^2 s" if res.tree is not None and res.tree.base.flies else "rad^2 s"
-    ax.set_ylabel(f"loss ({unit}, plus the weighted torque terms)")
+    if spec.aggregate == "regret":  # a ratio to the baseline's losses
+        ax.set_ylabel("regret loss (1 = the baseline's gains)")
+    else:
+        ax.set_ylabel(f"loss ({unit}, plus the weighted torque terms)")
     ax.set_title(f"Tuning ({spec.method}): loss")
     ax.grid(alpha=0.3)
     ax.legend()
     save_figure(fig, out / "tuning.png")
+    if res.gains.get("envelope"):
+        save_figure(plot_envelope(res.gains["envelope"]), out / "envelope.png")
     if structure:
         write_csv(
             out / "structure.csv",

@@ -14,22 +14,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._version import __version__
+from ..batch.envelope import compare, feasible_grid
 from ..config.build import params_from_config
 from ..config.gains import gains_from_params
-from ..config.schema import resolve
-from ..config.sweep import SweepSpec, config_hash
+from ..config.schema import key_unit, resolve, sim_settings
+from ..config.sweep import SweepSpec, config_hash, sweep_axes, sweep_base
 from ..config.tune import (
     TuneSpec,
+    baseline_losses,
+    baseline_raw,
     config_values,
     make_problem,
     method_of,
     tune_hash,
     tuned_raw,
 )
+from ..io.files import to_jsonable
 from ..tune.tune import Programs, optimise
 from .sweep import sweep_config
 
-__all__ = ["TuneResult", "tune_config", "evaluate"]
+__all__ = ["TuneResult", "tune_config", "evaluate", "envelope_block"]
 
 
 def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = None) -> dict:
@@ -109,6 +113,60 @@ def _joint_figures(m: dict, ok: np.ndarray) -> dict:
     }
 
 
+def envelope_block(raw: dict, spec: TuneSpec, cfg_t: dict, tree, threads=None) -> dict | None:
+    """The tuned gains against the baseline over ``tune.envelope``'s grid (its ends, edges and
+    corners included): tuned.json's ``envelope`` block (:mod:`ara_jax.config.gains` documents
+    it). Both sets of gains run every grid scenario with the evaluation's own sign and horizon
+    (``cfg_t`` and its tuned ``tree``; the baseline: the config's gains, or ``tune.baseline``'s);
+    the ratio of their settled RMS errors, per joint (and the end effector's on a free base), is
+    summarised over the scenarios that are feasible (:func:`~ara_jax.batch.envelope.feasible_grid`)
+    and that neither diverged on. None without an envelope."""
+    env = spec.envelope
+    if env is None:
+        return None
+    cfg_b = resolve(baseline_raw(raw, spec))
+    table = "tune.envelope"
+    feas = feasible_grid(
+        sweep_base(cfg_b, env), sweep_axes(cfg_b, env, table), env.values(), sim_settings(cfg_b)
+    )
+    runs = {
+        "baseline": sweep_config(cfg_b, env, None, progress=False, threads=threads),
+        "tuned": sweep_config(cfg_t, env, None, progress=False, params=tree, threads=threads),
+    }
+    ok = feas.feasible.copy()
+    for r in runs.values():
+        ok &= np.asarray([st == "ok" for st in r.status])
+    e = {k: r.metrics["rms_error_settled"] for k, r in runs.items()}
+    per = compare(e["tuned"], e["baseline"], ok)
+    joints = [{k: per[k][j] if per[k] is not None else None for k in per} for j in range(2)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worse = np.any(e["tuned"][ok] > e["baseline"][ok], axis=1)
+    block = {
+        "axes": [
+            {"key": a.key, "start": a.start, "stop": a.stop, "num": a.num, "unit": key_unit(a.key)}
+            for a in env.axes
+        ],
+        "baseline": spec.baseline or "config",
+        "metric": "rms_error_settled",
+        "scenarios": int(len(ok)),
+        "feasible": int(feas.feasible.sum()),
+        "compared": int(ok.sum()),
+        "joints": joints,
+        "worse_fraction": float(worse.mean()) if ok.any() else None,
+        "grid": {
+            "values": feas.values,
+            "feasible": feas.feasible,
+            "margin": feas.margin,
+            "tuned": e["tuned"],
+            "baseline": e["baseline"],
+        },
+    }
+    if "ee_error_rms_settled" in runs["tuned"].metrics:  # a free base: the end effector too
+        ee = {k: r.metrics["ee_error_rms_settled"] for k, r in runs.items()}
+        block["end_effector"] = compare(ee["tuned"], ee["baseline"], ok)
+    return to_jsonable(block)
+
+
 class TuneResult(NamedTuple):
     """A tuning run's outcome: ``tree`` the evaluation config's parameter tree with the tuned
     values written in (what was evaluated and exported) and ``cfg`` that config (resolved);
@@ -158,8 +216,12 @@ def tune_config(
     structure = []
     programs = Programs(threads) if programs is None else programs  # this run's problems share it
     threads = programs.threads
+    baseline = None
+    if spec.aggregate == "regret":  # the baseline's losses, once for every node count
+        progress("the baseline's losses on the training sets (the regret objective) ...")
+        baseline = baseline_losses(raw, spec)
     if spec.nodes:
-        setups = [make_problem(raw, spec, nodes=n) for n in spec.nodes]
+        setups = [make_problem(raw, spec, nodes=n, baseline=baseline) for n in spec.nodes]
         probs = [su.problem for su in setups]
         if spec.structure_batched:
             progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
@@ -189,7 +251,7 @@ def tune_config(
         i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
         setup, (theta, history, best_val) = setups[i], runs[i]
     else:
-        setup = make_problem(raw, spec)
+        setup = make_problem(raw, spec, baseline=baseline)
         ((theta, history, best_val),), timing = optimise(
             [setup.problem], method, run, out, resume, progress, on_step=on_step,
             programs=programs, keep=keep,
@@ -213,6 +275,7 @@ def tune_config(
         "before": {s: evaluate(cfg_before, getattr(spec, s), threads=threads) for s in sets},
         "after": {s: evaluate(cfg_t, getattr(spec, s), tree, threads) for s in sets},
         "loss": {
+            "aggregate": spec.aggregate,
             "best_validation": best_val,
             "first_train": history[0]["train_loss"],
             "last_train": history[-1]["train_loss"],
@@ -238,6 +301,13 @@ def tune_config(
         "structure": structure or None,
     }
     gains = gains_from_params(tree.controller, prov, metrics, tree.flight)
+    if spec.envelope is not None:
+        progress(
+            f"comparing with the baseline over the envelope ({spec.envelope.size} scenarios: "
+            + " x ".join(f"{a.key} {a.start:g}-{a.stop:g}" for a in spec.envelope.axes)
+            + ") ..."
+        )
+        gains["envelope"] = envelope_block(raw, spec, cfg_t, tree, threads)
     nodes = getattr(getattr(tree.controller, "rbf", None), "nodes", None)
     return TuneResult(
         config_values(setup, theta),

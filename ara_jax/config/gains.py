@@ -21,7 +21,19 @@ Schema ``ara-jax/tuned-gains``, version 1::
       "flight": {"kind": "geometric", "kx": [3], "kv": [3], "kR": [3], "kW": [3],
                  "arm_compensation": "static"},   # a free base's tuned flight gains (optional)
       "provenance": {...},   # ara_jax version, config sha256, scenario sets, steps, wall time
-      "metrics": {...}       # before and after, train and validation sets
+      "metrics": {...},      # before and after, train and validation sets
+      "envelope": {          # where the gains were compared with a baseline (optional)
+        "axes": [{"key": "plant.payload_mass", "start": 0.0, "stop": 2.6, "num": 7,
+                  "unit": "kg"}, ...],
+        "baseline": "config",            # or the tuned.json named by tune.baseline
+        "metric": "rms_error_settled",   # the error compared, a ratio tuned / baseline
+        "scenarios": 42, "feasible": 38, "compared": 38,
+        "joints": [{"median": r, "p95": r, "worst": r, "worse_fraction": f}, ...],
+        "worse_fraction": f,             # any joint worse, over the scenarios compared
+        "end_effector": {...},           # a free base: the same of ee_error_rms_settled
+        "grid": {"values": [[...]], "feasible": [...], "margin": [...],
+                 "tuned": [[...]], "baseline": [[...]]}   # each grid scenario
+      }
     }
 
 Which gains a kind writes is its declaration (the fields declared with ``gain=True``: robust and
@@ -60,13 +72,19 @@ __all__ = [
     "write_gains",
     "kind_gains",
     "ALL_GAINS",
+    "ENVELOPE_FIELDS",
+    "ENVELOPE_STATS",
 ]
 
 SCHEMA_NAME = "ara-jax/tuned-gains"
 SCHEMA_VERSION = 1
 TOP = {"schema", "version", "controller", "provenance", "metrics"}
 #: Optional top-level blocks: a free base's flight controller (its kind, gains, compensation).
-OPTIONAL_TOP = {"flight"}
+OPTIONAL_TOP = {"flight", "envelope"}
+#: The ``envelope`` block's fields (:func:`_envelope`); ``end_effector`` only on a free base.
+ENVELOPE_FIELDS = {"axes", "baseline", "metric", "scenarios", "feasible", "compared", "joints",
+                   "worse_fraction", "grid"}  # fmt: skip
+ENVELOPE_STATS = ("median", "p95", "worst", "worse_fraction")
 NETS = RBF_INPUTS
 SIGNS = tuple(SIGN_KINDS)
 
@@ -214,6 +232,8 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
         _fail(p)
     if "flight" in doc:
         _flight(source, doc["flight"], p)
+    if "envelope" in doc:
+        _envelope(f"{source}.envelope", doc["envelope"], p)
     if doc.get("schema") != SCHEMA_NAME:
         p.append(f"{source}.schema: expected {SCHEMA_NAME!r}, got {doc.get('schema')!r}")
     v = doc.get("version")
@@ -326,6 +346,79 @@ def _flight(source: str, f: Any, p: list) -> None:
             f"{where}.arm_compensation: expected one of "
             f"{list(own['arm_compensation'].choices)}, got {f['arm_compensation']!r}"
         )
+
+
+def _stat_block(where: str, d: Any, p: list) -> None:
+    """A ratio's statistics: each of :data:`ENVELOPE_STATS` a number >= 0 or null (nothing
+    compared); the fraction within [0, 1]."""
+    if not _complete(where, d, set(ENVELOPE_STATS), p):
+        return
+    for k in ENVELOPE_STATS:
+        v, top = d[k], 1.0 if k == "worse_fraction" else math.inf
+        if not (v is None or (_finite(v) and 0 <= v <= top)):
+            within = "in [0, 1]" if top == 1.0 else ">= 0"
+            p.append(f"{where}.{k}: expected a number {within} or null, got {v!r}")
+
+
+def _complete(where: str, d, required: set, p: list, optional: set = frozenset()) -> bool:
+    """:func:`_fields`, and whether every required field is there to be read."""
+    return _fields(where, d, required, p, optional) and required <= set(d)
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _envelope(where: str, env: Any, p: list) -> None:
+    """The ``envelope`` block: axes with ``start < stop`` and a grid of ``num >= 2`` points,
+    counts, a statistics block per joint (and the end effector's on a free base), the grid's
+    rows of as many scenarios as counted."""
+    if not _complete(where, env, ENVELOPE_FIELDS, p, {"end_effector"}):
+        return
+    axes = env["axes"]
+    if not (isinstance(axes, list) and axes):
+        p.append(f"{where}.axes: expected a non-empty list of axes")
+        axes = []
+    for i, a in enumerate(axes):
+        w = f"{where}.axes[{i}]"
+        if not _complete(w, a, {"key", "start", "stop", "num"}, p, {"unit"}):
+            continue
+        if not isinstance(a["key"], str):
+            p.append(f"{w}.key: expected a config key, got {a['key']!r}")
+        nums = [a[k] for k in ("start", "stop")]
+        if not all(_finite(x) for x in nums):
+            p.append(f"{w}: expected numbers start and stop, got {nums}")
+        elif not nums[0] < nums[1]:
+            p.append(f"{w}: expected start < stop, got {nums}")
+        n = a["num"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            p.append(f"{w}.num: expected an integer >= 2, got {n!r}")
+    if not isinstance(env["baseline"], str) or not env["baseline"]:
+        p.append(f"{where}.baseline: expected 'config' or the path of a tuned.json")
+    if not isinstance(env["metric"], str):
+        p.append(f"{where}.metric: expected a metric's name, got {env['metric']!r}")
+    counts = [env[k] for k in ("scenarios", "feasible", "compared")]
+    if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts):
+        p.append(f"{where}: expected counts scenarios, feasible, compared >= 0, got {counts}")
+    elif not counts[0] >= counts[1] >= counts[2]:
+        p.append(f"{where}: expected scenarios >= feasible >= compared, got {counts}")
+    joints = env["joints"]
+    if not (isinstance(joints, list) and joints):
+        p.append(f"{where}.joints: expected a statistics block per joint")
+    else:
+        for j, d in enumerate(joints):
+            _stat_block(f"{where}.joints[{j}]", d, p)
+    if "end_effector" in env:
+        _stat_block(f"{where}.end_effector", env["end_effector"], p)
+    wf = env["worse_fraction"]
+    if wf is not None and not (isinstance(wf, (int, float)) and 0 <= wf <= 1):
+        p.append(f"{where}.worse_fraction: expected a number in [0, 1] or null, got {wf!r}")
+    g = env["grid"]
+    if _complete(f"{where}.grid", g, {"values", "feasible", "margin", "tuned", "baseline"}, p):
+        n = counts[0] if isinstance(counts[0], int) else None
+        for k in ("values", "feasible", "margin", "tuned", "baseline"):
+            if not isinstance(g[k], list) or (n is not None and len(g[k]) != n):
+                p.append(f"{where}.grid.{k}: expected a list of {n} rows (one a scenario)")
 
 
 def _learned(source: str, c: dict, p: list) -> None:

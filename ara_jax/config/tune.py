@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 from typing import NamedTuple
 
 import jax
@@ -63,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._declare import specs, subtables
-from .._errors import ConfigError, Problems
+from .._errors import AraError, ConfigError, Problems
 from ..control.adaptive_rbf import RBF_ALIASES, RBF_INPUTS
 from ..control.mlp import MLPParams, net_slices
 from ..control.sign import SIGN_KINDS
@@ -93,12 +94,14 @@ from ..tune.tune import (
     GradientMethod,
     LossSpec,
     RunSpec,
+    Scored,
     TuneProblem,
 )
 from .build import accessor, params_from_config
 from .free import flies
 from .schema import belongs, resolve, sim_settings, suggest
 from .sweep import (
+    Axis,
     SweepSpec,
     check_p_axes,
     config_hash,
@@ -119,6 +122,10 @@ __all__ = [
     "config_values",
     "tuned_raw",
     "with_nodes",
+    "parse_envelope",
+    "baseline_raw",
+    "baseline_losses",
+    "ENVELOPE_NUM",
     "PARAM_KEYS",
     "PROBE_PARAMS",
 ]
@@ -195,7 +202,13 @@ TUNE_KEYS = {
     "structure",
     "gradient",
     "pieces",
+    "envelope",
+    "baseline",
+    "regret_weight",
 }
+#: Grid points per axis of ``[tune.envelope]`` where an axis gives none (its ends included, so
+#: the grid holds the envelope's edges and corners).
+ENVELOPE_NUM = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,6 +243,9 @@ class TuneSpec:
     nodes: tuple[int, ...] | None = None
     structure_batched: bool = True
     pieces: int = PIECES
+    envelope: SweepSpec | None = None  # the grid the gains are claimed for (default: train's)
+    baseline: str | None = None  # a tuned.json the gains are compared with (default: the config's)
+    regret_weight: float = 10.0
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -300,7 +316,9 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         get(k, lambda v: _num(v) and v > 0, "a number > 0")
     get("train_sign", lambda v: v in SIGN_KINDS, "'tanh', 'sat' or 'exact'")
     get("centres", lambda v: v in ("free", "ordered"), "'free' or 'ordered'")
-    get("aggregate", lambda v: v in AGGREGATES, "'mean', 'max' or 'cvar'")
+    get("aggregate", lambda v: v in AGGREGATES, "'mean', 'max', 'cvar' or 'regret'")
+    get("regret_weight", lambda v: _num(v) and v >= 0, "a number >= 0")
+    get("baseline", lambda v: isinstance(v, str) and v, "the path of a tuned.json")
     get("loss_weighting", lambda v: v in LOSS_WEIGHTINGS, "'uniform' or 'time'")
     get("cvar_alpha", lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]")
     get("loss_from", lambda v: _num(v) and v >= 0, "a number >= 0 (s)")
@@ -314,6 +332,8 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         p.append("tune.loss_from: loss_weighting = 'time' integrates from 0; drop one")
     if "cvar_alpha" in vals and vals.get("aggregate", "mean") != "cvar":
         p.append("tune.cvar_alpha: only aggregate = 'cvar' reads it")
+    if "regret_weight" in vals and vals.get("aggregate", "mean") != "regret":
+        p.append("tune.regret_weight: only aggregate = 'regret' reads it")
     get("gradient", lambda v: v in GRADIENT_MODES, "'auto', 'forward' or 'reverse'")
     params = t.get("params")
     if not (isinstance(params, list) and params and all(isinstance(x, str) for x in params)):
@@ -409,6 +429,12 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                 p.append(
                     "tune.validate: shares scenarios with tune.train; the sets must be disjoint"
                 )
+    envelope = None
+    if "train" in sets:
+        try:
+            envelope = parse_envelope(t.get("envelope"), sets["train"], cfg)
+        except ConfigError as e:
+            p += e.problems
     nodes = None
     batched = True
     st = t.get("structure")
@@ -446,8 +472,52 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
         nodes=tuple(nodes) if nodes else None,
         structure_batched=bool(batched),
         holdout=holdout,
+        envelope=envelope,
         **vals,
     )
+
+
+def parse_envelope(env, train: SweepSpec, cfg: dict | None = None) -> SweepSpec | None:
+    """``[tune.envelope]``: the region the tuned gains are claimed for, as the grid they are
+    evaluated on (``axes``: a range ``{ start, stop }`` an axis, ``num`` points from end to end,
+    :data:`ENVELOPE_NUM` unless given; a ``num`` beside ``axes`` sets every axis's). Absent: the
+    training set's ranges (a ``values`` axis from its least to its largest value; seeds are not
+    a region and are left out). None when nothing is left (a training set of seeds alone)."""
+    table = "tune.envelope"
+    if env is None:
+        axes = [
+            Axis(
+                key=a.key,
+                start=float(min(a.values) if a.values else a.start),
+                stop=float(max(a.values) if a.values else a.stop),
+                num=ENVELOPE_NUM,
+            )
+            for a in train.axes
+            if not a.key.endswith(".seed")
+        ]
+        return SweepSpec(axes=tuple(axes), mode="grid") if axes else None
+    if not isinstance(env, dict) or set(env) - {"axes", "num"}:
+        raise ConfigError(f"{table}: expected a table with axes = {{ key = {{ start, stop }} }}")
+    num = env.get("num", ENVELOPE_NUM)
+    if isinstance(num, bool) or not isinstance(num, int) or num < 2:
+        raise ConfigError(f"{table}.num: expected an integer >= 2, got {num!r}")
+    axes = env.get("axes")
+    if not isinstance(axes, dict) or not axes:
+        raise ConfigError(f"{table}.axes: expected a table of axes {{ start, stop }}")
+    p, grid = [], {}
+    for key, a in axes.items():
+        if not isinstance(a, dict) or not {"start", "stop"} <= set(a) or set(a) - {
+            "start", "stop", "num", "log"
+        }:  # fmt: skip
+            p.append(f"{table}.axes.{key}: expected {{ start, stop }} (and num), got {a!r}")
+            continue
+        if _num(a["start"]) and _num(a["stop"]) and not a["start"] < a["stop"]:
+            p.append(f"{table}.axes.{key}: expected start < stop, got {a['start']}, {a['stop']}")
+            continue
+        grid[key] = {"num": num, **a}
+    if p:
+        raise ConfigError(p)
+    return parse_sweep({"sweep": {"mode": "grid", "axes": grid}}, cfg, table=table)
 
 
 def tune_hash(raw: dict) -> str:
@@ -471,11 +541,13 @@ def check_tune(raw: dict) -> tuple[dict, TuneSpec]:
     cfg = collect(resolve, raw)
     spec = collect(parse_tune, raw, cfg)
     if cfg is not None and spec is not None:
-        for name in ("train", "validate", "holdout"):
+        for name in ("train", "validate", "holdout", "envelope"):
             sset = getattr(spec, name)
             if sset is not None:
                 collect(check_p_axes, cfg, sset, sset.values(), f"tune.{name}")
         collect(tuned_params, spec, cfg)
+        if spec.baseline is not None:
+            collect(_baseline_doc, spec, cfg)
     collect.raise_any()
     return cfg, spec
 
@@ -541,9 +613,11 @@ class TuneSetup(NamedTuple):
     cfg_train: dict  # resolved with the training sign, horizon and loss start
 
 
-def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSetup:
-    """The problem ``[tune]`` describes (with ``nodes`` active RBF nodes out of the structure
-    search's maximum, centres spread evenly over the configured range)."""
+def _training(raw: dict, spec: TuneSpec, nodes: int | None = None):
+    """What the tuner trains on for ``raw``: ``(raw_eval, cfg_eval, cfg_train, settings,
+    batches, loss, loss_from)`` (the evaluation config raw and resolved, the training config
+    resolved with the training sign, horizon and loss start, its settings, the train and
+    validation sets as batched trees, the :class:`LossSpec`)."""
     raw_eval = copy.deepcopy(raw)
     raw_eval.pop("sweep", None)
     raw_eval.pop("tune", None)
@@ -572,7 +646,62 @@ def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSet
         divergence_penalty=spec.divergence_penalty,
         aggregate=spec.aggregate,
         cvar_alpha=spec.cvar_alpha,
+        regret_weight=spec.regret_weight,
     )
+    return raw_eval, cfg_eval, cfg_train, settings, batches, loss, loss_from
+
+
+def _baseline_doc(spec: TuneSpec, cfg: dict | None = None) -> dict:
+    """The tuned.json ``tune.baseline`` names, loaded and checked."""
+    from .gains import load_gains
+
+    try:
+        return load_gains(spec.baseline)
+    except AraError as e:  # a bad document, or a path that is no file
+        lines = e.problems if isinstance(e, ConfigError) else [str(e)]
+        raise ConfigError(
+            [f"tune.baseline: {m.removeprefix('--gains: ')}" for m in lines]
+        ) from None
+
+
+def baseline_raw(raw: dict, spec: TuneSpec) -> dict:
+    """The raw config of the gains the tuned ones are compared with: ``raw`` without its
+    ``[sweep]`` and ``[tune]``, with ``tune.baseline``'s gains applied where it names a file."""
+    from .gains import apply_gains
+
+    out = copy.deepcopy(raw)
+    out.pop("sweep", None)
+    out.pop("tune", None)
+    return out if spec.baseline is None else apply_gains(out, _baseline_doc(spec))
+
+
+def baseline_losses(raw: dict, spec: TuneSpec) -> dict[str, np.ndarray]:
+    """The baseline's loss of each part of each scenario, ``{"train": (B, J), "validate":
+    (B', J)}`` (:meth:`~ara_jax.tune.tune.TuneProblem.parts_fn`), on the training sets as the
+    tuner runs them (its sign, horizon, loss start and precision): what the ``"regret"``
+    objective divides by, computed once."""
+    _, _, cfg_train, settings, batches, loss, _ = _training(baseline_raw(raw, spec), spec)
+    problem = TuneProblem((), params_from_config(cfg_train), batches, settings, loss)
+    parts = jax.jit(problem.parts_fn())
+    return {name: np.asarray(parts({}, b)) for name, b in batches.items()}
+
+
+def make_problem(
+    raw: dict, spec: TuneSpec, nodes: int | None = None, baseline: dict | None = None
+) -> TuneSetup:
+    """The problem ``[tune]`` describes (with ``nodes`` active RBF nodes out of the structure
+    search's maximum, centres spread evenly over the configured range). With ``aggregate =
+    "regret"`` its batches are :class:`~ara_jax.tune.tune.Scored` by ``baseline`` (what
+    :func:`baseline_losses` returns; computed here when not given)."""
+    raw_eval, cfg_eval, cfg_train, settings, batches, loss, loss_from = _training(raw, spec, nodes)
+    fingerprint = config_hash(cfg_train, spec.train) + config_hash(cfg_eval, spec.validate)
+    if spec.aggregate == "regret":
+        baseline = baseline_losses(raw, spec) if baseline is None else baseline
+        batches = {
+            k: Scored(b, jnp.asarray(baseline[k], settings.dtype)) for k, b in batches.items()
+        }
+        digest = hashlib.sha256(np.asarray(baseline["train"], np.float64).tobytes())
+        fingerprint += digest.hexdigest()[:16]
     problem = TuneProblem(
         tuned_params(spec, cfg_train),
         params_from_config(cfg_train),
@@ -580,7 +709,7 @@ def make_problem(raw: dict, spec: TuneSpec, nodes: int | None = None) -> TuneSet
         settings,
         loss,
         gradient=GRADIENT_MODES[spec.gradient](),
-        fingerprint=config_hash(cfg_train, spec.train) + config_hash(cfg_eval, spec.validate),
+        fingerprint=fingerprint,
         loss_from=loss_from,
         pieces=spec.pieces,
     )

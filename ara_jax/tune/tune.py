@@ -8,8 +8,11 @@ where tracking is ``int_{loss_from}^T |e|^2 dt`` (the loop's settle time is the 
 settings' ``settle_time``, so that the start-up transient, which the reaching gains set, does
 not drown what the RBF structure does) or ``int_0^T t |e|^2 dt`` (``weighting = "time"``, ITSE);
 the aggregate is the mean, the worst case or the CVaR (the mean of the worst ``cvar_alpha``
-fraction, :func:`aggregate`). A diverged scenario costs ``divergence_penalty (1 + (T - t_div) /
-T)`` plus its tracking term up to its last good state, which keeps a gradient.
+fraction, :func:`aggregate`), or the no-regret objective (``"regret"``, :func:`regret`): each
+joint's loss over a baseline's on the same scenario (the baseline's computed once, a
+:class:`Scored` batch), their mean plus a penalty on every ratio above 1. A diverged scenario
+costs ``divergence_penalty (1 + (T - t_div) / T)`` plus its tracking term up to its last good
+state, which keeps a gradient.
 
 A :class:`TuneProblem` is typed all the way down: its tuned parameters (``ara_jax.tune.params``:
 accessors on the scenario tree, each through a transform), its scenario sets (batched
@@ -57,6 +60,8 @@ __all__ = [
     "Programs",
     "optimise",
     "aggregate",
+    "regret",
+    "Scored",
     "free_loss",
     "forward_value_and_grad",
     "gradient_mode",
@@ -73,7 +78,7 @@ __all__ = [
     "split",
 ]
 
-AGGREGATES = ("mean", "max", "cvar")
+AGGREGATES = ("mean", "max", "cvar", "regret")
 LOSS_WEIGHTINGS = ("uniform", "time")
 
 #: How many pieces each batch of scenarios is cut into by default (``tune.pieces``). The pieces
@@ -87,7 +92,8 @@ class LossSpec(NamedTuple):
     """The loss's terms: ``weighting`` "uniform" (from the settle time) or "time" (ITSE), the
     weights of ``int |tau|^2 dt`` (1/(N m)^2 s) and of the torque's total variation (1/(N m)),
     the penalty of a diverged scenario, and the ``aggregate`` over scenarios (mean, max, cvar
-    at ``cvar_alpha``)."""
+    at ``cvar_alpha``, or regret against a baseline with the hinge's ``regret_weight``:
+    :func:`regret`)."""
 
     weighting: str = "uniform"
     weight_torque: float = 1e-8
@@ -95,6 +101,17 @@ class LossSpec(NamedTuple):
     divergence_penalty: float = 1.0
     aggregate: str = "mean"
     cvar_alpha: float = 0.25
+    regret_weight: float = 10.0
+
+
+class Scored(NamedTuple):
+    """A scenario set with a baseline's losses on it, what the regret objective evaluates:
+    ``scenarios`` the batched tree (leaves (B, ...)), ``baseline`` (B, J) the baseline's loss of
+    each part of each scenario (:meth:`TuneProblem.parts_fn`: a joint each on a prescribed base,
+    the end effector on a free one), computed once before tuning."""
+
+    scenarios: ScenarioParams
+    baseline: Any
 
 
 class RunSpec(NamedTuple):
@@ -165,15 +182,51 @@ class TuneProblem:
         leaves, treedef = jax.tree_util.tree_flatten(self.batches["train"])
         return treedef, tuple(np.shape(x) for x in leaves)
 
+    def parts_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
+        """``parts(theta, scenarios) -> (B, J)``: each scenario's loss split into its parts
+        (pure, jittable): on a prescribed base a joint each (the joint's tracking and torque
+        terms, a divergence's penalty shared equally), on a free base one (the end effector's,
+        :func:`free_loss`). ``scenarios``: a batched tree (never :class:`Scored`). ``adjoint``
+        and ``per_lane`` as for :meth:`losses_fn`."""
+        spec, settings, dtype, params = self.loss, self.settings, self.dtype, self.params
+        T = settings.t_final
+
+        def per_scenario(m):
+            track = m.te2_integral if spec.weighting == "time" else m.e2_settled_integral
+            share = spec._replace(divergence_penalty=spec.divergence_penalty / track.shape[0])
+            tau2, tv = m.rms_torque**2 * T, m.torque_variation * T
+            return _combined(share, T, track, tau2, tv, m.diverged, m.t_diverged)
+
+        def parts(theta, batch):
+            one = lambda th, t: build(apply_params(params, th, t), dtype)  # noqa: E731
+            scenarios = jax.vmap(one, in_axes=(0 if per_lane else None, 0))(theta, batch)
+            return jax.vmap(per_scenario)(simulate_batch(scenarios, settings, adjoint))
+
+        def free_parts(theta, batch):
+            def one(th, t):
+                sc = build_free(apply_params(params, th, t), dtype)
+                return free_loss(sc, settings, spec)[None]
+
+            return jax.vmap(one, in_axes=(0 if per_lane else None, 0))(theta, batch)
+
+        return free_parts if self.flies else parts
+
     def losses_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
-        """``losses(theta, batch) -> (B,)``: each scenario's loss (pure, jittable).
+        """``losses(theta, batch) -> (B,)``: each scenario's loss (pure, jittable): the sum of
+        its terms (the joints' summed, as :meth:`parts_fn` splits them), or with
+        ``aggregate = "regret"`` its :func:`regret`
+        against the baseline that the batch carries (a :class:`Scored` batch).
 
         ``adjoint``: how reverse mode differentiates the loop (:func:`simulate_batch`).
         ``per_lane``: ``theta``'s leaves carry the batch axis too (``(B, ...)``, scenario ``i``
         built with ``theta[i]``): reverse mode through it gives every scenario's own gradient
         in one backward pass (the vjp of ones).
         """
-        spec, settings, dtype, params = self.loss, self.settings, self.dtype, self.params
+        spec = self.loss
+        if spec.aggregate == "regret":
+            parts, w = self.parts_fn(adjoint, per_lane), spec.regret_weight
+            return lambda theta, b: regret(parts(theta, b.scenarios), b.baseline, w)
+        settings, dtype, params = self.settings, self.dtype, self.params
         T = settings.t_final
 
         def per_scenario(m):
@@ -202,7 +255,8 @@ class TuneProblem:
     def flies(self) -> bool:
         """Whether the scenarios are a free base's (the whole robot's loop, its loss the end
         effector's error: :func:`free_loss`)."""
-        return self.batches["train"].base.flies
+        train = self.batches["train"]
+        return (train.scenarios if isinstance(train, Scored) else train).base.flies
 
     def loss_fn(self, adjoint: AbstractAdjoint | None = None):
         """``loss(theta, batch)``: the aggregate loss over a batch of trees, in one program
@@ -243,19 +297,33 @@ def _combined(spec: LossSpec, T: float, track, tau2, tv, diverged, t_diverged):
     return jnp.where(diverged, L_div, L)
 
 
+def regret(parts, baseline, weight: float = 10.0):
+    """Each scenario's no-regret loss (B,) from its parts' losses ``parts`` (B, J) and the
+    baseline's on the same scenarios ``baseline`` (B, J): with ``r = parts / baseline`` (each
+    joint's loss as a fraction of what the baseline gains give there), ``mean_j r + weight
+    mean_j max(0, r - 1)``. 1 where the gains are the baseline's; below 1 where they are better
+    on average; every part that is worse than the baseline costs ``1 + weight`` times its
+    excess, so that the optimiser is pushed to be no worse anywhere before being better on
+    average. Its mean over scenarios is the ``"regret"`` aggregate."""
+    tiny = jnp.finfo(jnp.result_type(parts)).tiny
+    r = parts / jnp.maximum(baseline, tiny)
+    return jnp.mean(r, axis=-1) + weight * jnp.mean(jnp.maximum(r - 1.0, 0.0), axis=-1)
+
+
 def aggregate(losses, kind: str = "mean", alpha: float = 0.25):
-    """One number from per-scenario losses (B,): their mean, their maximum, or their CVaR.
+    """One number from per-scenario losses (B,): their mean, their maximum, or their CVaR
+    (``"regret"``: the mean of the scenarios' :func:`regret` losses).
 
     CVaR at ``alpha``: the mean of the worst ``m = alpha B`` scenarios, the ``floor(m) + 1``-th
     worst counted with the weight ``m - floor(m)`` (so it moves continuously with alpha); when
     ``m <= 1`` that is the worst scenario alone, so on a small set CVaR is the maximum. alpha = 1
     is the mean. Gradients flow to the scenarios counted, as they do for the maximum."""
-    if kind == "mean":
+    if kind in ("mean", "regret"):
         return jnp.mean(losses)
     if kind == "max":
         return jnp.max(losses)
     if kind != "cvar":
-        raise ValueError(f"aggregate: expected mean, max or cvar, got {kind!r}")
+        raise ValueError(f"aggregate: expected mean, max, cvar or regret, got {kind!r}")
     B = losses.shape[0]
     m = max(alpha * B, 1.0)
     k = int(np.floor(m + 1e-9))
