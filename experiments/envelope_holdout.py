@@ -47,7 +47,10 @@ def _run(raw: dict, spec, precision: str):
     t0 = time.perf_counter()
     res = sweep_config(cfg, spec, None, progress=False)
     ok = np.asarray([s == "ok" for s in res.status])
-    return cfg, res.metrics["rms_error_settled"], ok, time.perf_counter() - t0
+    e = res.metrics["rms_error_settled"]
+    if "ee_error_rms_settled" in res.metrics:  # a free base: the end effector's as a third column
+        e = np.concatenate([e, res.metrics["ee_error_rms_settled"][:, None]], axis=1)
+    return cfg, e, ok, time.perf_counter() - t0
 
 
 def _median_map(spec, values, ratio, feas):
@@ -124,8 +127,8 @@ def main(argv=None) -> None:
         stats = compare(e_t, e_p, mask)
         with np.errstate(divide="ignore", invalid="ignore"):
             r = e_t / e_p
-        beyond = np.any(r[mask] > 1.0 + args.tolerance, axis=1)
-        worse_any = np.any(r[mask] > 1.0, axis=1)
+        beyond = np.any(r[mask][:, :2] > 1.0 + args.tolerance, axis=1)  # the joints
+        worse_any = np.any(r[mask][:, :2] > 1.0, axis=1)
         med_in = np.median(e_t[inside & ok_t], axis=0).tolist()
         rec = {
             **stats,
@@ -138,16 +141,17 @@ def main(argv=None) -> None:
         }
         report["gains"][path] = rec
         print(f"\n{path} ({wall:.0f} s): {rec['compared']} feasible scenarios compared")
-        for j in range(2):
+        for j in range(e_t.shape[1]):
+            what = f"joint {j + 1}" if j < 2 else "end effector"
             print(
-                f"  joint {j + 1}: worse than the baseline on "
+                f"  {what}: worse than the baseline on "
                 f"{100 * stats['worse_fraction'][j]:.1f}%, ratio median "
                 f"{stats['median'][j]:.3f}, p95 {stats['p95'][j]:.3f}, worst "
-                f"{stats['worst'][j]:.3f}; inside median {med_in[j]:.4g} rad "
+                f"{stats['worst'][j]:.3f}; inside median {med_in[j]:.4g} "
                 f"(baseline {report['baseline_inside_median'][j]:.4g})"
             )
         print(
-            f"  any joint worse on {100 * rec['worse_any_fraction']:.1f}%; worse by more than "
+            f"  either joint worse on {100 * rec['worse_any_fraction']:.1f}%; worse by more than "
             f"{100 * args.tolerance:.0f}% on {rec['beyond_tolerance']}; diverged {rec['diverged']}"
         )
         if args.figure:

@@ -236,3 +236,29 @@ def test_envelope_command_and_the_sweep_column(tmp_path, capsys):
     assert [r.split(",")[-1] for r in body] == ["true", "false"]
     units = json.loads((sw / "manifest.json").read_text())["units"]
     assert units["in_envelope"] == ""
+
+
+@pytest.mark.check
+def test_a_free_base_needs_more_thrust_leaning_into_its_wind():
+    """On a free base the limits are the rotors': every rotor's peak thrust held against a
+    steady side wind F is the still-air peak times |(W, F)| / W, W the robot's weight."""
+    cfg = resolve({"base": {"preset": "heavy"}, "sim": {"t_final": 1.0, "settle_time": 0.5}})
+    env = parse_envelope(
+        {"axes": {"wind.force[0]": {"start": 0.0, "stop": 60.0, "num": 3}}},
+        parse_sweep({"sweep": {}}, cfg),
+        cfg,
+    )
+    base = sweep_base(cfg, env)
+    feas = feasible_grid(base, sweep_axes(cfg, env, "e"), env.values(), sim_settings(cfg))
+    assert feas.names[:3] == ("tau_1", "tau_2", "thrust_1") and len(feas.names) == 2 + 8
+    np.testing.assert_allclose(feas.demand[:, :2], feas.demand[[0, 0, 0], :2], rtol=1e-12)
+    from ara_jax.model.floating import total_mass
+    from ara_jax.sim.params import build_free
+
+    robot = build_free(base, jnp.float64).robot
+    W = float(total_mass(robot) * robot.g)
+    for i, F in enumerate((0.0, 30.0, 60.0)):
+        np.testing.assert_allclose(
+            feas.demand[i, 2:], feas.demand[0, 2:] * np.hypot(W, F) / W, rtol=1e-12
+        )
+    assert np.all(feas.limit[:, 2:] == 55.0) and np.all(np.isinf(feas.limit[:, :2]))

@@ -59,6 +59,11 @@ def envelope_table(block: dict) -> list[str]:
     return lines
 
 
+def _part(j: int) -> str:
+    """The name of column ``j`` of a ratio: the joints, then (a free base) the end effector."""
+    return f"joint {j + 1}" if j < 2 else "end effector"
+
+
 def _grid_shape(axes) -> tuple[int, ...]:
     return tuple(int(a["num"]) for a in axes)
 
@@ -89,7 +94,7 @@ def plot_envelope(block: dict, title: str = "Tuned against baseline over the env
             if (~feasible).any():
                 ax.axvspan(x[~feasible].min(), x[~feasible].max(), color="0.85", label="infeasible")
             ax.set_xlabel(label[0])
-            ax.set_title(f"joint {j + 1}")
+            ax.set_title(_part(j))
             ax.grid(alpha=0.3)
             ax.legend()
         axs[0].set_ylabel("settled RMS error, tuned / baseline")
@@ -122,7 +127,7 @@ def plot_envelope(block: dict, title: str = "Tuned against baseline over the env
             ax.contour(X, Y, M, levels=[0.0], colors="0.2", linewidths=2.0, linestyles="--")
         ax.set_xlabel(label[0])
         ax.set_ylabel(label[1])
-        ax.set_title(f"joint {j + 1}: tuned / baseline settled RMS error")
+        ax.set_title(f"{_part(j)}: tuned / baseline settled RMS error")
         ticks = np.unique(np.round(10 ** np.linspace(-span, span, 5), 3))
         bar = fig.colorbar(im, ax=ax, ticks=ticks)
         bar.ax.set_yticklabels([f"{t:.3g}" for t in ticks])

@@ -3,8 +3,9 @@
 A scenario is *feasible* when what its reference demands is within the limits: each joint's
 peak torque (the plant's inverse dynamics along the reference plus the joints' friction,
 :func:`~ara_jax.sim.reference_peak_torque`) within ``actuator.tau_max`` and, on a free base,
-each rotor's peak thrust holding the body level (:func:`~ara_jax.sim.free_flight.reference_peaks`)
-within ``rotors.thrust_max``. Past it no controller follows the reference, so a comparison of
+each rotor's peak thrust holding the body (:func:`~ara_jax.sim.free_flight.reference_peaks`,
+the body level, scaled by :func:`wind_factor` for the body leaning into the wind) within
+``rotors.thrust_max``. Past it no controller follows the reference, so a comparison of
 gains there says nothing about the gains. :func:`feasible_grid` maps it over a grid of axes as
 one batched program; :func:`compare` summarises tuned against baseline errors over its feasible
 part (docs/tuning.md, "Where tuned gains hold").
@@ -20,11 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._x64 import ensure_x64
+from ..model.floating import total_mass
 from ..sim.free_flight import reference_peaks
 from ..sim.params import ScenarioParams, apply_axes, build, build_free
 from ..sim.simulate import SimSettings, reference_peak_torque
 
-__all__ = ["Feasibility", "feasible_grid", "compare", "RATIO_STATS"]
+__all__ = ["Feasibility", "feasible_grid", "compare", "wind_factor", "RATIO_STATS"]
 
 #: The statistics :func:`compare` reports of the tuned-to-baseline error ratio.
 RATIO_STATS = ("median", "p95", "worst", "worse_fraction")
@@ -55,6 +57,20 @@ class Feasibility(NamedTuple):
         return np.min(m, axis=1)
 
 
+def wind_factor(sc):
+    """How much more thrust a free base needs to hold its place in its wind than in still air:
+    ``|f| / W``, with ``W`` the robot's weight and ``f`` the force the rotors must make at the
+    wind's strongest (its steady force plus the gust's amplitude, per earth axis): ``W`` less
+    the wind's upward push, vertically, and the wind's horizontal force, which the body meets by
+    leaning into it. Every rotor's share of the thrust scales with it (the body tilted, the
+    moments the same)."""
+    w = sc.wind
+    weight = total_mass(sc.robot) * sc.robot.g
+    horizontal = jnp.sqrt(jnp.sum((jnp.abs(w.force[:2]) + jnp.abs(w.gust_amplitude[:2])) ** 2))
+    vertical = weight - w.force[2] + jnp.abs(w.gust_amplitude[2])
+    return jnp.sqrt(vertical**2 + horizontal**2) / weight
+
+
 def _demand(tree: ScenarioParams, settings: SimSettings, dtype):
     """One scenario's ``(demand (m,), limit (m,))`` (see :class:`Feasibility`)."""
     inf = jnp.asarray(math.inf, dtype)
@@ -63,6 +79,7 @@ def _demand(tree: ScenarioParams, settings: SimSettings, dtype):
     if tree.base.flies:
         sc = build_free(tree, dtype)
         torque, thrust = reference_peaks(sc, settings.t_final)
+        thrust = thrust * wind_factor(sc)
         tau_lim = jnp.full_like(torque, inf) if tau_max is None else jnp.asarray(tau_max, dtype)
         demand = jnp.concatenate([torque, thrust])
         return demand, jnp.concatenate([tau_lim * jnp.ones_like(torque), sc.thrust_max])

@@ -209,6 +209,9 @@ TUNE_KEYS = {
 #: Grid points per axis of ``[tune.envelope]`` where an axis gives none (its ends included, so
 #: the grid holds the envelope's edges and corners).
 ENVELOPE_NUM = 5
+#: The most scenarios the default envelope's grid has: with more training axes than three its
+#: axes get fewer points (at least 2 each: the corners).
+ENVELOPE_MAX = 125
 
 
 @dataclasses.dataclass(frozen=True)
@@ -481,19 +484,24 @@ def parse_envelope(env, train: SweepSpec, cfg: dict | None = None) -> SweepSpec 
     """``[tune.envelope]``: the region the tuned gains are claimed for, as the grid they are
     evaluated on (``axes``: a range ``{ start, stop }`` an axis, ``num`` points from end to end,
     :data:`ENVELOPE_NUM` unless given; a ``num`` beside ``axes`` sets every axis's). Absent: the
-    training set's ranges (a ``values`` axis from its least to its largest value; seeds are not
-    a region and are left out). None when nothing is left (a training set of seeds alone)."""
+    training set's ranges (a ``values`` axis from its least to its largest value; seeds, and an
+    axis of one value, are not a region and are left out), at most :data:`ENVELOPE_MAX`
+    scenarios. None when nothing is left (a training set of seeds alone)."""
     table = "tune.envelope"
     if env is None:
+        ranged = [a for a in train.axes if not a.key.endswith(".seed")]
+        ranged = [a for a in ranged if (max(a.values) > min(a.values) if a.values else True)]
+        num = ENVELOPE_NUM
+        while len(ranged) and num > 2 and num ** len(ranged) > ENVELOPE_MAX:
+            num -= 1
         axes = [
             Axis(
                 key=a.key,
                 start=float(min(a.values) if a.values else a.start),
                 stop=float(max(a.values) if a.values else a.stop),
-                num=ENVELOPE_NUM,
+                num=num,
             )
-            for a in train.axes
-            if not a.key.endswith(".seed")
+            for a in ranged
         ]
         return SweepSpec(axes=tuple(axes), mode="grid") if axes else None
     if not isinstance(env, dict) or set(env) - {"axes", "num"}:
