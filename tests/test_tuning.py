@@ -111,8 +111,12 @@ def test_short_run_lowers_loss_and_tuned_json_reproduces(tmp_path):
     losses = [float(r.split(",")[1]) for r in hist[1:]]
     assert len(losses) == 4 and losses[-1] < losses[0]
     doc = load_gains(out / "tuned.json")
-    for f in ("tuning.png", "before_after.png"):
+    for f in ("tuning.png", "before_after.png", "envelope.png"):
         assert (out / f).stat().st_size > 1000
+    env = doc["envelope"]  # the training ranges, 5 x 5, against the config's own gains
+    assert env["baseline"] == "config" and env["scenarios"] == 25 == env["compared"]
+    assert [a["key"] for a in env["axes"]] == ["plant.payload_mass", "disturbance.coulomb"]
+    assert 0 < env["joints"][0]["median"] < 10 and 0 <= env["worse_fraction"] <= 1
     raw = tomllib.loads(TUNE)
     spec = parse_tune(raw, resolve(raw))
     again = evaluate(apply_gains({k: v for k, v in raw.items() if k != "tune"}, doc), spec.validate)

@@ -21,8 +21,11 @@
     weight_variation = 1e-9
     divergence_penalty = 1.0       # a diverged scenario: penalty (1 + (T - t_div) / T) plus its
                                    # tracking term up to its last good state
-    aggregate = "mean"             # over the scenarios: mean, max or cvar
+    aggregate = "mean"             # over the scenarios: mean, max, cvar or regret
     cvar_alpha = 0.25              # cvar: the mean of the worst alpha fraction
+    regret_weight = 10.0           # regret: each joint's loss over the baseline's, r, as
+                                   # mean r + regret_weight mean max(0, r - 1)
+    baseline = "old/tuned.json"    # the gains compared with (default: the config's own)
     checkpoint_every = 10
     patience = 0                   # early stopping on the validation loss (0: off)
     seed = 0
@@ -46,6 +49,11 @@
 
     [tune.holdout]                 # optional: a large held-out set, evaluated before and after
     ...                            # (median, 95th percentile, worst, divergences)
+
+    [tune.envelope]                # where the gains are claimed for (default: the training
+    num = 5                        # ranges): after tuning, tuned against baseline on this grid,
+    [tune.envelope.axes]           # ends included, into tuned.json's envelope block
+    "plant.payload_mass" = { start = 0.0, stop = 2.6, num = 7 }
 
     [tune.structure]
     nodes = [3, 5, 7, 9, 11]       # tune each node count (a mask over the maximum)
