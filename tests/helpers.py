@@ -67,3 +67,18 @@ t_final = 0.2
 save_dt = 0.05
 settle_time = 0.1
 """
+
+
+def assert_central_differences(loss, grad: dict, theta: dict, batch, h=1e-5, rtol=1e-4, atol=1e-12):
+    """Every element of the gradient ``grad`` (a dict like ``theta``) of ``loss(theta, batch)``
+    against its central difference with step ``h``, and each difference nonzero (the check
+    would pass on a loss that ignored the parameter otherwise)."""
+    import numpy as np
+
+    for k in grad:
+        for idx in np.ndindex(np.shape(theta[k])):
+            tp = {**theta, k: theta[k].at[idx].add(h)}
+            tm = {**theta, k: theta[k].at[idx].add(-h)}
+            fd = (loss(tp, batch) - loss(tm, batch)) / (2 * h)
+            np.testing.assert_allclose(grad[k][idx], fd, rtol=rtol, atol=atol)
+            assert abs(float(fd)) > 0, (k, idx)

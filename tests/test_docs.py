@@ -29,7 +29,13 @@ MODULES = (
     "ara_jax.model",
     "ara_jax.sim",
     "ara_jax.batch.run",
+    "ara_jax.batch.envelope",
     "ara_jax.tune.params",
+    "ara_jax.tune.problem",
+    "ara_jax.tune.gradients",
+    "ara_jax.tune.pieces",
+    "ara_jax.tune.methods",
+    "ara_jax.tune.loop",
     "ara_jax.tune.tune",
 )
 

@@ -8,6 +8,7 @@ import tomllib
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_central_differences
 from test_tuning import TUNE, problem
 
 from ara_jax._errors import ConfigError
@@ -197,14 +198,8 @@ def test_regret_is_one_at_the_baseline_and_its_gradient_is_central_differences()
     per = prob.parts_fn()(th, train.scenarios) / train.baseline
     assert np.any(per > 1) and np.any(per < 1)
     np.testing.assert_allclose(val, jnp.mean(regret(per * train.baseline, train.baseline)))
-    for k in params:
-        for idx in np.ndindex(np.shape(th[k])):
-            h = 1e-5
-            tp = {**th, k: th[k].at[idx].add(h)}
-            tm = {**th, k: th[k].at[idx].add(-h)}
-            fd = (loss_j(tp, train) - loss_j(tm, train)) / (2 * h)
-            np.testing.assert_allclose(g[k][idx], fd, rtol=1e-4, atol=1e-10)
-            assert abs(float(fd)) > 0
+    assert set(g) == set(params)
+    assert_central_differences(loss_j, g, th, train, atol=1e-10)
 
 
 def test_envelope_command_and_the_sweep_column(tmp_path, capsys):

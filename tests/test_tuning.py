@@ -9,7 +9,7 @@ import tomllib
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import THREE_NODES
+from helpers import THREE_NODES, assert_central_differences
 from test_export_c import step_check
 
 from ara_jax.app.main import main
@@ -82,14 +82,8 @@ def test_tuner_gradient_equals_finite_differences(mode):
     programs.threads = 3  # the same pieces on 3 threads: the same bits (issue 27)
     val3, g3 = vg_j(th, train)
     assert np.array_equal(val3, val) and all(np.array_equal(g3[k], g[k]) for k in g)
-    for k in params:
-        for idx in np.ndindex(np.shape(th[k])):
-            h = 1e-5
-            tp = {**th, k: th[k].at[idx].add(h)}
-            tm = {**th, k: th[k].at[idx].add(-h)}
-            fd = (loss_j(tp, train) - loss_j(tm, train)) / (2 * h)
-            np.testing.assert_allclose(g[k][idx], fd, rtol=1e-4, atol=1e-12)
-            assert abs(float(fd)) > 0
+    assert set(g) == set(params)
+    assert_central_differences(loss_j, g, th, train)
 
 
 #: The two runs of TUNE's gradient tuning in one worker, one after the other: started together on

@@ -1,0 +1,154 @@
+"""The optimisers over K stacked problems, in optax's ``init``/``step`` shape: any optax
+optimiser on the gradient (:class:`GradientMethod`) and evosax's CMA-ES (:class:`CMAESMethod`)."""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, ClassVar, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .pieces import _lift
+
+__all__ = [
+    "Stack",
+    "AbstractMethod",
+    "GradientMethod",
+    "CMAESMethod",
+]
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+# --------------------------------------------------------------------------- the methods
+class Stack(NamedTuple):
+    """K problems of one structure as one batch, what a method works on: their compiled
+    programs (``loss``, ``value_and_grad``, ``population``: each over a leading K axis), their
+    starting parameters stacked (``theta0``, and ravelled: ``flat0`` (K, P)), and the ravel
+    helpers between a problem's ``theta`` dict and its flat vector."""
+
+    K: int
+    loss: Any
+    value_and_grad: Any
+    population: Any
+    theta0: Any
+    flat0: Any
+    unravel: Any
+    ravel_k: Any
+    unravel_k: Any
+
+
+class AbstractMethod(eqx.Module):
+    """An optimiser over K stacked problems, in optax's shape: :meth:`init` gives its state
+    (with what it compiles once, ``aux``), :meth:`step` one step (or generation) from a state to
+    the next; :meth:`save` and :meth:`load` put a state in a checkpoint's arrays and back."""
+
+    uses_gradient: ClassVar[bool] = False
+
+    @abc.abstractmethod
+    def init(self, stack: Stack) -> tuple[Any, Any]:
+        """``(aux, state)``: helpers built once, and the state at the start."""
+
+    @abc.abstractmethod
+    def step(self, aux, state, stack: Stack, train):
+        """``(state, train_loss (K,), grad_norm (K,), candidate theta)`` after one step on the
+        stacked training sets ``train``; the candidate is what the validation set judges."""
+
+    @abc.abstractmethod
+    def save(self, state, stack: Stack) -> dict[str, np.ndarray]:
+        """The state as named arrays (``flat``: the current parameters, (K, P))."""
+
+    @abc.abstractmethod
+    def load(self, aux, template, arrays: dict, stack: Stack):
+        """The state :meth:`save` wrote, in the structure of ``template`` (an initial state)."""
+
+
+class GradientMethod(AbstractMethod):
+    """Any optax optimiser on the loss's gradient (the problem's :class:`AbstractGradient`);
+    ``optimizer`` an ``optax.GradientTransformation``."""
+
+    optimizer: Any = eqx.field(static=True)
+    uses_gradient: ClassVar[bool] = True
+
+    def init(self, stack):
+        opt = self.optimizer
+        opt_state = jax.vmap(opt.init)(stack.theta0)
+        update = (
+            jax.vmap(opt.update) if stack.K > 1 else _lift(opt.update, (0, 0, 0), 1, opt.update)
+        )
+        return update, (stack.theta0, opt_state)
+
+    def step(self, update, state, stack, train):
+        theta, opt_state = state
+        loss, g = stack.value_and_grad(theta, train)
+        sq = [jnp.sum(x**2, axis=tuple(range(1, x.ndim))) for x in jax.tree_util.tree_leaves(g)]
+        gnorm = np.asarray(jnp.sqrt(sum(sq)), float)
+        updates, opt_state = update(g, opt_state, theta)
+        theta = jax.tree_util.tree_map(lambda a, b: a + b, theta, updates)
+        return (theta, opt_state), loss, gnorm, theta
+
+    def save(self, state, stack):
+        theta, opt_state = state
+        arrays = {
+            f"s{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(opt_state))
+        }
+        arrays["flat"] = np.asarray(stack.ravel_k(theta))
+        return arrays
+
+    def load(self, aux, template, arrays, stack):
+        leaves, treedef = jax.tree_util.tree_flatten(template[1])
+        opt_state = jax.tree_util.tree_unflatten(
+            treedef, [jnp.asarray(arrays[f"s{i}"]) for i in range(len(leaves))]
+        )
+        return stack.unravel_k(jnp.asarray(arrays["flat"])), opt_state
+
+
+class CMAESMethod(AbstractMethod):
+    """evosax's CMA-ES: ``population`` candidates a generation, evaluated as one batch, from a
+    step ``sigma`` in the unconstrained parameters; ``seed`` one random stream for all K problems
+    (each as if tuned alone). Needs evosax (``pip install 'ara-jax[es]'``)."""
+
+    population: int = eqx.field(static=True, default=16)
+    sigma: float = eqx.field(static=True, default=0.3)
+    seed: int = eqx.field(static=True, default=0)
+
+    def init(self, stack):
+        from evosax.algorithms import CMA_ES
+
+        es = CMA_ES(population_size=self.population, solution=stack.flat0[0])
+        es_params = es.default_params.replace(std_init=self.sigma)
+        key = jax.random.key(self.seed)
+        key, k0 = jax.random.split(key)
+        es_state = jax.vmap(es.init, in_axes=(None, 0, None))(k0, stack.flat0, es_params)
+        ask = _lift(es.ask, (None, 0, None), stack.K)
+        tell = _lift(es.tell, (None, 0, 0, 0, None), stack.K)
+        return (es_params, ask, tell, jax.vmap(stack.unravel_k)), (es_state, key)
+
+    def step(self, aux, state, stack, train):
+        es_params, ask, tell, unravel_pop = aux
+        es_state, key = state
+        key, ka, kt = jax.random.split(key, 3)
+        pop, es_state = ask(ka, es_state, es_params)
+        fit = stack.population(unravel_pop(pop), train)  # (K, population)
+        es_state, _ = tell(kt, pop, fit, es_state, es_params)
+        loss = jnp.min(fit, axis=1)
+        return (es_state, key), loss, np.full(stack.K, np.nan), stack.unravel_k(es_state.mean)
+
+    def save(self, state, stack):
+        es_state, key = state
+        arrays = {f"s{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(es_state))}
+        arrays["flat"] = np.asarray(es_state.mean)
+        arrays["key"] = np.asarray(jax.random.key_data(key))
+        return arrays
+
+    def load(self, aux, template, arrays, stack):
+        leaves, treedef = jax.tree_util.tree_flatten(template[0])
+        es_state = jax.tree_util.tree_unflatten(
+            treedef, [jnp.asarray(arrays[f"s{i}"]) for i in range(len(leaves))]
+        )
+        return es_state, jax.random.wrap_key_data(jnp.asarray(arrays["key"]))
