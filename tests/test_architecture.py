@@ -88,7 +88,7 @@ def _kind_literals(root: Path, kinds: dict[str, str]) -> list[tuple[str, int, st
     allowed |= {"model/base.py"}  # the base kinds' module holds the registry and its default
     allowed |= {"control/flight.py"}  # the flight kinds' module holds theirs
     # The same word with another meaning: tune.centres = "free" (unordered RBF centres).
-    other_meaning = {("config/tune.py", "free")}
+    other_meaning = {("config/tune_spec.py", "free")}
     out = []
     for path in sorted(root.rglob("*.py")):
         rel = path.relative_to(root).as_posix()
