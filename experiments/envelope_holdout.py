@@ -134,14 +134,14 @@ def main(argv=None) -> None:
             **stats,
             "compared": int(mask.sum()),
             "diverged": int((~ok_t).sum()),
-            "worse_any_fraction": float(worse_any.mean()),
+            "worse_any_fraction": float(worse_any.mean()) if mask.any() else None,
             "beyond_tolerance": int(beyond.sum()),
             "inside_median": med_in,
             "wall_s": wall,
         }
         report["gains"][path] = rec
         print(f"\n{path} ({wall:.0f} s): {rec['compared']} feasible scenarios compared")
-        for j in range(e_t.shape[1]):
+        for j in range(e_t.shape[1] if mask.any() else 0):
             what = f"joint {j + 1}" if j < 2 else "end effector"
             print(
                 f"  {what}: worse than the baseline on "
@@ -150,6 +150,22 @@ def main(argv=None) -> None:
                 f"{stats['worst'][j]:.3f}; inside median {med_in[j]:.4g} "
                 f"(baseline {report['baseline_inside_median'][j]:.4g})"
             )
+        every = ok_p & ok_t  # the infeasible scenarios too: what a plain grid would count
+        if (every & ~feas.feasible).any():
+            past = compare(e_t, e_p, every & ~feas.feasible)
+            sel = every & ~feas.feasible
+            med_t, med_p = np.median(e_t[sel], axis=0), np.median(e_p[sel], axis=0)
+            rec["infeasible"] = {**past, "scenarios": int(sel.sum()), "median": med_t.tolist()}
+            rec["infeasible"]["baseline_median"] = med_p.tolist()
+            print(
+                f"  past the limits ({int(sel.sum())} scenarios, not counted above): worse on "
+                f"{np.round(100 * np.asarray(past['worse_fraction'])[:2], 1)}%, ratio median "
+                f"{np.round(past['median'][:2], 3)}, worst {np.round(past['worst'][:2], 3)}; "
+                f"median error {np.round(med_t[:2], 4)} against {np.round(med_p[:2], 4)}"
+            )
+        if not mask.any():
+            print(f"  no feasible scenario to compare; diverged {rec['diverged']}")
+            continue
         print(
             f"  either joint worse on {100 * rec['worse_any_fraction']:.1f}%; worse by more than "
             f"{100 * args.tolerance:.0f}% on {rec['beyond_tolerance']}; diverged {rec['diverged']}"

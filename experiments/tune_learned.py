@@ -1,10 +1,11 @@
 """The learned basis against the tuned Gaussian RBF (issue 26, docs/tuning.md#learned).
 
-Both tuned controllers of the actuated, noisy problem (``experiments/tuned/tune_actuated.json``:
-the CMA-ES structure search's winner; ``experiments/tuned/tune_learned.json``: the MLP basis
+Both tuned controllers of the actuated, noisy problem
+(``experiments/tuned/tune_actuated_cvar.json``: the first CMA-ES structure search's winner,
+trained on 0-2 kg x 15-35 N m by the CVaR; ``experiments/tuned/tune_learned.json``: the MLP basis
 trained by gradient, ``experiments/tune_learned.toml``) are evaluated side by side, with the
 exact sign, 10 s, on two held-out grids of 1,000 scenarios each (payload x Coulomb x sensor
-seed): the training range's (tune_actuated.toml's ``[tune.holdout]``: 0.05-1.95 kg, 16-34 N m)
+seed): the training range's (:data:`INSIDE`: 0.05-1.95 kg, 16-34 N m)
 and one outside it (2-3 kg, 35-45 N m), at the default (compensated float32) precision and in
 float64. Then the cost of one control step of each: the operation counts of its exported C and
 the time of one ``ara_step`` call (``benchmarks/c_step.py``), and the sweep's time per
@@ -41,6 +42,16 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 #: The grid outside the training range (payloads 0-2 kg, Coulomb 15-35 N m): heavier payloads and
 #: more friction than either controller saw.
+#: The training range's held-out grid (the first version of tune_actuated.toml's, which the
+#: comparison was made on; the study's own grid now spans its wider envelope).
+INSIDE = {
+    "mode": "grid",
+    "axes": {
+        "plant.payload_mass": {"start": 0.05, "stop": 1.95, "num": 10},
+        "disturbance.coulomb": {"start": 16.0, "stop": 34.0, "num": 10},
+        "sensor.seed": {"values": list(range(101, 111))},
+    },
+}
 OUTSIDE = {
     "mode": "grid",
     "axes": {
@@ -77,12 +88,11 @@ def _c_cost(gains: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--learned", default=str(HERE / "tuned" / "tune_learned.json"))
-    ap.add_argument("--gaussian", default=str(HERE / "tuned" / "tune_actuated.json"))
+    ap.add_argument("--gaussian", default=str(HERE / "tuned" / "tune_actuated_cvar.json"))
     ap.add_argument("--out", default="out/tune_learned_compare")
     ap.add_argument("--precisions", default="compensated,float64")
     args = ap.parse_args(argv)
-    inside = load_raw(HERE / "tune_actuated.toml")["tune"]["holdout"]
-    grids = {"inside": inside, "outside": OUTSIDE}
+    grids = {"inside": INSIDE, "outside": OUTSIDE}
     # The learned basis is trained with the smooth sign (a gradient needs one) and evaluated
     # with the exact one, as the Gaussian is; the third row runs it with the sign it trained with.
     bases = {

@@ -257,3 +257,27 @@ def test_a_free_base_needs_more_thrust_leaning_into_its_wind():
             feas.demand[i, 2:], feas.demand[0, 2:] * np.hypot(W, F) / W, rtol=1e-12
         )
     assert np.all(feas.limit[:, 2:] == 55.0) and np.all(np.isinf(feas.limit[:, :2]))
+
+
+def test_a_free_base_regrets_its_end_effector_and_each_joint():
+    """A free base's loss in parts: the end effector's loss itself, then each joint's settled
+    integral of e^2 over the saved samples (the joint metrics' settled RMS, squared, times the
+    settled span)."""
+    from ara_jax.sim.free_flight import free_outcome, joint_metrics
+    from ara_jax.sim.params import build_free
+    from ara_jax.tune.tune import LossSpec, free_loss, free_parts
+
+    cfg = resolve(
+        {"base": {"preset": "heavy"}, "sim": {"t_final": 0.4, "settle_time": 0.2,
+                                               "save_dt": 0.02, "x64": True}}
+    )  # fmt: skip
+    sc = build_free(sweep_base(cfg, parse_sweep({"sweep": {}}, cfg)), jnp.float64)
+    settings, spec = sim_settings(cfg), LossSpec()
+    parts = np.asarray(free_parts(sc, settings, spec))
+    assert parts.shape == (3,)
+    np.testing.assert_allclose(parts[0], free_loss(sc, settings, spec), rtol=1e-12)
+    m, tr = free_outcome(sc, settings)
+    settled = int(np.sum(np.asarray(tr.t) >= 0.2 - 1e-9))
+    rms = np.asarray(joint_metrics(tr, sc, 0.2)["rms_error_settled"])
+    np.testing.assert_allclose(parts[1:], rms**2 * settled * 0.02, rtol=1e-10)
+    assert np.all(parts[1:] > 0)

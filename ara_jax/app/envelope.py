@@ -120,9 +120,10 @@ def plot_envelope(block: dict, title: str = "Tuned against baseline over the env
         if np.nanmin(Z) < 1 < np.nanmax(Z):
             cs = ax.contour(X, Y, Z, levels=[1.0], colors="k", linewidths=1.0)
             ax.clabel(cs, fmt={1.0: "1"}, fontsize=8)
-        if (~F).any():
-            ax.contourf(X, Y, (~F).astype(float), levels=[0.5, 1.5], colors="none",
-                        hatches=["///"])  # fmt: skip
+        if (~F).any():  # each infeasible cell hatched, on the cells the colours fill
+            cells = np.ma.masked_where(F, np.ones_like(X))
+            ax.pcolor(X, Y, cells, shading="nearest", hatch="///", facecolor="none",
+                      edgecolor="0.3", linewidth=0.0, alpha=None, cmap=None)  # fmt: skip
         if np.isfinite(M).all() and M.min() < 0 < M.max():
             ax.contour(X, Y, M, levels=[0.0], colors="0.2", linewidths=2.0, linestyles="--")
         ax.set_xlabel(label[0])

@@ -25,6 +25,7 @@ __all__ = [
     "Scored",
     "TuneProblem",
     "free_loss",
+    "free_parts",
     "regret",
     "aggregate",
     "AGGREGATES",
@@ -163,9 +164,10 @@ class TuneProblem:
     def parts_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
         """``parts(theta, scenarios) -> (B, J)``: each scenario's loss split into its parts
         (pure, jittable): on a prescribed base a joint each (the joint's tracking and torque
-        terms, a divergence's penalty shared equally), on a free base one (the end effector's,
-        :func:`free_loss`). ``scenarios``: a batched tree (never :class:`Scored`). ``adjoint``
-        and ``per_lane`` as for :meth:`losses_fn`."""
+        terms, a divergence's penalty shared equally), on a free base the end effector's
+        (:func:`free_loss`) and each joint's tracking term (:func:`free_parts`).
+        ``scenarios``: a batched tree (never :class:`Scored`). ``adjoint`` and ``per_lane`` as
+        for :meth:`losses_fn`."""
         spec, settings = self.loss, self.settings
         T = settings.t_final
 
@@ -176,7 +178,7 @@ class TuneProblem:
             return _combined(share, T, track, tau2, tv, m.diverged, m.t_diverged)
 
         return self._per_scenario(
-            adjoint, per_lane, of_metrics, lambda sc: free_loss(sc, settings, spec)[None]
+            adjoint, per_lane, of_metrics, lambda sc: free_parts(sc, settings, spec)
         )
 
     def losses_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
@@ -233,16 +235,36 @@ def free_loss(sc, settings: SimSettings, spec: LossSpec):
     its total variation over the samples; a diverged run (a non-finite state, past
     ``sim.tilt_bound`` or ``sim.position_bound``) costs the penalty ``(1 + (T - t_div) / T)``
     plus its tracking term, as on a prescribed base."""
-    m, tr = free_outcome(sc, settings)
+    return _free_loss(sc, settings, spec, *free_outcome(sc, settings))
+
+
+def _weighted(tr, e2, settings: SimSettings, spec: LossSpec):
+    """The tracking integral of squared errors ``e2`` (T, ...) over the saved samples: from
+    the settle time, or weighted by time (ITSE)."""
     h = settings.save_dt
-    e2 = ee_error(tr, sc) ** 2
+    t = tr.t.reshape(tr.t.shape + (1,) * (e2.ndim - 1))
     if spec.weighting == "time":
-        track = jnp.sum(tr.t * e2) * h
-    else:
-        track = jnp.sum(jnp.where(tr.t >= settings.settle_time - 1e-9, e2, 0.0)) * h
+        return jnp.sum(t * e2, axis=0) * h
+    return jnp.sum(jnp.where(t >= settings.settle_time - 1e-9, e2, 0.0), axis=0) * h
+
+
+def _free_loss(sc, settings: SimSettings, spec: LossSpec, m, tr):
+    h = settings.save_dt
+    track = _weighted(tr, ee_error(tr, sc) ** 2, settings, spec)
     tau2 = jnp.sum(tr.tau**2) * h
     tv = jnp.sum(jnp.abs(jnp.diff(tr.tau, axis=0)))
     return _combined(spec, settings.t_final, track, tau2, tv, m["diverged"] > 0, m["t_diverged"])
+
+
+def free_parts(sc, settings: SimSettings, spec: LossSpec):
+    """A free-base scenario's loss in parts (1 + n,): the end effector's (:func:`free_loss`,
+    with the torque terms and a divergence's penalty) and each joint's tracking term
+    ``int (q_d - q)^2 dt`` over the same samples (rad^2 s), so that the regret objective holds
+    every joint no worse than the baseline as well as the end effector."""
+    m, tr = free_outcome(sc, settings)
+    qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
+    joints = jnp.nan_to_num(_weighted(tr, (qd - tr.state.q) ** 2, settings, spec))
+    return jnp.concatenate([_free_loss(sc, settings, spec, m, tr)[None], joints])
 
 
 def _combined(spec: LossSpec, T: float, track, tau2, tv, diverged, t_diverged):

@@ -76,6 +76,7 @@ from .problem import (  # noqa: F401 (the face: every name of the module)
     TuneProblem,
     aggregate,
     free_loss,
+    free_parts,
     regret,
 )
 from .problem import _combined as _combined
@@ -86,6 +87,7 @@ __all__ = [
     "Scored",
     "TuneProblem",
     "free_loss",
+    "free_parts",
     "regret",
     "aggregate",
     "AGGREGATES",
