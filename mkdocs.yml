@@ -57,6 +57,7 @@ plugins:
 
 hooks:
   - docs/_hooks/offline.py
+  - docs/_hooks/roles.py
 exclude_docs: |
   _hooks/
 

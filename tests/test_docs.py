@@ -71,6 +71,10 @@ def _paths(module: str, name: str, value) -> set[str]:
         paths.add(f"{value.__module__}.{value.__qualname__}")
     if getattr(value, "__name__", "").startswith("ara_jax."):  # a module
         paths.add(value.__name__)
+    for other in MODULES:  # a constant a face re-exports: where its own module documents it
+        mod = importlib.import_module(other)
+        if name in getattr(mod, "__all__", ()) and getattr(mod, name) is value:
+            paths.add(f"{other}.{name}")
     return paths
 
 
@@ -119,3 +123,14 @@ def test_the_readme_is_a_front_door():
     assert len(text.splitlines()) <= 200
     # The tour's section markers, which the site's home page includes.
     assert text.count("--8<-- [start:tour]") == 1 and text.count("--8<-- [end:tour]") == 1
+
+
+def test_docstring_cross_references_are_links_not_roles(site):
+    """The docstrings' Sphinx roles (``:func:`~ara_jax.sim.simulate```) are gone from the API
+    pages; a reference to a documented name is a link to its anchor (docs/_hooks/roles.py)."""
+    text = (site / "api" / "batch_tune.html").read_text()
+    assert not re.search(r":(func|class|meth|data|mod|attr):<code>", text)
+    links = re.findall(r'<a href="([\w.]*)#(ara_jax[\w.]*)"><code>', text)
+    assert len(links) > 10
+    for page, anchor in links:  # each points at an anchor that exists on its page
+        assert f'id="{anchor}"' in (site / "api" / page).read_text(), (page, anchor)
