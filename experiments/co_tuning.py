@@ -2,15 +2,17 @@
 
     python experiments/co_tuning.py [--no-float64]
 
-The held-out grid of experiments/coupled_hover.toml (1,000 scenarios: payloads 0-2 kg x steady
-winds 0-10 N along earth x, each with a 3 N gust at 0.5 Hz) on the free-flying ``heavy`` robot,
+The held-out grid of the study's first version (:data:`HOLDOUT`, 1,000 scenarios: payloads 0-2
+kg x steady winds 0-10 N along earth x, each with a 3 N gust at 0.5 Hz; experiments/
+coupled_hover.toml now spans its wider envelope) on the free-flying ``heavy`` robot,
 flown by the adaptive RBF arm controller and the geometric flight controller with
 
 - the paper's arm gains and the default flight gains, under each arm compensation;
 - the arm's gains tuned on a prescribed base (experiments/tuned/coupled_hover_prescribed.json,
   ``ara-jax tune experiments/coupled_hover_prescribed.toml``), the default flight gains;
-- the arm's and the flight gains tuned together on the free base
-  (experiments/tuned/coupled_hover.json, ``ara-jax tune experiments/coupled_hover.toml``).
+- the arm's and the flight gains tuned together on the free base by the CVaR of the end
+  effector's error (experiments/tuned/coupled_hover_cvar.json, the first version of
+  ``ara-jax tune experiments/coupled_hover.toml``; docs/tuning.md#envelope has the shipped one).
 
 Each is evaluated at the study's float32 (the paper's static and the co-tuned figures are the
 tuner's own evaluation, in tuned.json) and, for those two, rerun in float64. Prints markdown
@@ -42,6 +44,16 @@ COLUMNS = (
 )
 
 
+#: The study's held-out grid as the first version of coupled_hover.toml had it.
+HOLDOUT = {
+    "mode": "grid",
+    "axes": {
+        "plant.payload_mass": {"start": 0.0, "stop": 2.0, "num": 25},
+        "wind.force[0]": {"start": 0.0, "stop": 10.0, "num": 40},
+    },
+}
+
+
 def _cell(v, fmt):
     if v is None:
         return "n/a"
@@ -57,16 +69,16 @@ def main(argv=None):
     from ara_jax.app.tuning import evaluate
     from ara_jax.config.gains import apply_gains, load_gains
     from ara_jax.config.schema import apply_override, resolve
-    from ara_jax.config.tune import parse_tune
+    from ara_jax.config.sweep import parse_sweep
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--no-float64", action="store_true", help="skip the float64 reruns")
     args = ap.parse_args(argv)
 
     raw = tomllib.loads((HERE / "coupled_hover.toml").read_text())
-    holdout = parse_tune(raw, resolve(raw)).holdout
     plain = {k: v for k, v in raw.items() if k != "tune"}
-    co = load_gains(HERE / "tuned" / "coupled_hover.json")
+    holdout = parse_sweep({"sweep": HOLDOUT}, resolve(plain), table="holdout")
+    co = load_gains(HERE / "tuned" / "coupled_hover_cvar.json")
     pres = load_gains(HERE / "tuned" / "coupled_hover_prescribed.json")
     runs = {}
     for comp in ("none", "static", "full"):
