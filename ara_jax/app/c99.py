@@ -1,5 +1,5 @@
 """C99 from a traced JAX function: the controller's own arithmetic, written out statement by
-statement (issue 25, docs/firmware.md).
+statement (docs/firmware.md).
 
 :func:`jaxpr_to_c` walks a closed jaxpr whose values are scalars or small arrays of static shape
 (the controllers are written on scalars: ``scalar_call``) and writes one C declaration per

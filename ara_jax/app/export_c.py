@@ -1,4 +1,4 @@
-"""``ara-jax export-c GAINS_OR_CONFIG --out DIR``: the arm's sampled controller as C99 (issue 25).
+"""``ara-jax export-c GAINS_OR_CONFIG --out DIR``: the arm's sampled controller as C99.
 
 What is exported is the project's own sampled control step (``sim/simulate.py``'s
 ``control_update`` without the sensor): at each sample, with the period ``dt``,
