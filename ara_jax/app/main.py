@@ -111,11 +111,21 @@ def cmd_simulate(args) -> int:
         f"({cfg['sim.t_final']:g} s, {cfg['sim.solver']}, dt = {cfg['sim.dt']:g}) ..."
     )
     t0 = time.perf_counter()
-    result = run(cfg)
+    result = run(cfg, programs=_program_cache())
     write_run(out, cfg, result, animate=args.animate)
     _progress(f"done in {time.perf_counter() - t0:.1f} s (compile and run); results in {out}/")
     (_print_free_metrics if free else _print_metrics)(result.metrics)
     return 0
+
+
+def _program_cache():
+    """The command's kept programs (``app/_programs.py``), beside its compilation cache; None
+    where the cache is turned off."""
+    from ._cache import cache_dir
+    from ._programs import ProgramCache
+
+    folder = cache_dir(os.environ)
+    return None if folder is None else ProgramCache(folder.parent / "programs")
 
 
 def _print_free_metrics(m: dict) -> None:
@@ -296,9 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="ara-jax",
         description="Adaptive robust control of an aerial robot arm (Al-Darraji et al. 2021).",
         epilog="Compiled programs are kept between runs in $XDG_CACHE_HOME/ara-jax/jax (else "
-        "~/.cache/ara-jax/jax; at most 2 GB, the least recently used removed first), so a "
-        "second run of a configuration starts in seconds; ARA_JAX_COMPILATION_CACHE=0 turns "
-        "this off, JAX_COMPILATION_CACHE_DIR names another folder.",
+        "~/.cache/ara-jax/jax; at most 2 GB, the least recently used removed first), and "
+        "simulate's traced programs beside it (programs/), so a second run of a configuration "
+        "starts in seconds; ARA_JAX_COMPILATION_CACHE=0 turns both off, "
+        "JAX_COMPILATION_CACHE_DIR names another folder.",
         formatter_class=_Help,
     )
     from .._version import __version__

@@ -122,14 +122,26 @@ def trajectory_table(
 _PEAK = jax.jit(reference_peak_torque, static_argnums=(1,))
 
 
-def feasibility(cfg: dict, scenario=None) -> tuple[list[float], str | None]:
+def feasibility(cfg: dict, scenario=None, programs=None) -> tuple[list[float], str | None]:
     """``(reference_peak_torque, warning)`` of a resolved config: the peak torque (per joint,
     N m) that following its reference demands (the true plant's inverse dynamics plus the
     disturbance, :func:`~ara_jax.sim.required_torque`), and a one-line warning when it
-    exceeds ``actuator.tau_max`` (else None). ``scenario``: the config's, if already built."""
+    exceeds ``actuator.tau_max`` (else None). ``scenario``: the config's, if already built;
+    ``programs``: a :class:`~ara_jax.app._programs.ProgramCache` (the command's) to take the
+    traced program from."""
     if scenario is None:
         scenario = build_scenario(cfg, config_dtype(cfg))
-    peak = np.asarray(_PEAK(scenario, sim_settings(cfg)), float)
+    settings = sim_settings(cfg)
+    if programs is None:
+        peak = np.asarray(_PEAK(scenario, settings), float)
+    else:
+        key = config_jsonable(cfg)
+        peak = np.asarray(
+            programs.call(
+                "reference_peak_torque", reference_peak_torque, key, (settings,), scenario
+            ),
+            float,
+        )
     tau_max = cfg.get("actuator.tau_max")
     message = None
     if tau_max is not None and np.any(peak > np.asarray(tau_max)):
@@ -146,21 +158,28 @@ def feasibility(cfg: dict, scenario=None) -> tuple[list[float], str | None]:
 _SIMULATE = jax.jit(simulate, static_argnums=(1, 2))
 
 
-def run(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
+def run(cfg: dict, save_trajectory: bool = True, params=None, programs=None) -> RunResult:
     """Simulate one resolved config (or the tree ``params`` of its structure, with other values:
     tuned gains). Warns (``AraNotice``) before the run when the reference needs more torque
     than ``actuator.tau_max``; metrics include ``reference_peak_torque``. A free base
-    (``base.motion = "free"``) runs the whole robot (:func:`run_free`)."""
+    (``base.motion = "free"``) runs the whole robot (:func:`run_free`). ``programs``: a
+    :class:`~ara_jax.app._programs.ProgramCache` to take the traced programs from (the
+    command's; a run of ``params`` traces as without it)."""
     if flies(cfg):
         return run_free(cfg, save_trajectory, params)
     dtype = config_dtype(cfg)
     scenario = build_scenario(cfg, dtype) if params is None else build(params, dtype)
     settings = sim_settings(cfg)
-    peak, message = feasibility(cfg, scenario)
+    programs = programs if params is None else None  # the key is the config's, not the tree's
+    peak, message = feasibility(cfg, scenario, programs)
     if message:
         warnings.warn(message, AraNotice, stacklevel=2)
     t0 = time.perf_counter()
-    out: SimOutput = _SIMULATE(scenario, settings, save_trajectory)
+    if programs is None:
+        out: SimOutput = _SIMULATE(scenario, settings, save_trajectory)
+    else:
+        key = config_jsonable(cfg)
+        out = programs.call("simulate", simulate, key, (settings, save_trajectory), scenario)
     out = jax.block_until_ready(out)
     wall = time.perf_counter() - t0
     traj = trajectory_dict(out.trajectory) if out.trajectory is not None else None
