@@ -58,3 +58,16 @@ def test_the_key_names_what_decides_the_program_and_a_damaged_file_is_traced(tmp
     mended = ProgramCache(tmp_path)  # and kept again in place of the damaged files
     run(full, programs=mended)
     assert mended.hits == 2
+
+
+def test_the_folder_keeps_the_programs_used_last_within_its_cap(tmp_path):
+    import os
+
+    cache = ProgramCache(tmp_path)
+    for i in range(6):
+        f = tmp_path / f"{i}.jaxexport"
+        f.write_bytes(b"x" * 1000)
+        os.utime(f, (1000 + i, 1000 + i))
+    (tmp_path / "other.txt").write_bytes(b"y" * 5000)  # not a program: left alone
+    cache.prune(max_bytes=2500)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["4.jaxexport", "5.jaxexport", "other.txt"]

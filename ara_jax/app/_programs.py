@@ -29,6 +29,9 @@ __all__ = ["ProgramCache", "source_digest"]
 
 #: The layout of the cache's files; a new layout never reads an old one's.
 VERSION = 1
+#: The folder's cap, bytes: past it the programs used least recently go first (a program is
+#: about 0.2 MB; each config a user runs keeps two).
+MAX_BYTES = 256 * 1024**2
 
 
 @lru_cache(maxsize=1)
@@ -95,6 +98,19 @@ class ProgramCache:
             return jax.jit(fn, static_argnums=tuple(range(1, 1 + len(static))))(tree, *static)
         return jax.tree_util.tree_unflatten(out_tree, jax.jit(program.call)(*leaves))
 
+    def prune(self, max_bytes: int = MAX_BYTES) -> None:
+        """Remove the least recently used programs until the folder holds at most ``max_bytes``."""
+        files = sorted(
+            (f for f in self.folder.iterdir() if f.suffix in (".jaxexport", ".tree")),
+            key=lambda f: f.stat().st_mtime,
+        )
+        total = sum(f.stat().st_size for f in files)
+        for f in files:
+            if total <= max_bytes:
+                break
+            total -= f.stat().st_size
+            f.unlink(missing_ok=True)
+
     def _paths(self, key: str) -> tuple[Path, Path]:
         return self.folder / f"{key}.jaxexport", self.folder / f"{key}.tree"
 
@@ -104,7 +120,10 @@ class ProgramCache:
         prog, tree = self._paths(key)
         if not (prog.exists() and tree.exists()):
             return None, None
-        return export.deserialize(bytearray(prog.read_bytes())), pickle.loads(tree.read_bytes())
+        found = export.deserialize(bytearray(prog.read_bytes())), pickle.loads(tree.read_bytes())
+        for path in (prog, tree):  # used now: the last to go
+            os.utime(path)
+        return found
 
     def _export(self, key: str, fn, treedef, static, leaves):
         from jax import export
@@ -129,6 +148,7 @@ class ProgramCache:
             self.folder.mkdir(parents=True, exist_ok=True)
             atomic_write_bytes(tpath, tree)
             atomic_write_bytes(prog, bytes(blob))
+            self.prune()
         except OSError:
             pass  # a read-only cache: this run still uses the program it made
         return exported, box["tree"]
