@@ -7,11 +7,11 @@ closed loop before it can look there: 2.1 s of a warm ``ara-jax simulate`` of ca
 (all of it: a changed gain misses, which is safe, never wrong), the program's static arguments,
 the shapes and dtypes of its inputs, the package's own source (every ``.py`` file of
 ``ara_jax``, so an edited or upgraded package never meets an old program), JAX's and jaxlib's
-versions, the 64-bit mode and ``XLA_FLAGS``. A hit deserialises in milliseconds and calls the
-program on the scenario's leaves; its compilation then comes from the persistent cache as
-before. Anything that fails (no ``flatbuffers``, which JAX's serialisation needs; an unreadable
-or foreign file) falls back to tracing, as without the cache. Only the command makes one, for
-its own runs: ``ara_jax.run`` from Python traces as it always has.
+versions, the 64-bit mode, the backend and ``XLA_FLAGS``. A hit deserialises in milliseconds
+and calls the program on the scenario's leaves; its compilation then comes from the persistent
+cache as before. Anything that fails (no ``flatbuffers``, which JAX's serialisation needs; an
+unreadable or foreign file) falls back to tracing, as without the cache. Only the command makes
+one, for its own runs: ``ara_jax.run`` from Python traces as it always has.
 """
 
 from __future__ import annotations
@@ -69,6 +69,7 @@ class ProgramCache:
                 "jax": jax.__version__,
                 "jaxlib": jaxlib.__version__,
                 "x64": bool(jax.config.jax_enable_x64),
+                "backend": jax.default_backend(),
                 "xla_flags": os.environ.get("XLA_FLAGS", ""),
             },
             sort_keys=True,
