@@ -69,10 +69,14 @@ settle_time = 0.1
 """
 
 
-def assert_central_differences(loss, grad: dict, theta: dict, batch, h=1e-5, rtol=1e-4, atol=1e-12):
+def assert_central_differences(
+    loss, grad: dict, theta: dict, batch, h=1e-5, rtol=1e-4, atol=1e-12, nonzero=True
+):
     """Every element of the gradient ``grad`` (a dict like ``theta``) of ``loss(theta, batch)``
-    against its central difference with step ``h``, and each difference nonzero (the check
-    would pass on a loss that ignored the parameter otherwise)."""
+    against its central difference with step ``h``, and (``nonzero``) each difference nonzero:
+    the check would pass on a loss that ignored the parameter otherwise. A caller whose loss
+    does ignore some elements (a gain of an axis the scenario never moves) checks the ones that
+    matter itself."""
     import numpy as np
 
     for k in grad:
@@ -81,4 +85,4 @@ def assert_central_differences(loss, grad: dict, theta: dict, batch, h=1e-5, rto
             tm = {**theta, k: theta[k].at[idx].add(-h)}
             fd = (loss(tp, batch) - loss(tm, batch)) / (2 * h)
             np.testing.assert_allclose(grad[k][idx], fd, rtol=rtol, atol=atol)
-            assert abs(float(fd)) > 0, (k, idx)
+            assert not nonzero or abs(float(fd)) > 0, (k, idx)

@@ -8,7 +8,7 @@ import tomllib
 
 import numpy as np
 import pytest
-from helpers import FREE_PD
+from helpers import FREE_PD, assert_central_differences
 
 from ara_jax.app.main import main
 from ara_jax.app.run import run
@@ -217,17 +217,12 @@ def test_free_forward_gradient_equals_finite_differences():
     th = {k: jnp.asarray(v, jnp.float64) for k, v in prob.theta0.items()}
     val, g = vg_j(th, train)
     np.testing.assert_allclose(val, loss_j(th, train), rtol=1e-12)
-    for k in prob.theta0:
-        for idx in np.ndindex(np.shape(th[k])):
-            h = 1e-5
-            tp = {**th, k: th[k].at[idx].add(h)}
-            tm = {**th, k: th[k].at[idx].add(-h)}
-            fd = (loss_j(tp, train) - loss_j(tm, train)) / (2 * h)
-            np.testing.assert_allclose(g[k][idx], fd, rtol=1e-4, atol=1e-12, err_msg=k)
+    assert set(g) == set(prob.theta0)
+    assert_central_differences(loss_j, g, th, train, nonzero=False)  # kv[1]: y never moves
     assert abs(float(g["flight.kx"][0])) > 0 and abs(float(g["controller.Kp"][1])) > 0
     # The tracking term against the single run of the first training scenario.
     mass, wind = parse_tune(raw, resolve(raw)).train.values()[0]
-    one = tomllib.loads(FREE.replace("t_final = 0.3", "t_final = 0.3"))
+    one = tomllib.loads(FREE)  # its sim.t_final, 0.3 s, is the training horizon too
     r = apply_override(one, "plant.payload_mass", float(mass))
     m = run(resolve(apply_override(r, "wind.force", [float(wind), 0.0, 0.0])), False).metrics
     settled = 5  # samples at 0.1, 0.15, ..., 0.3 s, every 0.05 s
