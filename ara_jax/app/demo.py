@@ -54,6 +54,11 @@ def short_tuning(out: Path, config: Path, progress=print) -> None:
     res = tune(raw, spec, tdir, progress=progress)
     atomic_write_bytes(out / "tuned.json", (tdir / "tuned.json").read_bytes())
     m = res.gains["metrics"]
+    if res.gains.get("envelope"):  # where the gains hold against the paper's
+        from .envelope import envelope_table
+
+        for line in envelope_table(res.gains["envelope"]):
+            progress(line)
     progress(
         "validation settled RMS error (mean over scenarios and joints): "
         f"paper settings {m['before']['validate']['rms_error_settled_mean']:.5f} rad, "
