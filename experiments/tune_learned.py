@@ -40,26 +40,26 @@ from ara_jax.config.sweep import parse_sweep  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-#: The grid outside the training range (payloads 0-2 kg, Coulomb 15-35 N m): heavier payloads and
-#: more friction than either controller saw.
+
+
+def _grid(payload: tuple[float, float], coulomb: tuple[float, float]) -> dict:
+    """A held-out grid: 10 payloads x 10 Coulomb frictions x sensor seeds 101-110."""
+    return {
+        "mode": "grid",
+        "axes": {
+            "plant.payload_mass": {"start": payload[0], "stop": payload[1], "num": 10},
+            "disturbance.coulomb": {"start": coulomb[0], "stop": coulomb[1], "num": 10},
+            "sensor.seed": {"values": list(range(101, 111))},
+        },
+    }
+
+
 #: The training range's held-out grid (the first version of tune_actuated.toml's, which the
 #: comparison was made on; the study's own grid now spans its wider envelope).
-INSIDE = {
-    "mode": "grid",
-    "axes": {
-        "plant.payload_mass": {"start": 0.05, "stop": 1.95, "num": 10},
-        "disturbance.coulomb": {"start": 16.0, "stop": 34.0, "num": 10},
-        "sensor.seed": {"values": list(range(101, 111))},
-    },
-}
-OUTSIDE = {
-    "mode": "grid",
-    "axes": {
-        "plant.payload_mass": {"start": 2.0, "stop": 3.0, "num": 10},
-        "disturbance.coulomb": {"start": 35.0, "stop": 45.0, "num": 10},
-        "sensor.seed": {"values": list(range(101, 111))},
-    },
-}
+INSIDE = _grid((0.05, 1.95), (16.0, 34.0))
+#: The grid outside the training range (payloads 0-2 kg, Coulomb 15-35 N m): heavier payloads and
+#: more friction than either controller saw.
+OUTSIDE = _grid((2.0, 3.0), (35.0, 45.0))
 JOINTS = ("rms_error_settled_median", "rms_error_settled_p95", "rms_error_settled_worst",
           "torque_variation_median")  # fmt: skip
 

@@ -79,13 +79,14 @@ class ProgramCache:
 
     def call(self, name: str, fn, config: dict, static: tuple, tree):
         """``fn(tree, *static)``, from the kept program when there is one (else traced, lowered
-        and kept): ``config`` a JSON-able description that decides ``tree``'s structure (the
-        resolved config), ``static`` the static arguments."""
+        and kept): ``fn`` the program as the caller runs it without the cache (jitted, its
+        ``static`` arguments static), ``config`` a JSON-able description that decides
+        ``tree``'s structure (the resolved config)."""
         leaves, treedef = jax.tree_util.tree_flatten(tree)
         try:
             key = self.key(name, config, static, leaves)
         except Exception:  # noqa: BLE001 - no key (no jax.export): trace as without the cache
-            return jax.jit(fn, static_argnums=tuple(range(1, 1 + len(static))))(tree, *static)
+            return fn(tree, *static)
         try:
             program, out_tree = self._load(key)
         except Exception:  # noqa: BLE001 - a damaged or foreign file: made again below
@@ -96,7 +97,7 @@ class ProgramCache:
         else:
             self.hits += 1
         if program is None:
-            return jax.jit(fn, static_argnums=tuple(range(1, 1 + len(static))))(tree, *static)
+            return fn(tree, *static)
         return jax.tree_util.tree_unflatten(out_tree, jax.jit(program.call)(*leaves))
 
     def prune(self, max_bytes: int = MAX_BYTES) -> None:

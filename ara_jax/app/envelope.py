@@ -64,8 +64,19 @@ def _part(j: int) -> str:
     return f"joint {j + 1}" if j < 2 else "end effector"
 
 
-def _grid_shape(axes) -> tuple[int, ...]:
-    return tuple(int(a["num"]) for a in axes)
+def _on_grid(shape: tuple[int, ...], values, *fields):
+    """``[X, Y, field, ...]`` on a grid's first two axes (``shape``: points an axis, ``values``
+    (N, n_axes) its scenarios in C order): the two axes' values, and each field, a pair of an
+    (N, ...) array and how to reduce the axes past the first two (``np.max``...)."""
+    n = len(shape)
+    vals = np.asarray(values, float).reshape(*shape, n)
+    first = (...,) + (0,) * (n - 2)
+    extra = tuple(range(2, n))
+    out = [vals[..., 0][first], vals[..., 1][first]]
+    for arr, reduce in fields:
+        a = np.asarray(arr).reshape(*shape, *np.shape(arr)[1:])
+        out.append(reduce(a, axis=extra) if extra else a)
+    return out
 
 
 def plot_envelope(block: dict, title: str = "Tuned against baseline over the envelope"):
@@ -100,17 +111,11 @@ def plot_envelope(block: dict, title: str = "Tuned against baseline over the env
         axs[0].set_ylabel("settled RMS error, tuned / baseline")
         fig.suptitle(title)
         return fig
-    shape = _grid_shape(axes)
-    vals = np.asarray(g["values"], float).reshape(*shape, len(axes))
     # The first two axes; further axes (if any) reduced to their worst ratio.
-    X, Y = vals[..., 0], vals[..., 1]
-    red = tuple(range(2, len(shape)))
-    R = ratio.reshape(*shape, J)
-    F = feasible.reshape(shape)
-    M = margin.reshape(shape)
-    if red:
-        X, Y = X[(...,) + (0,) * len(red)], Y[(...,) + (0,) * len(red)]
-        R, F, M = np.max(R, axis=red), np.all(F, axis=red), np.min(M, axis=red)
+    shape = tuple(int(a["num"]) for a in axes)
+    X, Y, R, F, M = _on_grid(
+        shape, g["values"], (ratio, np.max), (feasible, np.all), (margin, np.min)
+    )
     finite = R[np.isfinite(R) & (R > 0)]
     span = max(np.max(np.abs(np.log10(finite))) if finite.size else 1.0, 0.05)
     norm = LogNorm(10**-span, 10**span)
@@ -155,11 +160,7 @@ def plot_feasibility(feas, axes, title: str):
         ax.set_ylabel("margin 1 - demand / limit")
     else:
         shape = tuple(len(a.grid()) for a in axes)
-        vals = feas.values.reshape(*shape, len(axes))
-        idx = (...,) + (0,) * (len(shape) - 2)
-        M = margin.reshape(shape)
-        M = np.min(M, axis=tuple(range(2, len(shape)))) if len(shape) > 2 else M
-        X, Y = vals[..., 0][idx], vals[..., 1][idx]
+        X, Y, M = _on_grid(shape, feas.values, (margin, np.min))
         lim = np.nanmax(np.abs(M)) if np.isfinite(M).any() else 1.0
         im = ax.pcolormesh(X, Y, M, cmap="RdYlGn", vmin=-lim, vmax=lim, shading="nearest")
         if np.nanmin(M) < 0 < np.nanmax(M):
@@ -192,7 +193,7 @@ def _envelope_spec(raw: dict, cfg: dict, args) -> SweepSpec:
     """The axes ``ara-jax envelope`` maps: ``--axis`` if given, else ``[tune.envelope]`` (or
     the training ranges), else ``[sweep]``'s axes."""
     from ..config.sweep import parse_sweep
-    from ..config.tune import ENVELOPE_NUM, parse_envelope, parse_tune
+    from ..config.tune import ENVELOPE_NUM, envelope_of, parse_envelope, parse_tune
 
     num = args.num
     given = {"num": num} if num is not None else {}
@@ -214,19 +215,12 @@ def _envelope_spec(raw: dict, cfg: dict, args) -> SweepSpec:
         spec = parse_tune(raw, cfg).envelope
         if spec is not None:
             if num is not None and "envelope" not in raw["tune"]:
-                axes = {a.key: {"start": a.start, "stop": a.stop} for a in spec.axes}
-                spec = parse_envelope({"axes": axes, "num": num}, SweepSpec(axes=()), cfg)
+                spec = envelope_of(spec, num)
             return spec
     if "sweep" in raw:
-        sw = parse_sweep(raw, cfg)
-        axes = {}
-        for a in sw.axes:
-            lo = min(a.values) if a.values else a.start
-            hi = max(a.values) if a.values else a.stop
-            if hi > lo:
-                axes[a.key] = {"start": lo, "stop": hi}
-        if axes:
-            return parse_envelope({"axes": axes, "num": num or 9}, SweepSpec(axes=()), cfg)
+        spec = envelope_of(parse_sweep(raw, cfg), num or 9)
+        if spec is not None:
+            return spec
     raise ConfigError(
         "--axis: the config has no [tune] or [sweep] axes to map; name one, e.g. "
         "--axis plant.payload_mass=0:3"

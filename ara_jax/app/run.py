@@ -137,9 +137,7 @@ def feasibility(cfg: dict, scenario=None, programs=None) -> tuple[list[float], s
     else:
         key = config_jsonable(cfg)
         peak = np.asarray(
-            programs.call(
-                "reference_peak_torque", reference_peak_torque, key, (settings,), scenario
-            ),
+            programs.call("reference_peak_torque", _PEAK, key, (settings,), scenario),
             float,
         )
     tau_max = cfg.get("actuator.tau_max")
@@ -179,7 +177,7 @@ def run(cfg: dict, save_trajectory: bool = True, params=None, programs=None) -> 
         out: SimOutput = _SIMULATE(scenario, settings, save_trajectory)
     else:
         key = config_jsonable(cfg)
-        out = programs.call("simulate", simulate, key, (settings, save_trajectory), scenario)
+        out = programs.call("simulate", _SIMULATE, key, (settings, save_trajectory), scenario)
     out = jax.block_until_ready(out)
     wall = time.perf_counter() - t0
     traj = trajectory_dict(out.trajectory) if out.trajectory is not None else None

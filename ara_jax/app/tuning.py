@@ -139,8 +139,7 @@ def envelope_block(raw: dict, spec: TuneSpec, cfg_t: dict, tree, threads=None) -
     e = {k: r.metrics["rms_error_settled"] for k, r in runs.items()}
     per = compare(e["tuned"], e["baseline"], ok)
     joints = [{k: per[k][j] if per[k] is not None else None for k in per} for j in range(2)]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        worse = np.any(e["tuned"][ok] > e["baseline"][ok], axis=1)
+    worse = np.any(e["tuned"][ok] > e["baseline"][ok], axis=1)
     block = {
         "axes": [
             {"key": a.key, "start": a.start, "stop": a.stop, "num": a.num, "unit": key_unit(a.key)}

@@ -89,6 +89,12 @@ class Axis:
             return None
         return int(self.key[self.key.index("[") + 1 : -1])
 
+    def span(self) -> tuple[float, float]:
+        """The least and largest value the axis takes: its values' or its range's ends."""
+        if self.values is not None:
+            return float(min(self.values)), float(max(self.values))
+        return float(self.start), float(self.stop)
+
     def grid(self) -> np.ndarray:
         if self.values is not None:
             return np.asarray(self.values, dtype=np.float64)

@@ -36,6 +36,7 @@ __all__ = [
     "TuneSpec",
     "parse_tune",
     "parse_envelope",
+    "envelope_of",
     "tune_hash",
     "ENVELOPE_NUM",
     "ENVELOPE_MAX",
@@ -394,6 +395,20 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
     )
 
 
+def envelope_of(sset: SweepSpec, num: int | None = None) -> SweepSpec | None:
+    """The region a scenario set spans, as an envelope's grid: each axis from its least to its
+    largest value (:meth:`~.sweep.Axis.span`; seeds, and an axis of one value, are not a region
+    and are left out), ``num`` points an axis, or without ``num`` :data:`ENVELOPE_NUM`, fewer
+    where more would make over :data:`ENVELOPE_MAX` scenarios. None when nothing is left."""
+    ranged = [a for a in sset.axes if not a.key.endswith(".seed") and a.span()[1] > a.span()[0]]
+    if num is None:
+        num = ENVELOPE_NUM
+        while len(ranged) and num > 2 and num ** len(ranged) > ENVELOPE_MAX:
+            num -= 1
+    axes = tuple(Axis(key=a.key, start=a.span()[0], stop=a.span()[1], num=num) for a in ranged)
+    return SweepSpec(axes=axes, mode="grid") if axes else None
+
+
 def parse_envelope(env, train: SweepSpec, cfg: dict | None = None) -> SweepSpec | None:
     """``[tune.envelope]``: the region the tuned gains are claimed for, as the grid they are
     evaluated on (``axes``: a range ``{ start, stop }`` an axis, ``num`` points from end to end,
@@ -403,21 +418,7 @@ def parse_envelope(env, train: SweepSpec, cfg: dict | None = None) -> SweepSpec 
     scenarios. None when nothing is left (a training set of seeds alone)."""
     table = "tune.envelope"
     if env is None:
-        ranged = [a for a in train.axes if not a.key.endswith(".seed")]
-        ranged = [a for a in ranged if (max(a.values) > min(a.values) if a.values else True)]
-        num = ENVELOPE_NUM
-        while len(ranged) and num > 2 and num ** len(ranged) > ENVELOPE_MAX:
-            num -= 1
-        axes = [
-            Axis(
-                key=a.key,
-                start=float(min(a.values) if a.values else a.start),
-                stop=float(max(a.values) if a.values else a.stop),
-                num=num,
-            )
-            for a in ranged
-        ]
-        return SweepSpec(axes=tuple(axes), mode="grid") if axes else None
+        return envelope_of(train)
     if not isinstance(env, dict) or set(env) - {"axes", "num"}:
         raise ConfigError(f"{table}: expected a table with axes = {{ key = {{ start, stop }} }}")
     num = env.get("num", ENVELOPE_NUM)
