@@ -217,6 +217,12 @@ def cmd_tune(args) -> int:
     return run_tune_command(args, progress=_progress)
 
 
+def cmd_identify(args) -> int:
+    from .identify import run_identify
+
+    return run_identify(args, progress=_progress)
+
+
 def cmd_envelope(args) -> int:
     from .envelope import run_envelope_command
 
@@ -280,6 +286,17 @@ def _config_arguments(
     )
     s.add_argument(
         "--gains", metavar="TUNED_JSON", help="tuned.json whose gains replace the config's"
+    )
+    _overlay_argument(s)
+
+
+def _overlay_argument(s: argparse.ArgumentParser) -> None:
+    s.add_argument(
+        "--overlay",
+        action="append",
+        metavar="TOML",
+        help="a config overlay (e.g. identify's identified.toml): its keys set as --set would, "
+        "before the --set given (repeatable)",
     )
 
 
@@ -410,6 +427,38 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_tune)
 
     s = command(
+        "identify",
+        "fit the plant's parameters (payload, friction, link masses...) to logged runs",
+    )
+    s.add_argument("config", metavar="CONFIG", help="TOML config: everything the fit does not name")
+    s.add_argument(
+        "logs", nargs="+", metavar="LOG",
+        help="logged runs: .csv (columns t, q_1, q_2, tau_1, tau_2[, dq_1, dq_2]), a ROS 2 bag "
+        "(sensor_msgs/JointState) or a PX4 .ulg",
+    )  # fmt: skip
+    s.add_argument(
+        "--params", action="append", metavar="KEY,...", required=True,
+        help="config keys to fit, comma-separated (plant.payload_mass,disturbance.coulomb,"
+        "plant.m[1]); a vector key is one parameter an element",
+    )  # fmt: skip
+    s.add_argument(
+        "--set", action="append", metavar="KEY=VALUE",
+        help="override a config key, value in TOML syntax (repeatable): the fit's start",
+    )  # fmt: skip
+    _overlay_argument(s)
+    s.add_argument("--segment", type=float, default=0.1, metavar="S",
+                   help="multiple shooting: each segment's length, s")  # fmt: skip
+    s.add_argument("--rate", type=float, metavar="HZ", help="the fit's grid (default: the log's)")
+    s.add_argument("--substeps", type=int, default=1, metavar="N", help="RK4 steps a log interval")
+    s.add_argument("--topic", default="/joint_states", help="a ROS 2 bag's JointState topic")
+    s.add_argument("--max-steps", type=int, default=60, metavar="N",
+                   help="Levenberg-Marquardt steps at most")  # fmt: skip
+    _out_argument(
+        s, "out/identify", "output folder (identified.toml, identify.json, fit.csv, fit.png)"
+    )
+    s.set_defaults(func=cmd_identify)
+
+    s = command(
         "envelope", "where the reference can be followed within the actuator's (and rotors') limits"
     )
     _config_arguments(s, optional=False)
@@ -467,6 +516,10 @@ def main(argv=None, interrupts=None) -> int:
         sub.choices[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     args.interrupts = interrupts
     try:
+        if getattr(args, "overlay", None):
+            from ..config.load import overlay_overrides
+
+            args.set = [*overlay_overrides(args.overlay), *(args.set or [])]
         with warnings.catch_warnings():
             warnings.simplefilter("always", AraNotice)
             warnings.showwarning = _show_notice

@@ -7,6 +7,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from .._declare import MISSING, specs, subtables
 from .._errors import AraNotice, ConfigError
@@ -22,6 +23,7 @@ from .schema import (
     KIND_TABLES,
     SCHEMA,
     SENSOR_DEFAULTS,
+    _flatten,
     apply_override,
     belongs,
     key_spec,
@@ -34,6 +36,7 @@ from .schema import (
 
 __all__ = [
     "load_config",
+    "overlay_overrides",
     "load_raw",
     "config_dtype",
 ]
@@ -159,8 +162,9 @@ def _unused_tables(keys: list[str]) -> dict[str, list[str]]:
     return groups
 
 
-def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gains=None) -> dict:
+def load_raw(path: str | Path | None = None, overrides: Sequence = (), gains=None) -> dict:
     """The raw nested config from a TOML file (or the defaults), ``--set`` overrides and gains.
+    An override is ``"key=value"`` (TOML syntax) or a parsed ``(key, value)``.
 
     A ``--set`` of a key that belongs to a controller kind the config does not run is an
     error; a key that the chosen options leave unread (in the file, or a ``--set`` of another
@@ -169,7 +173,7 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
     problems = []
     config_keys = []  # the config keys the overrides set, checked once all are applied
     for text in overrides:
-        key, value = parse_override(text)
+        key, value = parse_override(text) if isinstance(text, str) else text
         base_key = key.split("[", 1)[0]
         if base_key.split(".")[0] in ("sweep", "tune"):
             raw = apply_override(raw, key, value)
@@ -209,6 +213,23 @@ def load_raw(path: str | Path | None = None, overrides: Sequence[str] = (), gain
     for table, keys in _unused_tables(list(unused)).items():
         warnings.warn(f"{table}: unused, {unused[keys[0]]}", AraNotice, stacklevel=2)
     return raw
+
+
+def overlay_overrides(paths: Sequence[str | Path]) -> list[tuple[str, Any]]:
+    """The ``(key, value)`` overrides of config overlays (``--overlay FILE``, repeatable: a
+    TOML file of config tables, e.g. the identified.toml of ``ara-jax identify``), in order:
+    each sets its keys as ``--set`` would (applied before the ``--set`` given, so those win).
+    An overlay's key that is no config key is an error naming the file."""
+    out, problems = [], []
+    for path in paths:
+        for key, value in _flatten(load_toml(path)).items():
+            if key not in SCHEMA:
+                problems.append(f"{path}: {key}: unknown key{suggest(key)}")
+                continue
+            out.append((key, value))
+    if problems:
+        raise ConfigError(problems)
+    return out
 
 
 def load_config(path=None, overrides: Sequence[str] = (), gains=None) -> dict:

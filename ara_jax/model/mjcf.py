@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .floating import FreeFlyer, Rotors
+from .floating import Chain, FreeFlyer, Rotors
 
-__all__ = ["to_mjcf"]
+__all__ = ["to_mjcf", "arm_mjcf"]
 
 
 def _v(x) -> str:
@@ -45,6 +45,21 @@ def to_mjcf(robot: FreeFlyer, rotors: Rotors, timestep: float = 1e-4, integrator
         for k, s in enumerate(spin)
     )
     motors = "".join(f'<motor name="tau{i + 1}" joint="q{i + 1}"/>' for i in range(ch.n))
+    inner = _chain(ch)
+    g = float(robot.g)
+    return (
+        f'<mujoco model="ara-jax free flyer"><option timestep="{timestep!r}" '
+        f'integrator="{integrator}" gravity="0 0 {-g!r}"><flag contact="disable"/></option>'
+        f'<worldbody><body name="base"><freejoint name="base"/>'
+        f"{_inertial(b.mass, b.com, b.inertia)}{sites}{inner}</body></worldbody>"
+        f"<actuator>{acts}{motors}</actuator></mujoco>"
+    )
+
+
+def _chain(ch: Chain, joint_attrs=None) -> str:
+    """The arm's bodies, the first mounted at ``ch.mount`` with ``R_B0 = Rx(+90 deg)`` (each
+    joint's z is the body's -y), the payload welded to the last link's end. ``joint_attrs``:
+    extra attributes of each hinge (a string a joint), e.g. its friction."""
     half = float(np.sqrt(0.5))  # R_B0 = Rx(+90 deg)
     inner = ""
     pm = float(ch.payload_mass)
@@ -59,16 +74,34 @@ def to_mjcf(robot: FreeFlyer, rotors: Rotors, timestep: float = 1e-4, integrator
     for i in reversed(range(ch.n)):
         pos = ch.mount if i == 0 else [ch.l[i - 1], 0, 0]
         quat = f' quat="{half!r} {half!r} 0 0"' if i == 0 else ""
+        extra = "" if joint_attrs is None else f" {joint_attrs[i]}"
         inner = (
             f'<body name="link{i + 1}" pos="{_v(pos)}"{quat}>'
-            f'<joint name="q{i + 1}" type="hinge" axis="0 0 1"/>'
+            f'<joint name="q{i + 1}" type="hinge" axis="0 0 1"{extra}/>'
             f"{_inertial(ch.m[i], [ch.lc[i], 0, 0], ch.inertia[i])}{inner}</body>"
         )
-    g = float(robot.g)
+    return inner
+
+
+def arm_mjcf(
+    chain: Chain,
+    g: float,
+    coulomb=(0.0, 0.0),
+    viscous=(0.0, 0.0),
+    timestep: float = 1e-4,
+    integrator: str = "Euler",
+) -> str:
+    """MJCF text of the arm on a fixed, level base (the world): its links as :func:`to_mjcf`
+    writes them, each joint's Coulomb friction (N m) as MuJoCo's ``frictionloss`` (its own dry
+    friction, a soft constraint) and its viscous friction (N m s/rad) as ``damping``; one
+    ``motor`` a joint (N m). ``g`` m/s^2 along the world's -z (the arm's -y0)."""
+    attrs = [
+        f'frictionloss="{float(c)!r}" damping="{float(b)!r}"' for c, b in zip(coulomb, viscous)
+    ]
+    motors = "".join(f'<motor name="tau{i + 1}" joint="q{i + 1}"/>' for i in range(chain.n))
     return (
-        f'<mujoco model="ara-jax free flyer"><option timestep="{timestep!r}" '
-        f'integrator="{integrator}" gravity="0 0 {-g!r}"><flag contact="disable"/></option>'
-        f'<worldbody><body name="base"><freejoint name="base"/>'
-        f"{_inertial(b.mass, b.com, b.inertia)}{sites}{inner}</body></worldbody>"
-        f"<actuator>{acts}{motors}</actuator></mujoco>"
+        f'<mujoco model="ara-jax arm"><option timestep="{timestep!r}" '
+        f'integrator="{integrator}" gravity="0 0 {-float(g)!r}"><flag contact="disable"/>'
+        f"</option><worldbody>{_chain(chain, attrs)}</worldbody>"
+        f"<actuator>{motors}</actuator></mujoco>"
     )
