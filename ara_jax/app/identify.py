@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ConfigError
 from .._x64 import ensure_x64
 from ..config.build import params_from_config
-from ..config.identify import identified_leaves, identify_params, overlay_text
+from ..config.identify import fit_tree, identified_leaves, identify_params, overlay_text
 from ..config.schema import cfg_kinds, key_unit
 from ..io.files import atomic_write_text, prepare_out_dir, save_figure, write_csv, write_json
 from ..io.logs import LogError, read_log, resample
@@ -96,7 +97,7 @@ def load_segments(paths, rate_hz, segment_s: float, topic, substeps: int = 1):
         )
     if sum(p.n for p in parts) == 0:
         raise LogError("no segment starts at a logged sample (every start lies in a gap)")
-    seg = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=0), *parts)
+    seg = jax.tree_util.tree_map(lambda *a: jnp.asarray(np.concatenate(a, axis=0)), *parts)
     return seg, grids, parts, dropped
 
 
@@ -153,19 +154,23 @@ def run_identify(args, progress=print) -> int:
         raise ConfigError(f"--rate: expected a rate > 0 Hz, got {args.rate:g}")
     if args.substeps < 1:
         raise ConfigError(f"--substeps: expected an integer >= 1, got {args.substeps}")
-    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
+    if not args.sign_width > 0:
+        raise ConfigError(f"--sign-width: expected a width > 0 rad/s, got {args.sign_width:g}")
+    tree, sign_note = fit_tree(tree, args.sign_width)
+    # Device arrays once: the fit's programs take the tree as an argument at every call.
+    tree = jax.tree_util.tree_map(jnp.asarray, tree)
     seg, grids, parts, dropped = load_segments(
         args.logs, args.rate, args.segment, args.topic, args.substeps
     )
     sigma0 = noise_std(np.asarray(seg.q).reshape(-1, 2))
     problem = Identification(params, tree, seg, jnp.asarray(1.0 / sigma0))
-    progress(
-        f"identify: {_count(len(params), 'parameter')} ({', '.join(p.name for p in params)}) "
-        f"from {_count(len(args.logs), 'log')}: {seg.n} segments of {seg.length} samples at "
-        f"{1 / seg.dt:g} Hz" + (f", {dropped} left out in gaps" if dropped else "")
-    )
     # A parameter the logged signals do not depend on cannot be identified: say which.
-    _, A, _ = blocks_at(problem, jnp.asarray(problem.theta0()), seg.x0)
+    r0, A, _ = blocks_at(problem, jnp.asarray(problem.theta0()), seg.x0)
+    if not np.all(np.isfinite(np.asarray(r0))):
+        raise ConfigError(
+            f"--substeps: the model diverges from the logged starts at {args.substeps} RK4 steps "
+            "an interval (a stiff friction sign: more --substeps, or a wider --sign-width)"
+        )
     col = np.sqrt(np.sum(np.asarray(A) ** 2, axis=(0, 1)))
     flat = [p.name for p, c in zip(params, col) if not c > 1e-9 * max(col.max(), 1e-300)]
     if flat:
@@ -173,7 +178,15 @@ def run_identify(args, progress=print) -> int:
             [f"--params: {n}: cannot be identified from these logs (the simulated angles do not "
              "depend on it: its Jacobian column is zero)" for n in flat]
         )  # fmt: skip
+    progress(
+        f"identify: {_count(len(params), 'parameter')} ({', '.join(p.name for p in params)}) "
+        f"from {_count(len(args.logs), 'log')}: {seg.n} segments of {seg.length} samples at "
+        f"{1 / seg.dt:g} Hz" + (f", {dropped} left out in gaps" if dropped else "")
+    )
+    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     t_fit = time.perf_counter()
+    if sign_note:
+        progress(f"  {sign_note}")
     fit = solve(
         problem,
         max_steps=args.max_steps,
@@ -191,8 +204,7 @@ def run_identify(args, progress=print) -> int:
     corr = cov_x / np.outer(se, se)
     white = whiteness(res)
     kinds = cfg_kinds(cfg)
-    fitted_tree = problem.tree_at(jnp.asarray(fit.theta))
-    leaves = identified_leaves(params, fitted_tree)
+    leaves = identified_leaves(params, values, tree)
     rows = []
     for p, v, s, th0 in zip(params, values, se, problem.theta0()):
         unit = key_unit(".".join(p.accessor.path), kinds)
@@ -253,8 +265,9 @@ def run_identify(args, progress=print) -> int:
             "dropped": dropped,
             "substeps": seg.substeps,
         },
+        "friction_sign": sign_note or f"the config's ({tree.disturbance.sign})",
         "solver": {
-            "name": "optimistix.LevenbergMarquardt",
+            "name": "Levenberg-Marquardt, the segments' starts eliminated (Schur complement)",
             "steps": fit.steps,
             "converged": fit.converged,
             "cost_start": fit.costs[0],
@@ -264,12 +277,11 @@ def run_identify(args, progress=print) -> int:
         "time_s": {"fit": fit_s, "total": time.perf_counter() - t_start},
     }
     csv_rows = []
+    t0s, qs, masks = np.asarray(seg.t0), np.asarray(seg.q), np.asarray(seg.mask)
     for s in range(seg.n):
-        ts = np.asarray(seg.t0[s]) + seg.dt * np.arange(seg.length)
+        ts = t0s[s] + seg.dt * np.arange(seg.length)
         for k in range(seg.length):
-            csv_rows.append(
-                [s, ts[k], *np.asarray(seg.q[s, k]), *sim_q[s, k], *res[s, k], int(seg.mask[s, k])]
-            )
+            csv_rows.append([s, ts[k], *qs[s, k], *sim_q[s, k], *res[s, k], int(masks[s, k])])
     fig = plot_fit(grids, parts, sim_q, [p.name for p in params])
     write_csv(
         out / "fit.csv",

@@ -449,9 +449,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--segment", type=float, default=0.1, metavar="S",
                    help="multiple shooting: each segment's length, s")  # fmt: skip
     s.add_argument("--rate", type=float, metavar="HZ", help="the fit's grid (default: the log's)")
-    s.add_argument("--substeps", type=int, default=1, metavar="N", help="RK4 steps a log interval")
+    s.add_argument("--substeps", type=int, default=4, metavar="N", help="RK4 steps a log interval")
+    s.add_argument(
+        "--sign-width", type=float, default=5e-4, metavar="RAD_S",
+        help="the fit's friction sign: a tanh of this width where the config's is exact",
+    )  # fmt: skip
     s.add_argument("--topic", default="/joint_states", help="a ROS 2 bag's JointState topic")
-    s.add_argument("--max-steps", type=int, default=60, metavar="N",
+    s.add_argument("--max-steps", type=int, default=100, metavar="N",
                    help="Levenberg-Marquardt steps at most")  # fmt: skip
     _out_argument(
         s, "out/identify", "output folder (identified.toml, identify.json, fit.csv, fit.png)"

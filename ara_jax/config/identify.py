@@ -3,17 +3,20 @@ parameter tree, and the overlay (identified.toml) the fit writes back as config 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import equinox as eqx
 import numpy as np
 
 from .._errors import ConfigError
+from ..control.sign import SMOOTH_SIGNS
 from ..sim.params import BASE_KINDS, ScenarioParams
 from ..tune.identify import IdentParam
 from .build import accessor
 from .schema import cfg_kinds, key_spec, key_unit, suggest
 
-__all__ = ["IDENTIFIABLE", "identify_params", "identified_leaves", "overlay_text"]
+__all__ = ["IDENTIFIABLE", "identify_params", "identified_leaves", "overlay_text", "fit_tree"]
 
 #: The tables whose numeric keys describe the plant (what a fit may name); the controller's
 #: gains are what ``tune`` fits, the reference and the initial state are the log's.
@@ -106,17 +109,37 @@ def _one(key: str, cfg: dict, tree: ScenarioParams) -> list[IdentParam]:
     return out
 
 
-def identified_leaves(params, tree: ScenarioParams) -> dict[str, list | float]:
-    """The whole config leaf of every fitted key, from the fitted tree (an element fitted alone
-    keeps its neighbours' values): ``key -> value`` as identified.toml writes it."""
-    out = {}
-    for p in params:
+def fit_tree(tree: ScenarioParams, sign_width: float) -> tuple[ScenarioParams, str | None]:
+    """The tree the fit simulates: the config's, but an exact friction sign replaced by a tanh
+    of ``sign_width`` rad/s, and a note saying so (None if the config's sign is smooth already).
+    The fit needs a residual smooth in the parameters and the segments' starts: an exact sign
+    puts a kink at every reversal of a joint, where Levenberg-Marquardt stalls short of the
+    minimum (docs/identify.md)."""
+    d = tree.disturbance
+    if d.sign in SMOOTH_SIGNS:
+        return tree, None
+    d2 = dataclasses.replace(d, sign="tanh", sign_width=np.asarray(sign_width, np.float64))
+    smooth = eqx.tree_at(lambda t: t.disturbance, tree, d2)
+    return smooth, (
+        f"the fit's friction sign: tanh of width {sign_width:g} rad/s in place of the "
+        f"config's {d.sign!r} sign (--sign-width)"
+    )
+
+
+def identified_leaves(params, values, tree: ScenarioParams) -> dict[str, list | float]:
+    """The whole config leaf of every fitted key, ``values`` (P,) written into ``tree``'s (an
+    element fitted alone keeps its neighbours' values): ``key -> value`` as identified.toml
+    writes it."""
+    out: dict[str, np.ndarray] = {}
+    for p, v in zip(params, values):
         key = ".".join(p.accessor.path)
-        if key in out:
-            continue
-        v = np.asarray(p.accessor.leaf(tree), np.float64)
-        out[key] = float(v) if v.ndim == 0 else [float(x) for x in v]
-    return out
+        if key not in out:
+            out[key] = np.array(p.accessor.leaf(tree), np.float64)
+        if p.accessor.index is None:
+            out[key][...] = v
+        else:
+            out[key][..., p.accessor.index] = v
+    return {k: float(a) if a.ndim == 0 else [float(x) for x in a] for k, a in out.items()}
 
 
 def _toml_value(v) -> str:

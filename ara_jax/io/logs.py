@@ -282,6 +282,7 @@ def resample(
         # A gap: consecutive samples further apart than max_gap of the signal's usual
         # interval (or of the grid's, if coarser); grid points inside one are masked.
         usual = max(float(np.median(np.diff(s.t))), h)
-        j = np.clip(np.searchsorted(s.t, grid), 1, len(s.t) - 1)
-        mask &= (s.t[j] - s.t[j - 1]) <= max_gap * usual
+        j = np.clip(np.searchsorted(s.t, grid, side="right"), 1, len(s.t) - 1)
+        near = np.minimum(np.abs(grid - s.t[j - 1]), np.abs(s.t[j] - grid)) <= 0.5 * usual
+        mask &= ((s.t[j] - s.t[j - 1]) <= max_gap * usual) | near
     return grid, np.stack(cols, axis=1), mask.astype(np.float64)

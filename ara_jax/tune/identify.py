@@ -39,6 +39,7 @@ __all__ = [
     "blocks_at",
     "segment_angles",
     "solve",
+    "solve_optimistix",
     "covariance",
     "whiteness",
 ]
@@ -56,7 +57,8 @@ class IdentParam(eqx.Module):
         return jnp.exp(theta_i) if self.log else theta_i
 
     def start(self, tree: ScenarioParams) -> float:
-        x = float(np.asarray(self.accessor.get(tree), float))
+        x = np.asarray(self.accessor.leaf(tree), np.float64)
+        x = float(x if self.accessor.index is None else x[..., self.accessor.index])
         return math.log(x) if self.log else x
 
 
@@ -144,9 +146,12 @@ def segment_angles(scenario, x0, t0, tau, dt: float, substeps: int = 1):
     def interval(carry, inp):
         y, t = carry
         u = command((inp[0], inp[1]))
-        for _ in range(substeps):
-            y = rk4(t, y, u)
-            t = t + h
+        if substeps == 1:
+            y, t = rk4(t, y, u), t + h
+        else:  # a loop, not unrolled: the program traces (and compiles) one RK4 step
+            y, t = jax.lax.fori_loop(
+                0, substeps, lambda _, c: (rk4(c[1], c[0], u), c[1] + h), (y, t)
+            )
         return (y, t), jnp.stack(y[:2])
 
     y0 = tuple(x0[i] for i in range(4))
@@ -178,8 +183,9 @@ class Identification(eqx.Module):
         return tree
 
     def values(self, theta) -> np.ndarray:
-        """The fitted quantities in their units, (P,)."""
-        return np.array([float(p.value(theta[i])) for i, p in enumerate(self.params)])
+        """The fitted quantities in their units, (P,) (NumPy: no program is compiled)."""
+        th = np.asarray(theta, np.float64)
+        return np.array([np.exp(th[i]) if p.log else th[i] for i, p in enumerate(self.params)])
 
     def _segment_residual(self, theta, x0, t0, q, tau, mask):
         dtype = self.segments.q.dtype
@@ -225,50 +231,6 @@ class Identification(eqx.Module):
 
         return lambda y, args: (fn(*y), None)
 
-    def starts(self, theta, iterations: int = 3):
-        """Each segment's best start ``X0*(theta)`` (S, 4): ``iterations`` Gauss-Newton steps on
-        its own 4 unknowns from the logged state, every segment at once (a segment of a tenth
-        of a second is close to linear in its start: three steps reach the noise floor)."""
-        s = self.segments
-
-        def one(x0, t0, q, tau, m):
-            f = lambda x: self._segment_residual(theta, x, t0, q, tau, m)  # noqa: E731
-
-            def gauss_newton(_, x):
-                B = jax.jacfwd(f)(x)
-                BtB = B.T @ B
-                BtB = BtB + 1e-12 * jnp.trace(BtB) * jnp.eye(4, dtype=BtB.dtype)
-                return x - jnp.linalg.solve(BtB, B.T @ f(x))
-
-            # A loop, not an unrolled one: the program compiles one step (a third the time).
-            return jax.lax.fori_loop(0, iterations, gauss_newton, x0)
-
-        return jax.vmap(one)(s.x0, s.t0, s.q, s.tau, s.mask)
-
-    def projected_fn(self, iterations: int = 3):
-        """``fn(theta, args) -> (residuals (S, 2L), X0* (S, 4))`` with each segment's start
-        eliminated (variable projection): the residual at ``X0*(theta)`` (:meth:`starts`), its
-        JVP ``(I - B B^+) A dtheta`` per segment (the starts' own response projected out, as
-        the implicit function theorem gives at the inner optimum). The optimiser then moves P
-        unknowns, not P + 4 S, and its linear solves are P wide."""
-
-        @jax.custom_jvp
-        def fn(theta):
-            X0 = jax.lax.stop_gradient(self.starts(theta, iterations))
-            return self.residuals(theta, X0), X0
-
-        @fn.defjvp
-        def _jvp(primals, tangents):
-            (theta,), (dtheta,) = primals, tangents
-            X0 = jax.lax.stop_gradient(self.starts(theta, iterations))
-            r, A, B = self.blocks(theta, X0)
-            Ad = jnp.einsum("srp,p->sr", A, dtheta)
-            BtB = jnp.einsum("srk,srl->skl", B, B)
-            coef = jnp.linalg.solve(BtB, jnp.einsum("srk,sr->sk", B, Ad)[..., None])[..., 0]
-            return (r, X0), (Ad - jnp.einsum("srk,sk->sr", B, coef), jnp.zeros_like(X0))
-
-        return lambda theta, args: fn(theta)
-
 
 class Fit(NamedTuple):
     """The optimum: ``theta`` (P,), ``X0`` (S, 4), the weighted residuals there (S, 2L),
@@ -282,77 +244,111 @@ class Fit(NamedTuple):
     costs: list
 
 
+def _schur(r, A, B, lam):
+    """The damped Gauss-Newton step of the joint problem, its start blocks eliminated segment
+    by segment (a Schur complement, as bundle adjustment does): solves
+    ``(J^T J + lam D) d = -J^T r`` for ``d = (dtheta (P,), dX0 (S, 4))`` with
+    ``J = [A | blockdiag(B)]`` and ``D`` the diagonal of ``J^T J`` (Marquardt's scaling).
+    Returns the step and the decrease the linear model predicts for half the sum of squares."""
+    P = A.shape[-1]
+    AtA = jnp.einsum("srp,srq->spq", A, A)
+    BtB = jnp.einsum("srk,srl->skl", B, B)
+    BtA = jnp.einsum("srk,srp->skp", B, A)
+    Atr = jnp.einsum("srp,sr->sp", A, r)
+    Btr = jnp.einsum("srk,sr->sk", B, r)
+    eye4 = jnp.eye(4, dtype=r.dtype)
+    Bd = BtB + lam * BtB * eye4  # B^T B + lam diag(B^T B), per segment
+    Binv_BtA = jnp.linalg.solve(Bd, BtA)  # (S, 4, P)
+    Binv_Btr = jnp.linalg.solve(Bd, Btr[..., None])[..., 0]  # (S, 4)
+    N = AtA.sum(0)
+    N_red = N + lam * jnp.diag(jnp.diag(N)) - jnp.einsum("skp,skq->pq", BtA, Binv_BtA)
+    g_red = Atr.sum(0) - jnp.einsum("skp,sk->p", BtA, Binv_Btr)
+    dtheta = -jnp.linalg.solve(N_red + 1e-14 * jnp.trace(N) / P * jnp.eye(P, dtype=r.dtype), g_red)
+    dX = -Binv_Btr - jnp.einsum("skp,p->sk", Binv_BtA, dtheta)
+    # The linear model's decrease: -d^T g - 1/2 |J d|^2.
+    Jd = jnp.einsum("srp,p->sr", A, dtheta) + jnp.einsum("srk,sk->sr", B, dX)
+    gd = jnp.dot(Atr.sum(0), dtheta) + jnp.sum(Btr * dX)
+    return dtheta, dX, -gd - 0.5 * jnp.sum(Jd**2)
+
+
+@eqx.filter_jit
+def _trial(problem, theta, X0, r, A, B, lam):
+    """A damped step from ``(theta, X0)`` with the linearisation ``(r, A, B)`` there: the new
+    point, its cost and the cost the linear model predicted."""
+    dtheta, dX, predicted = _schur(r, A, B, lam)
+    theta1, X1 = theta + dtheta, X0 + dX
+    r1 = problem.residuals(theta1, X1)
+    return theta1, X1, 0.5 * jnp.sum(r1**2), predicted
+
+
 def solve(
     problem: Identification,
-    rtol: float = 1e-8,
-    atol: float = 1e-8,
-    max_steps: int = 60,
+    max_steps: int = 100,
+    ftol: float = 1e-10,
+    xtol: float = 1e-10,
     progress=None,
-    linear_solver=None,
-    ftol: float = 1e-9,
-    patience: int = 6,
-    method: str = "projected",
 ) -> Fit:
-    """Levenberg-Marquardt (optimistix) from the config's values and the logged starts, one
-    jitted step at a time; ``progress(step, cost)`` after each (a callback: the command prints
-    it). Stops when optimistix's test on the step and the cost is met, when two accepted steps
-    in a row lowered the cost by less than a fraction ``ftol`` (the noise floor), after
-    ``patience`` rejected steps in a row (the damping grown past any useful step), or at
-    ``max_steps``."""
-    import lineax as lx
+    """Levenberg-Marquardt on the joint problem ``(theta, X0)`` from the config's values and the
+    logged starts, its linear solves structured (:func:`_schur`: P + 4 unknowns a segment, not a
+    dense (P + 4 S)-square system). Each step linearises once (:meth:`Identification.blocks`,
+    forward mode, P + 4 tangents) and tries damped steps until one lowers the cost (Nielsen's
+    damping update); ``progress(step, cost)`` after each accepted step. Stops when an accepted
+    step lowers the cost by less than a fraction ``ftol`` or moves every unknown by less than
+    ``xtol`` of its size, or at ``max_steps`` linearisations."""
+    dtype = problem.segments.q.dtype
+    theta = jnp.asarray(problem.theta0(), dtype)
+    X0 = jnp.asarray(problem.segments.x0, dtype)
+    r, A, B = blocks_at(problem, theta, X0)
+    cost = float(0.5 * np.sum(np.asarray(r) ** 2))
+    costs, lam, nu, n, converged = [cost], 1e-3, 2.0, 0, False
+    while n < max_steps and not converged:
+        n += 1
+        for _ in range(30):  # damped tries at this linearisation
+            theta1, X1, c1, predicted = _trial(problem, theta, X0, r, A, B, jnp.asarray(lam, dtype))
+            c1, predicted = float(c1), float(predicted)
+            rho = (cost - c1) / predicted if predicted > 0 else -1.0
+            if np.isfinite(c1) and rho > 0:
+                break
+            lam, nu = lam * nu, 2.0 * nu
+        else:
+            converged = True  # no damping lowers the cost: a minimum to working precision
+            break
+        lam, nu = lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 2.0
+        moved = max(
+            float(np.max(np.abs(np.asarray(theta1) - np.asarray(theta)) / (np.abs(theta) + 1e-3))),
+            float(np.max(np.abs(np.asarray(X1) - np.asarray(X0)) / (np.abs(X0) + 1e-3))),
+        )
+        converged = (cost - c1) <= ftol * c1 or moved <= xtol
+        theta, X0, cost = theta1, X1, c1
+        costs.append(cost)
+        if progress is not None:
+            progress(n, cost)
+        r, A, B = blocks_at(problem, theta, X0)
+    return Fit(np.asarray(theta), np.asarray(X0), np.asarray(r), n, converged, costs)
+
+
+def solve_optimistix(problem: Identification, rtol=1e-8, atol=1e-8, max_steps: int = 60) -> Fit:
+    """The same joint problem through optimistix's Levenberg-Marquardt, its Jacobian the block
+    product (:meth:`Identification.residual_fn`) and its damped step a dense QR of the whole
+    (S 2L) x (P + 4 S) system: the library's general route, kept as the measured reference
+    (docs/identify.md: the dense solve costs most of its step)."""
     import optimistix as optx
 
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear_solver or lx.QR())
     dtype = problem.segments.q.dtype
-    theta0 = jnp.asarray(problem.theta0(), dtype)
-    if method == "projected":
-        fn = problem.projected_fn()
-        y = theta0
-    elif method == "joint":
-        fn = problem.residual_fn()
-        y = (theta0, jnp.asarray(problem.segments.x0, dtype))
-    else:
-        raise ValueError(f"method: expected 'projected' or 'joint', got {method!r}")
-    f_struct = jax.ShapeDtypeStruct(
-        problem.segments.q.shape[:1] + (2 * problem.segments.length,), dtype
+    y = (jnp.asarray(problem.theta0(), dtype), jnp.asarray(problem.segments.x0, dtype))
+    sol = optx.least_squares(
+        problem.residual_fn(),
+        optx.LevenbergMarquardt(rtol=rtol, atol=atol),
+        y,
+        has_aux=True,
+        max_steps=max_steps,
+        throw=False,
     )
-    options, tags = {}, frozenset()
-    aux_struct = (
-        jax.ShapeDtypeStruct(problem.segments.x0.shape, dtype) if method == "projected" else None
-    )
-    state = solver.init(fn, y, None, options, f_struct, aux_struct, tags)
-
-    @eqx.filter_jit
-    def step(y, state):
-        y, state, aux = solver.step(fn, y, None, options, state, tags)
-        done, result = solver.terminate(fn, y, None, options, state, tags)
-        # The cost at the last accepted point (y), whose residual the state keeps.
-        return y, state, done, 0.5 * jnp.sum(state.f_info.residual**2), aux
-
-    # Each step evaluates (and linearises) the trial point of the step before and keeps it or
-    # not; the first keeps the start, so its cost is the start's.
-    y, state, done, c, aux = step(y, state)
-    costs = [float(c)]
-    n, best, gains, rejected = 0, costs[0], [], 0
-    while not bool(done) and n < max_steps:
-        y, state, done, c, aux = step(y, state)
-        done = bool(done)
-        n += 1
-        costs.append(float(c))
-        if progress is not None:
-            progress(n, costs[-1])
-        if costs[-1] < best:
-            gains.append((best - costs[-1]) / costs[-1])
-            best, rejected = costs[-1], 0
-        else:
-            rejected += 1
-        small = len(gains) >= 2 and max(gains[-2:]) <= ftol
-        if small or rejected >= patience:
-            done = True
-    # The accepted point's residual and starts, as the last step kept them.
-    theta, X0 = (np.asarray(y), np.asarray(aux)) if method == "projected" else map(np.asarray, y)
-    r = np.asarray(state.f_info.residual)
-    return Fit(theta, X0, r, n, bool(done), costs)
+    theta, X0 = (np.asarray(a) for a in sol.value)
+    r = np.asarray(problem.residuals(jnp.asarray(theta), jnp.asarray(X0)))
+    steps = int(sol.stats["num_steps"])
+    ok = bool(sol.result == optx.RESULTS.successful)
+    return Fit(theta, X0, r, steps, ok, [float(0.5 * np.sum(r**2))])
 
 
 @eqx.filter_jit
