@@ -51,7 +51,13 @@ def problem_of(log):
     from ara_jax.app.identify import noise_std
     from ara_jax.config import load_config, params_from_config
     from ara_jax.config.identify import fit_tree, identify_params
-    from ara_jax.tune.identify import Identification, cut_segments
+    from ara_jax.sim.params import build
+    from ara_jax.tune.identify import (
+        Identification,
+        cut_segments,
+        friction_rate,
+        stable_substeps,
+    )
 
     cfg = load_config(None, overrides(NOMINAL))
     tree, _ = fit_tree(params_from_config(cfg), 5e-4)  # as the command fits
@@ -59,7 +65,11 @@ def problem_of(log):
     q = np.stack([log["q_1"], log["q_2"]], 1)
     dq = np.stack([log["dq_1"], log["dq_2"]], 1)
     tau = np.stack([log["tau_1"], log["tau_2"]], 1)
-    seg = cut_segments(log["t"], q, dq, tau, np.ones(len(q)), 100, substeps=4, dt=1e-3)
+    # RK4 steps a sample as the command chooses them: room for the friction's stiffness.
+    rate = friction_rate(build(tree, jnp.float64), q[::10])
+    seg = cut_segments(
+        log["t"], q, dq, tau, np.ones(len(q)), 100, stable_substeps(1.25 * rate, 1e-3)
+    )
     return Identification(params, tree, seg, jnp.asarray(1.0 / noise_std(q)))
 
 
@@ -85,6 +95,7 @@ def fit_report(prob):
         rows.append({"name": p.name, "truth": tr, "estimate": float(v), "std_error": float(s),
                      "error_pct": 100 * (v - tr) / tr, "z": float((v - tr) / s)})  # fmt: skip
     return {"rows": rows, "rms": rms.tolist(), "ljung_box": lb, "steps": fit.steps,
+            "substeps": prob.segments.substeps,
             "wall_s": wall, "cpu_s": cpu, "cost": fit.costs[-1]}  # fmt: skip
 
 
@@ -134,7 +145,7 @@ def timings(prob):
         state = opt.init(y)
         vg(y)  # compile
         t0, best, reached = time.perf_counter(), np.inf, None
-        for k in range(1, 1001):
+        for k in range(1, 201):
             v, g = vg(y)
             best = min(best, float(v))
             if reached is None and v <= 1.01 * fit.costs[-1]:
@@ -142,7 +153,7 @@ def timings(prob):
             upd, state = opt.update(g, state)
             y = optax.apply_updates(y, upd)
         out[f"adam_{lr:g}"] = {
-            "steps": 1000,
+            "steps": 200,
             "wall_s": time.perf_counter() - t0,
             "best_cost": best,
             "reached_lm_cost_within_1pct": reached,

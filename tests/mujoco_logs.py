@@ -163,3 +163,38 @@ def write_rosbag(log: dict[str, np.ndarray], path: Path, topic: str = "/joint_st
             )
             writer.write(conn, ns, store.serialize_cdr(msg, JointState.__msgtype__))
     return path
+
+
+def write_ulog(path: Path, t, position_ned, quat_ned) -> Path:
+    """A minimal PX4 ULog (format version 1): ``vehicle_local_position`` (x, y, z, m, NED)
+    and ``vehicle_attitude`` (q, body FRD to earth NED, w first) at the times ``t`` (s), written
+    byte by byte as the format's specification lays it out (pyulog has no writer)."""
+    import struct
+
+    def msg(kind: bytes, payload: bytes) -> bytes:
+        return struct.pack("<HB", len(payload), kind[0]) + payload
+
+    out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
+    out += msg(b"B", bytes(8) + bytes(8) + bytes(24))  # flag bits: no incompatible flags
+    out += msg(b"F", b"vehicle_local_position:uint64_t timestamp;float x;float y;float z;")
+    out += msg(b"F", b"vehicle_attitude:uint64_t timestamp;float[4] q;")
+    out += msg(b"A", struct.pack("<BH", 0, 0) + b"vehicle_local_position")
+    out += msg(b"A", struct.pack("<BH", 0, 1) + b"vehicle_attitude")
+    for k, tk in enumerate(t):
+        us = int(round(float(tk) * 1e6))
+        out += msg(b"D", struct.pack("<HQ3f", 0, us, *map(float, position_ned[k])))
+        out += msg(b"D", struct.pack("<HQ4f", 1, us, *map(float, quat_ned[k])))
+    Path(path).write_bytes(bytes(out))
+    return Path(path)
+
+
+if __name__ == "__main__":  # the tour's log: python tests/mujoco_logs.py OUT.csv [SECONDS]
+    import sys
+
+    seconds = float(sys.argv[2]) if len(sys.argv) > 2 else 2.0
+    log = arm_log(seed=7, t_final=seconds, friction="applied")
+    with open(sys.argv[1], "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(list(log))
+        for row in zip(*log.values()):
+            w.writerow([f"{float(x):.9g}" for x in row])

@@ -37,6 +37,8 @@ MODULES = (
     "ara_jax.tune.methods",
     "ara_jax.tune.loop",
     "ara_jax.tune.tune",
+    "ara_jax.tune.identify",
+    "ara_jax.io.logs",
 )
 
 

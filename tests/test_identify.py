@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import make
-from mujoco_logs import TRUE, arm_log, write_csv, write_rosbag
+from mujoco_logs import TRUE, arm_log, write_csv, write_rosbag, write_ulog
 
 from ara_jax.app.identify import noise_std
 from ara_jax.app.main import main
@@ -112,6 +112,32 @@ def test_csv_and_bag_hold_the_same_signals(tmp_path, mujoco_log):
     for k in a:
         np.testing.assert_array_equal(a[k].x, b[k].x)
         np.testing.assert_allclose(a[k].t, b[k].t, atol=1e-9)
+
+
+def test_a_px4_ulog_reads_in_the_package_frames(tmp_path):
+    """A ULog written byte by byte to the format (no code of pyulog's or ours): the body's NED
+    position as ENU (x east, y north, z up) and its FRD-to-NED attitude as ZYX Euler angles of
+    FLU to ENU (roll kept, pitch negated, yaw from east: pi/2 - heading)."""
+    pytest.importorskip("pyulog")
+
+    def quat(phi, th, psi):  # ZYX Euler angles -> quaternion, w first
+        c, s = np.cos(np.array([phi, th, psi]) / 2), np.sin(np.array([phi, th, psi]) / 2)
+        w = c[0] * c[1] * c[2] + s[0] * s[1] * s[2]
+        x = s[0] * c[1] * c[2] - c[0] * s[1] * s[2]
+        y = c[0] * s[1] * c[2] + s[0] * c[1] * s[2]
+        return [w, x, y, c[0] * c[1] * s[2] - s[0] * s[1] * c[2]]
+
+    t = np.array([0.0, 0.01, 0.025])
+    ned = np.array([[1.0, 2.0, -3.0], [1.5, 2.0, -3.0], [2.0, 2.5, -2.0]])
+    q = np.array([quat(0.1, 0.2, 0.3), quat(-0.2, 0.1, 2.0), quat(0.0, 0.0, -1.0)])
+    sig = read_log(write_ulog(tmp_path / "flight.ulg", t, ned, q))
+    np.testing.assert_allclose(sig["base_x"].t, t, atol=1e-9)
+    np.testing.assert_allclose(sig["base_x"].x, ned[:, 1], atol=1e-6)
+    np.testing.assert_allclose(sig["base_y"].x, ned[:, 0], atol=1e-6)
+    np.testing.assert_allclose(sig["base_z"].x, -ned[:, 2], atol=1e-6)
+    np.testing.assert_allclose(sig["base_phi"].x, [0.1, -0.2, 0.0], atol=1e-6)
+    np.testing.assert_allclose(sig["base_theta"].x, [-0.2, -0.1, 0.0], atol=1e-6)
+    np.testing.assert_allclose(sig["base_psi"].x, np.pi / 2 - np.array([0.3, 2.0, -1.0]), atol=1e-6)
 
 
 def test_segment_angles_is_the_package_loop_under_held_torques():

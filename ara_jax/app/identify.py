@@ -4,6 +4,7 @@ runs (docs/identify.md), written as identified.toml, a config overlay every comm
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -17,12 +18,15 @@ from ..config.identify import fit_tree, identified_leaves, identify_params, over
 from ..config.schema import cfg_kinds, key_unit
 from ..io.files import atomic_write_text, prepare_out_dir, save_figure, write_csv, write_json
 from ..io.logs import LogError, read_log, resample
+from ..sim.params import build
 from ..tune.identify import (
     Identification,
     blocks_at,
     covariance,
     cut_segments,
+    friction_rate,
     solve,
+    stable_substeps,
     whiteness,
 )
 
@@ -55,7 +59,7 @@ def _velocity(t, q, window: int = 5):
     return out
 
 
-def load_segments(paths, rate_hz, segment_s: float, topic, substeps: int = 1):
+def load_segments(paths, rate_hz, segment_s: float, topic, substeps: int = 4):
     """Every log's signals on the fit's grid, cut into segments of ``segment_s`` s and batched
     together: ``(segments, grids, logs, dropped)``; ``grids``: per log ``(t, q, mask)`` for the
     figure and fit.csv; ``dropped``: segments left out (their start lies in a gap)."""
@@ -152,23 +156,28 @@ def run_identify(args, progress=print) -> int:
         raise ConfigError(f"--segment: expected a duration > 0 s, got {args.segment:g}")
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate: expected a rate > 0 Hz, got {args.rate:g}")
-    if args.substeps < 1:
+    if args.substeps is not None and args.substeps < 1:
         raise ConfigError(f"--substeps: expected an integer >= 1, got {args.substeps}")
     if not args.sign_width > 0:
         raise ConfigError(f"--sign-width: expected a width > 0 rad/s, got {args.sign_width:g}")
     tree, sign_note = fit_tree(tree, args.sign_width)
     # Device arrays once: the fit's programs take the tree as an argument at every call.
     tree = jax.tree_util.tree_map(jnp.asarray, tree)
-    seg, grids, parts, dropped = load_segments(
-        args.logs, args.rate, args.segment, args.topic, args.substeps
-    )
+    seg, grids, parts, dropped = load_segments(args.logs, args.rate, args.segment, args.topic)
+    # RK4 steps a log interval: as given, else enough to follow the friction's stiffness at the
+    # logged poses (a smooth sign's slope at rest over the arm's inertia), with a quarter to
+    # spare (a fit may raise the friction).
+    rate = friction_rate(build(tree, jnp.float64), np.asarray(seg.q)[:, ::10].reshape(-1, 2))
+    substeps = args.substeps or stable_substeps(1.25 * rate, seg.dt)
+    seg = dataclasses.replace(seg, substeps=substeps)
+    parts = [dataclasses.replace(p, substeps=substeps) for p in parts]
     sigma0 = noise_std(np.asarray(seg.q).reshape(-1, 2))
     problem = Identification(params, tree, seg, jnp.asarray(1.0 / sigma0))
     # A parameter the logged signals do not depend on cannot be identified: say which.
     r0, A, _ = blocks_at(problem, jnp.asarray(problem.theta0()), seg.x0)
     if not np.all(np.isfinite(np.asarray(r0))):
         raise ConfigError(
-            f"--substeps: the model diverges from the logged starts at {args.substeps} RK4 steps "
+            f"--substeps: the model diverges from the logged starts at {substeps} RK4 steps "
             "an interval (a stiff friction sign: more --substeps, or a wider --sign-width)"
         )
     col = np.sqrt(np.sum(np.asarray(A) ** 2, axis=(0, 1)))
@@ -181,7 +190,8 @@ def run_identify(args, progress=print) -> int:
     progress(
         f"identify: {_count(len(params), 'parameter')} ({', '.join(p.name for p in params)}) "
         f"from {_count(len(args.logs), 'log')}: {seg.n} segments of {seg.length} samples at "
-        f"{1 / seg.dt:g} Hz" + (f", {dropped} left out in gaps" if dropped else "")
+        f"{1 / seg.dt:g} Hz, {substeps} RK4 steps a sample"
+        + (f", {dropped} left out in gaps" if dropped else "")
     )
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     t_fit = time.perf_counter()

@@ -449,7 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--segment", type=float, default=0.1, metavar="S",
                    help="multiple shooting: each segment's length, s")  # fmt: skip
     s.add_argument("--rate", type=float, metavar="HZ", help="the fit's grid (default: the log's)")
-    s.add_argument("--substeps", type=int, default=4, metavar="N", help="RK4 steps a log interval")
+    s.add_argument(
+        "--substeps", type=int, metavar="N",
+        help="RK4 steps a log interval (default: enough for the friction's stiffness, at least 4)",
+    )  # fmt: skip
     s.add_argument(
         "--sign-width", type=float, default=5e-4, metavar="RAD_S",
         help="the fit's friction sign: a tanh of this width where the config's is exact",

@@ -9,7 +9,7 @@ import numpy as np
 from .._errors import ConfigError
 from ..config.gains import write_gains
 from ..config.load import load_raw
-from ..config.schema import apply_override, key_unit, resolve
+from ..config.schema import apply_override, cfg_kinds, key_spec, key_unit, resolve
 from ..config.sweep import sweep_axes
 from ..config.tune import TuneSpec, check_tune, tune_hash
 from ..io.files import prepare_out_dir, save_figure, write_csv
@@ -179,8 +179,11 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     v0 = spec.validate.values()[0]
     trs = {}
     r = before_raw
+    kinds = cfg_kinds(res.cfg)
     for a, x in zip(spec.validate.axes, v0):
-        r = apply_override(r, a.key, float(x))
+        f = key_spec(a.base_key, kinds)
+        # An integer key's value as an integer (a seed axis's values come as floats).
+        r = apply_override(r, a.key, round(x) if f is not None and f.kind == "int" else float(x))
     trs["paper settings"] = run(resolve(r)).trajectory
     axes = sweep_axes(res.cfg, spec.validate, "tune.validate")
     trs["tuned"] = run(res.cfg, params=apply_axes(res.tree, axes, np.asarray(v0))).trajectory

@@ -10,10 +10,12 @@ residual meaningless; the segments run batched with ``vmap``.
 The fit is a weighted least-squares problem over ``y = (theta, X0)``: ``theta`` the named
 leaves of the parameter tree (a positive one through its logarithm), ``X0`` (S, 4) each
 segment's ``(q, dq)`` at its start. Its Jacobian is block-sparse (a segment's residual depends
-on ``theta`` and its own start only); :func:`blocks` computes each segment's block with
-forward mode, (P + 4) tangents, and the residual function handed to optimistix's
-Levenberg-Marquardt carries them as its ``custom_jvp``, so that materialising the whole Jacobian
-is a product, not P + 4 S passes through the simulator.
+on ``theta`` and its own start only): :meth:`Identification.blocks` computes each segment's
+block by forward mode, P + 4 tangents, and :func:`solve`'s Levenberg-Marquardt eliminates the
+starts segment by segment (a Schur complement), so that each step solves a P-square system.
+:func:`solve_optimistix` is the same problem through optimistix's dense solver, kept as the
+measured reference; :func:`covariance` and :func:`whiteness` say how well the fit pins each
+parameter down and whether what is left is noise.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ __all__ = [
     "Fit",
     "cut_segments",
     "blocks_at",
+    "friction_rate",
+    "stable_substeps",
     "segment_angles",
     "solve",
     "solve_optimistix",
@@ -87,7 +91,7 @@ class Segments(eqx.Module):
         return self.q.shape[1]
 
 
-def cut_segments(t, q, dq, tau, mask, samples: int, substeps: int = 1, dt=None) -> Segments:
+def cut_segments(t, q, dq, tau, mask, samples: int, substeps: int = 4, dt=None) -> Segments:
     """Cut signals on a uniform grid into segments of ``samples`` samples (a remainder at the
     end is left out): ``t`` (n,) s, ``q``/``dq``/``tau`` (n, 2), ``mask`` (n,) (1 where logged).
     A segment is kept only if its first sample was logged (its start is a logged state).
@@ -160,6 +164,35 @@ def segment_angles(scenario, x0, t0, tau, dt: float, substeps: int = 1):
         y0 = (*y0, u0[0], u0[1])
     (_, _), qs = jax.lax.scan(interval, (y0, jnp.asarray(t0, x0.dtype)), tau)
     return jnp.concatenate([x0[None, :2], qs], axis=0)
+
+
+def friction_rate(scenario, q) -> float:
+    """The fastest rate (1/s) at which the friction brings the joints' velocities to rest near
+    zero velocity: the largest eigenvalue of ``M(q)^-1 K`` over the angles ``q`` (n, 2), ``K``
+    the friction's slope there (``coulomb / width + viscous`` a joint, for a smooth sign of
+    ``width``; ``viscous`` for an exact one): what :func:`stable_substeps` keeps RK4 stable
+    on."""
+    from ..control.sign import ExactSign
+    from ..model.dynamics import bias
+
+    d = scenario.disturbance
+    smooth = not isinstance(d.sign, ExactSign)
+    k = np.asarray(d.viscous, np.float64) + (
+        np.asarray(d.coulomb, np.float64) / float(d.sign.width) if smooth else 0.0
+    )
+    M = np.asarray(
+        jax.vmap(lambda qi: bias(scenario.plant, qi, jnp.zeros_like(qi))[0])(jnp.asarray(q))
+    )
+    rates = np.linalg.eigvals(np.linalg.solve(M, np.diag(k)[None]))
+    return float(np.max(np.abs(rates)))
+
+
+def stable_substeps(rate: float, dt: float, minimum: int = 4, h_rate: float = 2.5) -> int:
+    """RK4 steps a log interval of ``dt`` s so that ``h rate <= h_rate`` (RK4 is stable on a
+    decay up to 2.78), at least ``minimum``. Past the limit a joint at rest does not stick in
+    the model: its velocity chatters about zero, and the fit's Jacobian through that chatter
+    (measured: 1e10 where 1e5 is usual) stalls Levenberg-Marquardt far from the minimum."""
+    return max(minimum, int(math.ceil(dt * rate / h_rate)))
 
 
 class Identification(eqx.Module):
@@ -256,10 +289,15 @@ def _schur(r, A, B, lam):
     BtA = jnp.einsum("srk,srp->skp", B, A)
     Atr = jnp.einsum("srp,sr->sp", A, r)
     Btr = jnp.einsum("srk,sr->sk", B, r)
+    # (B^T B + lam diag(B^T B))^+ per segment, by its eigenvalues: a start the segment barely
+    # depends on (a joint held still by its friction: that velocity's column vanishes) is left
+    # alone by the step instead of turning the elimination into noise.
     eye4 = jnp.eye(4, dtype=r.dtype)
-    Bd = BtB + lam * BtB * eye4  # B^T B + lam diag(B^T B), per segment
-    Binv_BtA = jnp.linalg.solve(Bd, BtA)  # (S, 4, P)
-    Binv_Btr = jnp.linalg.solve(Bd, Btr[..., None])[..., 0]  # (S, 4)
+    w, V = jnp.linalg.eigh(BtB + lam * BtB * eye4)
+    keep = w > 1e-12 * jnp.max(w, axis=-1, keepdims=True)
+    inv = jnp.einsum("ski,si,sli->skl", V, jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0), V)
+    Binv_BtA = jnp.einsum("skl,slp->skp", inv, BtA)  # (S, 4, P)
+    Binv_Btr = jnp.einsum("skl,sl->sk", inv, Btr)  # (S, 4)
     N = AtA.sum(0)
     N_red = N + lam * jnp.diag(jnp.diag(N)) - jnp.einsum("skp,skq->pq", BtA, Binv_BtA)
     g_red = Atr.sum(0) - jnp.einsum("skp,sk->p", BtA, Binv_Btr)
@@ -372,9 +410,9 @@ def covariance(problem: Identification, fit: Fit, weights=None):
     # segment's start (a Schur complement: the starts are nuisance parameters).
     N = np.zeros((P, P))
     for s in range(S):
-        BtB = B[s].T @ B[s]
         BtA = B[s].T @ A[s]
-        N += A[s].T @ A[s] - BtA.T @ np.linalg.solve(BtB, BtA)
+        # The pseudo-inverse: a start the segment does not depend on takes nothing away.
+        N += A[s].T @ A[s] - BtA.T @ np.linalg.pinv(B[s].T @ B[s], rcond=1e-12) @ BtA
     dof = max(1, r.size - P - 4 * S)
     s2 = float(np.sum(r**2)) / dof
     cov = s2 * np.linalg.inv(N)
