@@ -86,6 +86,7 @@ nav:
       - sweeps.md
       - Benchmarks: benchmarks.md
   - Tuning:
+      - The plant from its logs: identify.md
       - The command: tuning_guide.md
       - Methods compared: tuning.md
   - The whole robot: free_flight.md

@@ -32,20 +32,6 @@ def overrides(values: dict) -> list[str]:
     return [o.replace("'", '"') for o in out]
 
 
-def _chain(arm):
-    from ara_jax.model.floating import Chain
-
-    return Chain(
-        m=arm.m,
-        l=arm.l,
-        lc=arm.lc,
-        inertia=arm.inertia,
-        payload_mass=arm.payload_mass,
-        payload_inertia=arm.payload_inertia,
-        mount=arm.mount,
-    )
-
-
 def arm_log(
     seed: int = 0,
     truth: dict | None = None,
@@ -66,13 +52,14 @@ def arm_log(
 
     from ara_jax.config import build_scenario, load_config
     from ara_jax.model.mjcf import arm_mjcf
+    from ara_jax.sim.free_flight import arm_chain
 
     values = {**TRUE, **(truth or {})}
     cfg = load_config(None, overrides(values))
     sc = build_scenario(cfg, np.float64)
     arm = sc.plant
     xml = arm_mjcf(
-        _chain(arm),
+        arm_chain(arm),
         float(arm.g),
         coulomb=values["disturbance.coulomb"] if friction == "mujoco" else (0.0, 0.0),
         viscous=values["disturbance.viscous"] if friction == "mujoco" else (0.0, 0.0),

@@ -64,13 +64,16 @@ def nominal(tmp_path):
 
 
 @pytest.mark.long
+@pytest.mark.optimized
 def test_recovers_the_mujoco_arm_from_a_ros2_bag(tmp_path, nominal, mujoco_log, capsys):
-    """10 s at 1 kHz of MuJoCo's arm (Euler at 0.1 ms, friction applied as the law itself,
+    """5 s at 1 kHz of MuJoCo's arm (Euler at 0.1 ms, friction applied as the law itself,
     1e-4 rad of encoder noise) as a ROS 2 bag: the payload, link 2's mass, both joints' Coulomb
     and viscous friction within the issue's tolerances, each within 3 of its standard errors of
-    the truth, the residual at the noise; identified.toml read back as an overlay."""
+    the truth, the residual at the noise; identified.toml read back as an overlay. (10 s logs
+    of 20 seeds: the slow test below and experiments/identify_study.py.)"""
     pytest.importorskip("rosbags")
-    bag = write_rosbag(mujoco_log, tmp_path / "bag")
+    half = {k: v[:5000] for k, v in mujoco_log.items()}
+    bag = write_rosbag(half, tmp_path / "bag")
     out = tmp_path / "out"
     assert main(["identify", str(nominal), str(bag), "--params", PARAMS, "--out", str(out)]) == 0
     doc = json.loads((out / "identify.json").read_text())

@@ -445,22 +445,18 @@ def test_gradient_strategies_resolve_by_the_measured_crossovers():
     assert ReverseGradient() != ReverseGradient(CheckpointAdjoint())
 
 
-def test_a_seed_axis_in_the_validation_set_runs_to_the_end(tmp_path):
+def test_a_scenario_of_a_seed_axis_resolves():
     """The before/after figure sets the first validation scenario's values into the config: an
     integer key's (``sensor.seed``) as an integer (a float failed the config's check after the
     whole tuning had run)."""
-    from ara_jax.app.main import main
+    from ara_jax.app.tune import scenario_raw
+    from ara_jax.config.sweep import Axis
 
-    cfg = tmp_path / "tune.toml"
-    cfg.write_text(
-        "[controller]\nkind = 'robust'\ncontrol_rate_hz = 1000.0\n"
-        "[sensor]\nq_noise_std = [1e-4, 1e-4]\nseed = 0\n"
-        "[sim]\nt_final = 0.4\nsave_dt = 0.02\nsettle_time = 0.2\n"
-        "[tune]\nmethod = 'gradient'\nsteps = 1\nparams = ['controller.K']\nt_final = 0.4\n"
-        "[tune.train]\nmode = 'grid'\n[tune.train.axes]\n'sensor.seed' = { values = [1, 2] }\n"
-        "[tune.validate]\nmode = 'grid'\n[tune.validate.axes]\n"
-        "'sensor.seed' = { values = [11, 12] }\n"
-    )
-    out = tmp_path / "out"
-    assert main(["tune", str(cfg), "--out", str(out)]) == 0
-    assert (out / "before_after.png").is_file() and (out / "tuned.json").is_file()
+    raw = {"controller": {"control_rate_hz": 1000.0}, "sensor": {"q_noise_std": [1e-4, 1e-4]}}
+    axes = (Axis("sensor.seed", values=(11.0, 12.0)), Axis("plant.payload_mass", 0.0, 1.0, 2))
+    from ara_jax.config.schema import resolve
+
+    one = scenario_raw(raw, axes, np.array([11.0, 0.5]))
+    assert one["sensor"]["seed"] == 11 and isinstance(one["sensor"]["seed"], int)
+    cfg = resolve(one)  # a float 11.0 failed here: "expected an integer >= 0"
+    assert cfg["sensor.seed"] == 11 and cfg["plant.payload_mass"] == 0.5

@@ -139,6 +139,18 @@ def holdout_table(before: dict, after: dict) -> list[str]:
     return lines
 
 
+def scenario_raw(raw: dict, axes, values) -> dict:
+    """The raw config of one scenario of a set: each axis's value set into ``raw`` as ``--set``
+    would, an integer key's (``sensor.seed``) as an integer (a set's values come as floats)."""
+    kinds = cfg_kinds(resolve(raw))
+    for a, x in zip(axes, values):
+        f = key_spec(a.base_key, kinds)
+        raw = apply_override(
+            raw, a.key, round(x) if f is not None and f.kind == "int" else float(x)
+        )
+    return raw
+
+
 def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before_raw):
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
@@ -177,14 +189,9 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
         save_figure(fig, out / "structure.png")
     # Before/after tracking on the first validation scenario.
     v0 = spec.validate.values()[0]
-    trs = {}
-    r = before_raw
-    kinds = cfg_kinds(res.cfg)
-    for a, x in zip(spec.validate.axes, v0):
-        f = key_spec(a.base_key, kinds)
-        # An integer key's value as an integer (a seed axis's values come as floats).
-        r = apply_override(r, a.key, round(x) if f is not None and f.kind == "int" else float(x))
-    trs["paper settings"] = run(resolve(r)).trajectory
+    trs = {
+        "paper settings": run(resolve(scenario_raw(before_raw, spec.validate.axes, v0))).trajectory
+    }
     axes = sweep_axes(res.cfg, spec.validate, "tune.validate")
     trs["tuned"] = run(res.cfg, params=apply_axes(res.tree, axes, np.asarray(v0))).trajectory
     where = ", ".join(

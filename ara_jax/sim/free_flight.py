@@ -48,6 +48,7 @@ __all__ = [
     "FreeFlightScenario",
     "FreeTrajectory",
     "free_flyer",
+    "arm_chain",
     "free_field",
     "simulate_free",
     "hover_wrench",
@@ -122,21 +123,23 @@ class RotorParams(eqx.Module):
         return rotors, jnp.broadcast_to(a(self.thrust_max), (k,)), tc
 
 
+def arm_chain(arm: PhysicalArm) -> Chain:
+    """The links of a physical two-link arm as a :class:`~ara_jax.model.floating.Chain` (its
+    mount and payload): what a free-flying robot carries, and what the MJCF writer writes."""
+    return Chain(
+        m=arm.m,
+        l=arm.l,
+        lc=arm.lc,
+        inertia=arm.inertia,
+        payload_mass=arm.payload_mass,
+        payload_inertia=arm.payload_inertia,
+        mount=arm.mount,
+    )
+
+
 def free_flyer(arm: PhysicalArm, body: FreeBody) -> FreeFlyer:
     """The whole robot of a physical two-link arm (its mount, payload and gravity) on ``body``."""
-    return FreeFlyer(
-        body=body,
-        chain=Chain(
-            m=arm.m,
-            l=arm.l,
-            lc=arm.lc,
-            inertia=arm.inertia,
-            payload_mass=arm.payload_mass,
-            payload_inertia=arm.payload_inertia,
-            mount=arm.mount,
-        ),
-        g=arm.g,
-    )
+    return FreeFlyer(body=body, chain=arm_chain(arm), g=arm.g)
 
 
 class FreeFlightScenario(eqx.Module):
