@@ -28,8 +28,6 @@ WRITES = {
     "out/tour/tuned": ["metrics.json", "trajectory.csv"],
     "out/tour/paper_7_1.json": [""],
     "out/tour/c": ["ara_controller.h", "ara_controller.c"],
-    "out/tour/identify": ["identified.toml", "identify.json", "fit.csv", "fit.png"],
-    "out/tour/identified": ["metrics.json"],
 }  # fmt: skip
 
 
@@ -47,9 +45,7 @@ def tour_commands(text: str) -> list[list[str]]:
 
 def test_the_tour_parses_into_the_commands_it_shows():
     cmds = tour_commands(tour())
-    assert [c[0] for c in cmds] == [
-        "simulate", "sweep", "tune", "simulate", "export", "export-c", "identify", "simulate"
-    ]  # fmt: skip
+    assert [c[0] for c in cmds] == ["simulate", "sweep", "tune", "simulate", "export", "export-c"]
     outs = [c[c.index("--out") + 1] for c in cmds]
     assert sorted(outs) == sorted(WRITES)
     text = tour()
@@ -85,12 +81,3 @@ def test_every_command_of_the_tour_runs_and_writes_what_it_says(tmp_path):
     assert max(tuned["rms_error_settled"]) < 0.5 * max(paper["rms_error_settled"])
     header = (tmp_path / "out/tour/c/ara_controller.h").read_text()
     assert "void ara_step(" in header  # the step the README says it exports
-    ident = json.loads((tmp_path / "out/tour/identify/identify.json").read_text())
-    est = {r["name"]: r for r in ident["params"]}
-    truth = {
-        "plant.payload_mass": 0.5,
-        "disturbance.coulomb[0]": 2.0,
-        "disturbance.coulomb[1]": 1.0,
-    }
-    for name, value in truth.items():  # MuJoCo's arm (tests/mujoco_logs.py), to its noise
-        assert abs(est[name]["estimate"] - value) <= 3 * est[name]["std_error"], est[name]
