@@ -83,7 +83,7 @@ def fit_report(prob):
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     res = fit.residuals.reshape(prob.segments.n, prob.segments.length, 2) / np.asarray(prob.weights)
     rms = np.sqrt(np.mean(res**2, axis=(0, 1)))
-    cov, _, _ = covariance(prob, fit, jnp.asarray(1.0 / rms))
+    cov, _ = covariance(prob, fit, jnp.asarray(1.0 / rms))
     vals = prob.values(fit.theta)
     se = np.sqrt(np.diag(cov)) * vals  # every parameter here is fitted through its logarithm
     from ara_jax.tune.identify import whiteness

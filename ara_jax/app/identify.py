@@ -59,12 +59,11 @@ def _velocity(t, q, window: int = 5):
     return out
 
 
-def load_segments(paths, rate_hz, segment_s: float, topic, substeps: int = 4):
+def load_segments(paths, rate_hz, segment_s: float, topic):
     """Every log's signals on the fit's grid, cut into segments of ``segment_s`` s and batched
     together: ``(segments, grids, logs, dropped)``; ``grids``: per log ``(t, q, mask)`` for the
-    figure and fit.csv; ``dropped``: segments left out (their start lies in a gap)."""
-    import jax
-
+    figure and fit.csv; ``dropped``: segments left out (their start lies in a gap). The RK4
+    substeps are the caller's to set (they depend on the plant)."""
     parts, grids, rates, dropped = [], [], [], 0
     for path in paths:
         sig = read_log(path, topic)
@@ -90,7 +89,7 @@ def load_segments(paths, rate_hz, segment_s: float, topic, substeps: int = 4):
                 f"{path}: {t[-1] - t[0]:.3g} s of log is shorter than one segment "
                 f"(--segment {segment_s:g} s)"
             )
-        seg = cut_segments(t, q, dq, tau, mask, samples, substeps, dt=1.0 / rate)
+        seg = cut_segments(t, q, dq, tau, mask, samples, dt=1.0 / rate)
         dropped += len(t) // samples - seg.n
         parts.append(seg)
         grids.append((t, q, mask))
@@ -206,7 +205,7 @@ def run_identify(args, progress=print) -> int:
     res = fit.residuals.reshape(seg.n, seg.length, 2) / np.asarray(problem.weights)
     mask = np.asarray(seg.mask)[..., None]
     rms = np.sqrt(np.sum((res * mask) ** 2, axis=(0, 1)) / np.sum(mask, axis=(0, 1)))
-    cov, _, _ = covariance(problem, fit, jnp.asarray(1.0 / rms))
+    cov, _ = covariance(problem, fit, jnp.asarray(1.0 / rms))
     values = problem.values(fit.theta)
     jac = np.array([v if p.log else 1.0 for p, v in zip(params, values)])
     cov_x = cov * np.outer(jac, jac)  # the delta method: d value / d theta

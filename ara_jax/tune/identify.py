@@ -267,7 +267,9 @@ class Identification(eqx.Module):
 
 class Fit(NamedTuple):
     """The optimum: ``theta`` (P,), ``X0`` (S, 4), the weighted residuals there (S, 2L),
-    ``steps`` taken, ``converged`` (bool), ``cost`` per step (half the sum of squares)."""
+    ``steps`` taken, ``converged`` (bool), ``cost`` per step (half the sum of squares), and the
+    Jacobian's blocks there, ``A`` (S, 2L, P) and ``B`` (S, 2L, 4) (what :func:`covariance`
+    reads)."""
 
     theta: np.ndarray
     X0: np.ndarray
@@ -275,6 +277,8 @@ class Fit(NamedTuple):
     steps: int
     converged: bool
     costs: list
+    A: np.ndarray
+    B: np.ndarray
 
 
 def _schur(r, A, B, lam):
@@ -362,7 +366,8 @@ def solve(
         if progress is not None:
             progress(n, cost)
         r, A, B = blocks_at(problem, theta, X0)
-    return Fit(np.asarray(theta), np.asarray(X0), np.asarray(r), n, converged, costs)
+    theta, X0, r, A, B = (np.asarray(a) for a in (theta, X0, r, A, B))
+    return Fit(theta, X0, r, n, converged, costs, A, B)
 
 
 def solve_optimistix(problem: Identification, rtol=1e-8, atol=1e-8, max_steps: int = 60) -> Fit:
@@ -383,10 +388,10 @@ def solve_optimistix(problem: Identification, rtol=1e-8, atol=1e-8, max_steps: i
         throw=False,
     )
     theta, X0 = (np.asarray(a) for a in sol.value)
-    r = np.asarray(problem.residuals(jnp.asarray(theta), jnp.asarray(X0)))
+    r, A, B = (np.asarray(a) for a in blocks_at(problem, jnp.asarray(theta), jnp.asarray(X0)))
     steps = int(sol.stats["num_steps"])
     ok = bool(sol.result == optx.RESULTS.successful)
-    return Fit(theta, X0, r, steps, ok, [float(0.5 * np.sum(r**2))])
+    return Fit(theta, X0, r, steps, ok, [float(0.5 * np.sum(r**2))], A, B)
 
 
 @eqx.filter_jit
@@ -398,14 +403,16 @@ def blocks_at(problem: Identification, theta, X0):
 
 def covariance(problem: Identification, fit: Fit, weights=None):
     """The parameters' covariance (P, P) in ``theta``'s coordinates (log for a positive one),
-    ``s^2 (J^T J)^-1``'s ``theta`` block at the optimum, ``s^2`` the weighted residuals' mean
-    square (degrees of freedom counted); with ``weights`` (2,) the Jacobian is reweighted first
-    (each joint's noise as the fit's residuals estimate it). Also the Jacobian's column norms by
-    ``theta`` (P,): a zero column is a parameter the log does not depend on."""
-    prob = problem if weights is None else eqx.tree_at(lambda p: p.weights, problem, weights)
-    theta, X0 = jnp.asarray(fit.theta), jnp.asarray(fit.X0)
-    r, A, B = (np.asarray(a) for a in blocks_at(prob, theta, X0))
+    ``s^2 (J^T J)^-1``'s ``theta`` block at the optimum, and ``s^2``, the weighted residuals'
+    mean square over their degrees of freedom (the residuals less the unknowns).
+    With ``weights`` (2,) each joint's rows are reweighted first (its noise as the fit's
+    residuals estimate it): the residual and the blocks are linear in the weights, so the fit's
+    own ``r``, ``A``, ``B`` are rescaled rather than computed again."""
+    r, A, B = fit.residuals, fit.A, fit.B
     S, R, P = A.shape
+    if weights is not None:
+        scale = np.tile(np.asarray(weights) / np.asarray(problem.weights), R // 2)  # sample-major
+        r, A, B = r * scale, A * scale[:, None], B * scale[:, None]
     # J = [A | blockdiag(B)]: the normal matrix's theta block after eliminating each
     # segment's start (a Schur complement: the starts are nuisance parameters).
     N = np.zeros((P, P))
@@ -415,8 +422,7 @@ def covariance(problem: Identification, fit: Fit, weights=None):
         N += A[s].T @ A[s] - BtA.T @ np.linalg.pinv(B[s].T @ B[s], rcond=1e-12) @ BtA
     dof = max(1, r.size - P - 4 * S)
     s2 = float(np.sum(r**2)) / dof
-    cov = s2 * np.linalg.inv(N)
-    return cov, np.sqrt(np.sum(A**2, axis=(0, 1))), s2
+    return s2 * np.linalg.inv(N), s2
 
 
 def whiteness(res, lags: int = 20):
