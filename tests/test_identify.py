@@ -202,6 +202,27 @@ def test_the_jacobian_blocks_are_central_differences():
     np.testing.assert_allclose(r, prob.residuals(theta, X0), rtol=1e-13, atol=1e-10)
 
 
+def test_the_noise_estimate_counts_only_logged_samples():
+    """``s^2`` divides the residual's sum of squares by the logged rows less the unknowns: a
+    gap's rows (masked to zero) are no degrees of freedom."""
+    from ara_jax.tune.identify import Fit, covariance
+
+    rng = np.random.default_rng(1)
+    S, L, P = 3, 10, 2
+    mask = np.ones((S, L))
+    mask[1, 4:] = 0.0  # a gap: 6 samples, 12 rows
+    rows = np.repeat(mask, 2, axis=1)
+    r = rng.normal(size=(S, 2 * L)) * rows
+    A = rng.normal(size=(S, 2 * L, P)) * rows[..., None]
+    B = rng.normal(size=(S, 2 * L, 4)) * rows[..., None]
+    seg = cut_segments(np.arange(S * L) * 1e-3, np.zeros((S * L, 2)), np.zeros((S * L, 2)),
+                       np.zeros((S * L, 2)), mask.reshape(-1), L)  # fmt: skip
+    prob = Identification((), None, seg, jnp.ones(2))
+    fit = Fit(np.zeros(P), np.zeros((S, 4)), r, 1, True, [0.0], A, B)
+    _, s2 = covariance(prob, fit)
+    assert s2 == pytest.approx(np.sum(r**2) / (2 * (S * L - 6) - P - 4 * S), rel=1e-12)
+
+
 def test_resample_holds_torques_interpolates_angles_and_masks_gaps():
     """Irregular times, a different rate a signal and a gap: the angle interpolated, the torque
     the last command at or before each grid point, the points in the gap masked."""

@@ -404,7 +404,8 @@ def blocks_at(problem: Identification, theta, X0):
 def covariance(problem: Identification, fit: Fit, weights=None):
     """The parameters' covariance (P, P) in ``theta``'s coordinates (log for a positive one),
     ``s^2 (J^T J)^-1``'s ``theta`` block at the optimum, and ``s^2``, the weighted residuals'
-    mean square over their degrees of freedom (the residuals less the unknowns).
+    mean square over their degrees of freedom (the logged samples' residuals less the unknowns:
+    a row in a gap is zero and does not count).
     With ``weights`` (2,) each joint's rows are reweighted first (its noise as the fit's
     residuals estimate it): the residual and the blocks are linear in the weights, so the fit's
     own ``r``, ``A``, ``B`` are rescaled rather than computed again."""
@@ -420,7 +421,8 @@ def covariance(problem: Identification, fit: Fit, weights=None):
         BtA = B[s].T @ A[s]
         # The pseudo-inverse: a start the segment does not depend on takes nothing away.
         N += A[s].T @ A[s] - BtA.T @ np.linalg.pinv(B[s].T @ B[s], rcond=1e-12) @ BtA
-    dof = max(1, r.size - P - 4 * S)
+    observed = 2 * float(np.sum(np.asarray(problem.segments.mask)))  # a gap's rows carry nothing
+    dof = max(1.0, observed - P - 4 * S)
     s2 = float(np.sum(r**2)) / dof
     return s2 * np.linalg.inv(N), s2
 
