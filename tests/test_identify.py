@@ -339,6 +339,9 @@ def test_an_overlay_with_an_unknown_key_is_named(tmp_path, capsys, nominal):
         "identified.toml: plant.payload_mas: unknown key; did you mean plant.payload_mass?" in err
     )
     assert not out.exists()
+    missing = str(tmp_path / "none.toml")
+    assert main(["simulate", str(nominal), "--overlay", missing, "--out", str(out)]) == 2
+    assert f"--overlay: '{missing}': no such file" in capsys.readouterr().err
 
 
 def test_an_interrupted_fit_writes_nothing(tmp_path, nominal, short_log, monkeypatch):

@@ -222,7 +222,7 @@ def overlay_overrides(paths: Sequence[str | Path]) -> list[tuple[str, Any]]:
     An overlay's key that is no config key is an error naming the file."""
     out, problems = [], []
     for path in paths:
-        for key, value in _flatten(load_toml(path)).items():
+        for key, value in _flatten(load_toml(path, "--overlay")).items():
             if key not in SCHEMA:
                 problems.append(f"{path}: {key}: unknown key{suggest(key)}")
                 continue

@@ -301,12 +301,13 @@ EXTERNAL_TABLES = ("sweep", "tune")
 
 
 # --------------------------------------------------------------------------- raw handling
-def load_toml(path: str | Path) -> dict:
-    """Read a TOML file; a syntax error is a ConfigError naming the file."""
+def load_toml(path: str | Path, field: str = "config") -> dict:
+    """Read a TOML file; a syntax error is a ConfigError naming the file (an unreadable one
+    names ``field``, the option that gave it)."""
     from ..io.files import read_bytes
 
     path = Path(path)
-    data = read_bytes(path, "config")
+    data = read_bytes(path, field)
     try:
         return tomllib.loads(data.decode("utf-8"))
     except UnicodeDecodeError as e:
