@@ -36,6 +36,7 @@ from ..model.rotation import quat_to_rotation
 from ..model.trig import sincos_vectorised
 
 __all__ = [
+    "AbstractFlight",
     "COMPENSATIONS",
     "FLIGHT_KINDS",
     "AbstractFlightParams",
@@ -89,12 +90,37 @@ class Allocation(eqx.Module):
         return tuple(s.dot([row[i] for i in range(4)], w) for row in self.pinv)
 
 
+class AbstractFlight(eqx.Module):
+    """A flight controller: ``scalar_step(t, x, tau_arm, at, state) -> (thrusts, state_rate)``
+    on scalars, the loop's one call (:mod:`ara_jax.sim.free_flight`). ``state`` is the
+    controller's own state (a flat tuple of scalars: integrals, filters; ``()`` for none), from
+    :meth:`init`; its rate moves with the robot (integrated by the step's Runge-Kutta stages
+    when the controller runs continuously; one forward-Euler step over the sample period at
+    each sample when it is sampled, ``flight.rate_hz``, as the arm's sampled controllers).
+    A stateless controller writes :meth:`scalar_call` only."""
+
+    def init(self, x0: FreeState) -> tuple:
+        """The controller's initial state (a flat tuple of arrays of shape ()) for a run that
+        starts at ``x0``; none by default."""
+        return ()
+
+    def scalar_call(self, t, x: fs.ScalarState, tau_arm, at=None) -> tuple:
+        """The k commanded thrusts (N) of a stateless controller."""
+        raise NotImplementedError(type(self).__name__)
+
+    def scalar_step(self, t, x: fs.ScalarState, tau_arm, at, state: tuple):
+        """``(the k commanded thrusts, N; the state's rate)`` at time ``t``, state ``x`` on
+        scalars, ``tau_arm`` the net joint torque (n-tuple), ``at`` the dynamics terms where
+        the plant's are known (or None)."""
+        return self.scalar_call(t, x, tau_arm, at), ()
+
+
 def vee(S):
     """The vector of a skew-symmetric matrix: ``vee([a]x) = a``."""
     return jnp.stack([S[2, 1], S[0, 2], S[1, 0]])
 
 
-class GeometricFlight(eqx.Module):
+class GeometricFlight(AbstractFlight):
     """The geometric tracking controller on SE(3) for a set point (Lee, Leok and McClamroch
     2010, with earth z up): with ``e_x = p - position``, ``e_v`` the velocity,
 
@@ -259,7 +285,7 @@ def _coupled_scalars(at: fs.ScalarTerms, tau_arm):
     return S, c, tuple(row[0:3] for row in H[0:3])
 
 
-class OpenLoopFlight(eqx.Module):
+class OpenLoopFlight(AbstractFlight):
     """Open-loop thrusts: ``thrust + thrust_amplitude sin(2 pi thrust_frequency_hz t)`` per
     rotor (each (k,), N, Hz): to drive the model directly (cross-checks, identification)."""
 

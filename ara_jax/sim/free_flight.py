@@ -177,12 +177,15 @@ class FreeFlightScenario(eqx.Module):
 
 
 class Aux(NamedTuple):
-    """What moves with the robot: the arm controller's state, the rotors' lagged thrusts and
-    the joints' lagged torques (the arm's motor lag, ``actuator.time_constant``; () without)."""
+    """What moves with the robot: the arm controller's state, the rotors' lagged thrusts, the
+    joints' lagged torques (the arm's motor lag, ``actuator.time_constant``; () without) and the
+    flight controller's state (a flat tuple of arrays of shape (); () for a stateless one:
+    :class:`~ara_jax.control.flight.AbstractFlight`)."""
 
     ctrl: object
     thrust: Array | tuple
     arm: Array | tuple = ()
+    flight: tuple = ()
 
 
 class FreeTrajectory(NamedTuple):
@@ -212,13 +215,14 @@ def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm_he
     at = fs.terms(sf, xs) if sc.shared_model else None
     held = None if held is None else sm.unpack_vector(held)
     arm_held = None if arm_held is None else sm.unpack_vector(arm_held)
-    tau, net, dctrl, cmd, thrust, (dthrust, darm) = _scalar_inputs(
+    tau, net, dctrl, cmd, thrust, (dthrust, darm, dflight) = _scalar_inputs(
         sc, sf, t, xs, z, at, held, arm_held
     )
     like = x.v[0]
     vec = lambda v: jnp.stack([sm.to_value(e, like) for e in v]) if len(v) else ()  # noqa: E731
     dctrl = unflatten_scalars(tuple(sm.to_value(e, like) for e in dctrl), aux.ctrl)
-    return vec(tau), vec(net), dctrl, vec(cmd), vec(thrust), (vec(dthrust), vec(darm))
+    dflight = tuple(sm.to_value(e, like) for e in dflight)
+    return vec(tau), vec(net), dctrl, vec(cmd), vec(thrust), (vec(dthrust), vec(darm), dflight)
 
 
 def _limited(sc: FreeFlightScenario, tau, dctrl, prev=None, Tc=None):
@@ -254,22 +258,30 @@ def free_field(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm
 # above on arrays are the same equations; they serve the saved samples and the metrics.
 class ScalarAux(NamedTuple):
     """:class:`Aux` on scalars: the arm controller's flat state, the rotors' lagged thrusts
-    (k) and the joints' lagged torques (2), each a tuple (() without)."""
+    (k), the joints' lagged torques (2) and the flight controller's state, each a tuple (()
+    without)."""
 
     ctrl: tuple
     thrust: tuple
     arm: tuple = ()
+    flight: tuple = ()
 
 
 def _aux_scalars(aux: Aux) -> ScalarAux:
     unpack = lambda a: () if isinstance(a, tuple) else tuple(a[i] for i in range(a.shape[0]))  # noqa: E731
-    return ScalarAux(flatten_scalars(aux.ctrl), unpack(aux.thrust), unpack(aux.arm))
+    return ScalarAux(
+        flatten_scalars(aux.ctrl), unpack(aux.thrust), unpack(aux.arm), tuple(aux.flight)
+    )
 
 
 def _aux_arrays(z: ScalarAux, like: Aux) -> Aux:
     stack = lambda v, a: a if isinstance(a, tuple) else jnp.stack(v)  # noqa: E731
+    flight = tuple(sm.to_value(e, a) for e, a in zip(z.flight, like.flight))
     return Aux(
-        unflatten_scalars(z.ctrl, like.ctrl), stack(z.thrust, like.thrust), stack(z.arm, like.arm)
+        unflatten_scalars(z.ctrl, like.ctrl),
+        stack(z.thrust, like.thrust),
+        stack(z.arm, like.arm),
+        flight,
     )
 
 
@@ -282,8 +294,10 @@ def _limited_scalars(sc: FreeFlightScenario, tau, ds, prev=None, Tc=None):
 
 
 def _scalar_inputs(sc, sf, t, x: fs.ScalarState, z: ScalarAux, at=None, held=None, arm_held=None):
-    """:func:`_inputs` on scalars: ``(tau, net, dctrl, cmd, thrust, (dthrust, darm))``, each a
-    tuple; ``sf`` the robot's :class:`~ara_jax.model.floating_scalar.ScalarFlyer`."""
+    """:func:`_inputs` on scalars: ``(tau, net, dctrl, cmd, thrust, (dthrust, darm,
+    dflight))``, each a tuple; ``sf`` the robot's
+    :class:`~ara_jax.model.floating_scalar.ScalarFlyer`. A held flight command freezes the
+    flight controller's state (its rate zero: it moved at the sample)."""
     darm = ()
     if arm_held is not None:
         tau, dctrl = arm_held, (0.0,) * len(z.ctrl)
@@ -294,14 +308,17 @@ def _scalar_inputs(sc, sf, t, x: fs.ScalarState, z: ScalarAux, at=None, held=Non
         darm = sc.actuator.lag_rate(tau, z.arm)  # the motor lag: the joints get its output
         tau = z.arm
     net = tuple(tau[k] - sc.disturbance.friction(x.dq[k], k) for k in range(len(tau)))
-    cmd = sc.flight.scalar_call(t, x, net, at) if held is None else held
+    if held is None:
+        cmd, dflight = sc.flight.scalar_step(t, x, net, at, z.flight)
+    else:
+        cmd, dflight = held, (0.0,) * len(z.flight)
     clipped = tuple(jnp.clip(cmd[j], 0.0, sc.thrust_max[j]) for j in range(len(cmd)))
     if sc.time_constant is None:
         thrust, dthrust = clipped, ()
     else:
         thrust = z.thrust
         dthrust = tuple((c - f) / sc.time_constant for c, f in zip(clipped, thrust))
-    return tau, net, dctrl, cmd, thrust, (dthrust, darm)
+    return tau, net, dctrl, cmd, thrust, (dthrust, darm, tuple(dflight))
 
 
 def free_field_scalar(sc, sf, t, x: fs.ScalarState, z: ScalarAux, held=None, arm_held=None):
@@ -309,7 +326,8 @@ def free_field_scalar(sc, sf, t, x: fs.ScalarState, z: ScalarAux, held=None, arm
     :func:`~ara_jax.model.floating_scalar.unpack` gives it, ``held`` a k-tuple and
     ``arm_held`` a 2-tuple where a sampled controller holds its command (else None)."""
     at = fs.terms(sf, x) if sc.shared_model else None
-    _, net, dctrl, _, thrust, (dthrust, darm) = _scalar_inputs(sc, sf, t, x, z, at, held, arm_held)
+    _, net, dctrl, _, thrust, rates = _scalar_inputs(sc, sf, t, x, z, at, held, arm_held)
+    dthrust, darm, dflight = rates
     R = fs.rotation(x.quat) if at is None else at.R
     wind = sc.wind
     Fe = tuple(
@@ -329,7 +347,7 @@ def free_field_scalar(sc, sf, t, x: fs.ScalarState, z: ScalarAux, held=None, arm
         mw = tuple(-sc.disturbance.wrench[i] for i in range(6))
         tip = fs.inverse_dynamics(sf, frames, R, zero, zero, gravity=False, tip_wrench=mw)
         u = tuple(sm.sub(a, b) for a, b in zip(u, tip))
-    return fs.accelerations(sf, x, u, at=at), ScalarAux(tuple(dctrl), dthrust, darm)
+    return fs.accelerations(sf, x, u, at=at), ScalarAux(tuple(dctrl), dthrust, darm, dflight)
 
 
 def _arm_sample(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, n, prev, hold: int, dt):
@@ -381,7 +399,8 @@ def simulate_free(
     lag0 = () if sc.time_constant is None else jnp.zeros(k, dtype)
     # The arm's motor lag starts at zero torque, as the prescribed loop's does.
     arm_lag = sc.actuator is not None and sc.actuator.time_constant is not None
-    aux0 = Aux(sc.arm.init(dtype), lag0, jnp.zeros(2, dtype) if arm_lag else ())
+    flight0 = tuple(jnp.asarray(a, dtype) for a in sc.flight.init(sc.x0))
+    aux0 = Aux(sc.arm.init(dtype), lag0, jnp.zeros(2, dtype) if arm_lag else (), flight0)
     sampled = hold_steps is not None
     arm_sampled = arm_hold_steps is not None
     t0 = jnp.zeros((), dtype)
@@ -407,8 +426,13 @@ def simulate_free(
             aux, arm_held = _arm_sample(sc, t, x, aux, n, arm_held, arm_hold_steps, dt)
         arm = arm_held[0] if arm_sampled else None
         if sampled:
-            fresh = _inputs(sc, t, x, aux, arm_held=arm)[3]
-            held = jnp.where(n % hold_steps == 0, fresh, held)
+            _, _, _, fresh, _, (_, _, dflight) = _inputs(sc, t, x, aux, arm_held=arm)
+            now = n % hold_steps == 0
+            held = jnp.where(now, fresh, held)
+            # The flight controller's state: one Euler step over the sample period, there.
+            Tc = dt * hold_steps
+            flight = tuple(jnp.where(now, a + Tc * d, a) for a, d in zip(aux.flight, dflight))
+            aux = aux._replace(flight=flight)
         return aux, held, arm_held, (held if sampled else None), arm
 
     def sample(t, x, aux, n, held, arm_held):
