@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from helpers import make, nested
 
+from ara_jax._errors import ConfigError
 from ara_jax.config.build import build_free_scenario
 from ara_jax.config.schema import resolve
 from ara_jax.control.flight import Allocation, allocation_matrix, allocation_rank
@@ -311,14 +312,21 @@ def test_rotor_layouts_rank_and_allocation():
         np.testing.assert_allclose(allocation_matrix(rot) @ thrust, wrench, atol=1e-12)
 
 
-def flying(compensation, amplitude=0.0, lag=0.02):
+def flying(compensation, amplitude=0.0, lag=0.02, keys=None):
     """The paper's Table 2 arm 0.15 m under an 8 kg quad (rotors 0.5 m out, 80 N each), held at
     a pose by a PD controller (amplitude 0) or following a sine about it, with a geometric
-    flight controller at the set point [0, 0, 1], built from its configuration (the path
-    ``ara-jax simulate`` takes). Joint friction off: the paper's 25 N m Coulomb friction with
-    the exact sign chatters at rest, which no fixed step resolves."""
+    flight controller at the set point [0, 0, 1] (its gains, or the configuration ``keys``
+    given), built from its configuration (the path ``ara-jax simulate`` takes). Joint friction
+    off: the paper's 25 N m Coulomb friction with the exact sign chatters at rest, which no
+    fixed step resolves."""
     a = 0.5 / np.sqrt(2.0)
     mass = 8.0 + TABLE2_LINKS
+    geometric = {
+        "flight.kx": 4.0 * mass,
+        "flight.kv": 1.4 * mass,
+        "flight.kR": 300.0,
+        "flight.kW": 40.0,
+    }
     cfg = resolve(
         nested(
             {
@@ -335,12 +343,9 @@ def flying(compensation, amplitude=0.0, lag=0.02):
                 "rotors.positions": [[a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0], [a, -a, 0.0]],
                 "rotors.thrust_max": 80.0,
                 "rotors.time_constant": lag,
-                "flight.kx": 4.0 * mass,
-                "flight.kv": 1.4 * mass,
-                "flight.kR": 300.0,
-                "flight.kW": 40.0,
                 "flight.position": [0.0, 0.0, 1.0],
                 "flight.arm_compensation": compensation,
+                **(keys or geometric),
             }
         )
     )
@@ -399,6 +404,147 @@ def test_full_compensation_drifts_less_while_the_arm_follows_its_reference():
     none = _position_error(FLY(flying("none", 0.2), 1e-3, 8000, 100))
     full = _position_error(FLY(flying("full", 0.2), 1e-3, 8000, 100))
     assert full[10:].max() < 0.5 * none[10:].max(), (full[10:].max(), none[10:].max())
+
+
+#: A cascaded flight controller (flight.kind = "cascaded", PX4's structure) for the 8 kg quad
+#: of :func:`flying`: the rate loop's small-signal stiffness and damping (rate_p att_p, rate_p)
+#: the geometric gains' there (300 N m/rad, 40 N m s/rad); outer loops faster than PX4's
+#: defaults, so that the velocity integral settles within the test's 10 s.
+CASCADED = {
+    "flight.kind": "cascaded",
+    "flight.pos_p": 2.0,
+    "flight.vel_p": 3.0,
+    "flight.vel_i": 3.0,
+    "flight.att_p": 7.5,
+    "flight.rate_p": 40.0,
+    "flight.rate_i": 40.0,
+    "flight.rate_d": 0.4,
+    "flight.rate_i_max": 20.0,
+}
+
+
+def _cascaded(compensation="none", **keys):
+    return flying(compensation, keys={**CASCADED, **keys})
+
+
+@pytest.mark.check
+def test_cascaded_flight_at_known_states():
+    """The cascade's equations at states whose command is known exactly (float64, 1e-9): at the
+    set point, level and still, the rotors give the weight and no moment (the hover
+    feed-forward); rolled by phi, the rate set point is -att_p 2 sin(phi/2) (the quaternion
+    error's vector part) and the roll moment rate_p times it; a far set point at the horizontal
+    speed limit already, the hover again (the speed limited, then reached); a far set point
+    from rest, the thrust tilted to tilt_max exactly (its magnitude the weight / cos 45 deg)."""
+    sc = _cascaded()
+    fl_ = sc.flight
+    A = np.asarray(allocation_matrix(sc.rotors))
+    weight = float(fl_.mass * fl_.g)
+    tau = jnp.zeros(2)
+
+    def wrench(p=(0.0, 0.0, 1.0), v=(0.0, 0.0, 0.0), roll=0.0):
+        x = sc.x0._replace(
+            p=jnp.asarray(p),
+            v=jnp.asarray(v),
+            quat=jnp.asarray(quat_exp(jnp.asarray([roll, 0, 0]))),
+        )
+        return A @ np.asarray(fl_(0.0, x, tau))
+
+    np.testing.assert_allclose(wrench(), [weight, 0, 0, 0], atol=1e-9)
+    phi = 0.1
+    w_sp = -7.5 * 2.0 * np.sin(phi / 2.0)
+    np.testing.assert_allclose(wrench(roll=phi), [weight, 40.0 * w_sp, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(
+        wrench(p=(100.0, 0, 1.0), v=(-12.0, 0, 0)), [weight, 0, 0, 0], atol=1e-9
+    )
+    f, M = wrench(p=(100.0, 0, 1.0))[0], wrench(p=(100.0, 0, 1.0))[1:]
+    assert f == pytest.approx(weight * np.sqrt(2.0), rel=1e-12)
+    assert abs(M[1]) > 1.0  # it pitches toward the set point
+    # Reverse mode through the cascade: d(roll moment)/d(att_p[0]) = -rate_p 2 sin(phi/2).
+    x = sc.x0._replace(quat=jnp.asarray(quat_exp(jnp.asarray([phi, 0.0, 0.0]))))
+
+    def roll_moment(att_p):
+        f2 = eqx.tree_at(lambda m: m.att_p, fl_, att_p)
+        return jnp.asarray(A[1]) @ f2(0.0, x, tau)
+
+    g = jax.grad(roll_moment)(fl_.att_p)
+    np.testing.assert_allclose(g, [-40.0 * 2.0 * np.sin(phi / 2.0), 0.0, 0.0], atol=1e-9)
+
+
+@pytest.mark.check
+def test_cascaded_flight_in_the_configuration_tuned_json_and_px4_names():
+    """The kind from its declaration alone: its log-tuned gains are tune.params keys, its gains
+    round-trip through tuned.json's flight block (a zero D gain accepted, a negative one named),
+    a derivative filter too fast for flight.rate_hz is one problem naming the key, and PX4's
+    parameters are ours converted (the rate gains over the axis's largest torque)."""
+    from ara_jax.config.gains import apply_gains, gains_from_config, validate_gains
+    from ara_jax.config.tune_spec import PARAM_KEYS
+    from ara_jax.control.cascaded import PX4_NAMES, axis_torque_max, px4_parameters
+
+    assert {"flight.pos_p", "flight.vel_i", "flight.att_p", "flight.rate_p"} <= set(PARAM_KEYS)
+    assert "flight.vel_d" not in PARAM_KEYS  # a gain that may be 0 is not tuned by its log
+    flat = {"base.preset": "heavy", "flight.kind": "cascaded", "flight.rate_hz": 250.0}
+    raw = nested(flat)
+    cfg = resolve(raw)
+    doc = gains_from_config(cfg)
+    assert doc["flight"]["kind"] == "cascaded" and doc["flight"]["vel_d"] == [0.2, 0.2, 0.0]
+    validate_gains(doc)
+    again = resolve(apply_gains(raw, {**doc, "flight": {**doc["flight"], "rate_p": [9.0] * 3}}))
+    assert again["flight.rate_p"].tolist() == [9.0] * 3
+    bad = {**doc, "flight": {**doc["flight"], "rate_d": [1.0, -1.0, 0.0]}}
+    with pytest.raises(ConfigError, match=r"flight\.rate_d: expected values >= 0"):
+        validate_gains(bad)
+    fast = nested({**flat, "flight.rate_d_filter_hz": 100.0})
+    with pytest.raises(ConfigError) as e:
+        resolve(fast)
+    assert len(e.value.problems) == 1 and e.value.problems[0].startswith(
+        "flight.rate_d_filter_hz: expected below flight.rate_hz/pi (79.58 Hz)"
+    )
+    tmax = axis_torque_max(cfg["rotors.positions"], cfg["rotors.spin"], 0.016, 55.0)
+    assert tmax[0] == pytest.approx(tmax[1]) and tmax[0] == pytest.approx(
+        55.0 * 1.2 * (2 * np.sin(np.pi / 8) + 2 * np.sin(3 * np.pi / 8)), rel=1e-12
+    )  # the four rotors on the +y side at full thrust
+    px4 = px4_parameters(doc["flight"], tmax, 0.4)
+    assert px4["MC_ROLLRATE_P"] == pytest.approx(200.0 / tmax[0], rel=1e-12)
+    assert px4["MPC_XY_VEL_P_ACC"] == 1.8 and px4["MPC_Z_VEL_P_ACC"] == 4.0
+    assert px4["MPC_THR_HOVER"] == 0.4 and set(PX4_NAMES) <= set(doc["flight"]) | {
+        "vel_max_xy", "vel_max_up", "vel_max_down", "tilt_max", "thrust_min", "rate_max",
+        "rate_i_max", "vel_d_filter_hz", "rate_d_filter_hz",
+    }  # fmt: skip
+
+
+@pytest.mark.free_base_flags
+def test_cascaded_flight_integrals_remove_a_steady_wind_offset():
+    """A steady 8 N wind along x: the geometric controller (a PD with the weight fed forward)
+    holds the body 8 N / kx = 0.20 m downwind, the cascaded one's velocity integral brings it
+    back (within 5 mm over the last second of 8 s), sampled at 250 Hz (its integrals and
+    filters stepped once a sample) or continuous; the two agree within 5 mm."""
+    wind = {"wind.force": [8.0, 0.0, 0.0]}
+    geo = FLY(
+        flying(
+            "static",
+            keys={
+                **wind,
+                **{
+                    "flight.kx": 4.0 * (8.0 + TABLE2_LINKS),
+                    "flight.kv": 1.4 * (8.0 + TABLE2_LINKS),
+                    "flight.kR": 300.0,
+                    "flight.kW": 40.0,
+                },
+            },
+        ),
+        1e-3,
+        8000,
+        100,
+    )  # fmt: skip  (the program of the test above: loaded, not compiled)
+    offset = np.asarray(geo.state.p)[-10:, 0].mean()
+    assert offset == pytest.approx(8.0 / (4.0 * (8.0 + TABLE2_LINKS)), rel=0.05)
+    sampled = FLY(_cascaded("static", **wind), 1e-3, 8000, 100, 4)
+    cont = FLY(_cascaded("static", **wind), 1e-3, 8000, 100)
+    for tr in (sampled, cont):
+        err = _position_error(tr)
+        assert np.all(np.isfinite(err)) and err[-10:].max() < 5e-3, err[-10:].max()
+        assert err.max() < offset  # the integral acts before the P-D's offset is reached
+    assert float(jnp.max(jnp.abs(sampled.state.p - cont.state.p))) < 5e-3
 
 
 def test_hover_wrench_is_the_rate_of_change_of_momentum():

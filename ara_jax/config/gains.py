@@ -323,8 +323,9 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
 
 
 def _flight(source: str, f: Any, p: list) -> None:
-    """Check a ``flight`` block: a known flight kind with gains, each a positive 3-vector, and
-    a known arm compensation where the kind has one."""
+    """Check a ``flight`` block: a known flight kind with gains, each a 3-vector (positive
+    where tuned through its logarithm, else non-negative), and a known arm compensation where
+    the kind has one."""
     where = f"{source}.flight"
     if not isinstance(f, dict):
         p.append(f"{where}: expected an object")
@@ -339,8 +340,11 @@ def _flight(source: str, f: Any, p: list) -> None:
     if not _fields(where, f, {"kind", *flight_gains(kind)}, p, opt):
         return
     for g in flight_gains(kind):
-        if g in f:
-            _vec(f"{where}.{g}", f[g], own[g].n, p)
+        if g in f:  # a gain tuned through its logarithm is positive, any other at least 0
+            before = len(p)
+            _vec(f"{where}.{g}", f[g], own[g].n, p, positive=own[g].tunable is not None)
+            if len(p) == before and not all(x >= 0 for x in f[g]):
+                p.append(f"{where}.{g}: expected values >= 0, got {shown(f[g])}")
     if "arm_compensation" in f and f["arm_compensation"] not in own["arm_compensation"].choices:
         p.append(
             f"{where}.arm_compensation: expected one of "

@@ -1,6 +1,8 @@
 """Control: the sign and anti-windup strategies, the Gaussian RBF basis, and the controllers
 (robust sliding mode, adaptive RBF, baselines) behind one interface. Each controller kind is one
-module with its parameters; importing it here registers it (``kinds.CONTROLLER_KINDS``)."""
+module with its parameters; importing it here registers it (``kinds.CONTROLLER_KINDS``). The
+flight controllers of a free base are kinds too (``flight.FLIGHT_KINDS``): the geometric and the
+open-loop ones in ``flight.py``, the cascaded one (PX4's structure) in its own module."""
 
 from .adaptive_rbf import AdaptiveRBFController as AdaptiveRBFController
 from .adaptive_rbf import AdaptiveRBFParams as AdaptiveRBFParams
@@ -13,6 +15,8 @@ from .baselines import ComputedTorqueParams as ComputedTorqueParams
 from .baselines import PDGravityController as PDGravityController
 from .baselines import PDParams as PDParams
 from .basis import GaussianBasis as GaussianBasis
+from .cascaded import CascadedFlight as CascadedFlight
+from .cascaded import CascadedFlightParams as CascadedFlightParams
 from .kinds import CONTROLLER_KINDS as CONTROLLER_KINDS
 from .kinds import AbstractControllerParams as AbstractControllerParams
 from .open_loop import OpenLoopController as OpenLoopController
@@ -33,6 +37,8 @@ __all__ = [
     "AbstractController",
     "ControllerState",
     "RBFWeights",
+    "CascadedFlight",
+    "CascadedFlightParams",
     "Reference",
     "ComputedTorqueController",
     "ComputedTorqueParams",
