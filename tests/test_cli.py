@@ -250,6 +250,18 @@ def test_every_shipped_toml_validates_without_notices(capsys):
 
 
 @pytest.mark.check
+def test_every_shipped_tuned_json_validates(capsys):
+    """Every tuned.json under experiments/tuned/ is valid as shipped, a free base's flight
+    block (geometric, cascaded) checked on the default free-flying robot."""
+    from ara_jax.app.main import find_configs_dir
+
+    files = sorted(str(p) for p in (find_configs_dir().parent / "tuned").glob("*.json"))
+    assert any("cascaded" in f for f in files) and len(files) >= 5
+    assert main(["validate", *files]) == 0
+    assert capsys.readouterr().out.count(": ok") == len(files)
+
+
+@pytest.mark.check
 def test_bad_set_and_files(tmp_path, capsys):
     assert main(["simulate", "--set", "controller.kpp=3", "--out", str(tmp_path)]) == 2
     assert "controller.kpp" in capsys.readouterr().err

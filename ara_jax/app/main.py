@@ -49,6 +49,7 @@ def cmd_validate(args) -> int:
     for a ``[tune]``, ``simulate`` otherwise; a ``.json`` file is a tuned.json, checked as
     ``--gains`` reads it), every problem listed."""
     from .._errors import Problems
+    from ..config.free import FLYING
     from ..config.gains import apply_gains, load_gains
     from ..config.load import load_raw
     from ..config.schema import resolve
@@ -59,7 +60,12 @@ def cmd_validate(args) -> int:
     for path in args.files:
         try:
             if str(path).endswith(".json"):  # tuned gains: the document, then on the defaults
-                resolve(apply_gains({}, load_gains(path)))
+                doc = load_gains(path)
+                # A flight block's gains need a body that flies (the coupled model's): the
+                # default free base then.
+                free = {"base": {"motion": FLYING[0]}, "plant": {"model": "physical"}}
+                on = free if "flight" in doc else {}
+                resolve(apply_gains(on, doc))
                 continue
             raw = load_raw(path)  # notices (a key the options leave unused) are shown too
             found = Problems()  # a problem both checks find (the config's own) listed once
