@@ -80,10 +80,11 @@ def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices,
 
 
 def metric_names(res: SweepResult) -> tuple[str, ...]:
-    """The metrics of a sweep's results in results.csv's order: a prescribed base's
-    (:data:`~ara_jax.sim.simulate.METRIC_NAMES`) or a free base's
-    (:data:`~ara_jax.sim.free_flight.FREE_SWEEP_METRICS`)."""
-    return FREE_SWEEP_METRICS if "tilt_max" in res.metrics else METRIC_NAMES
+    """The metrics of a sweep's results in results.csv's order: those of the loop that ran it
+    (:func:`~ara_jax.batch.run.loop_metrics`: a prescribed base's
+    :data:`~ara_jax.sim.simulate.METRIC_NAMES`, a free base's
+    :data:`~ara_jax.sim.free_flight.FREE_SWEEP_METRICS`)."""
+    return res.metric_names
 
 
 def _metric_unit(name: str) -> str:
@@ -232,6 +233,7 @@ def run_structured_sweep(
         labels=labels,
         parts=parts,
         scenarios_computed=sum(n_done),
+        metric_names=parts[0].metric_names,
     )
     if out_dir is not None:
         _write_unless_finished(res, resolve(raw), spec, mesh_devices, columns)

@@ -46,7 +46,7 @@ def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = Non
     ok = np.asarray([s == "ok" for s in res.status])
     m = res.metrics
     out = {"scenarios": int(len(ok)), "diverged": int((~ok).sum())}
-    if "tilt_max" in m:  # a free base: the whole robot's figures, then the arm's
+    if set(WHOLE_ROBOT) <= set(res.metric_names):  # its loop reports the whole robot's
         return {**out, **_free_figures(m, ok), **_joint_figures(m, ok)}
 
     def per_joint(x, fn):
@@ -75,6 +75,14 @@ def _p95(x, axis=0):
 def _per_joint(x, ok, fn):
     """``fn`` over the scenarios that did not diverge, a value per joint (None if none)."""
     return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
+
+
+#: The whole robot's metrics :func:`_free_figures` summarises (a loop that reports them: a free
+#: base's).
+WHOLE_ROBOT = (
+    "ee_error_rms_settled", "ee_error_max", "base_position_error_max", "tilt_max",
+    "rotor_saturation_fraction", "thrust_max_used",
+)  # fmt: skip
 
 
 def _free_figures(m: dict, ok: np.ndarray) -> dict:

@@ -27,12 +27,13 @@ import numpy as np
 
 from .._errors import ConfigError
 from ..io.files import read_npz, write_json, write_npz
-from ..sim.free_flight import free_outcome
+from ..sim.free_flight import FREE_SWEEP_METRICS, free_outcome
 from ..sim.params import ScenarioParams, apply_axes, build, build_free, cast
-from ..sim.simulate import SimSettings, simulate_trajectory
+from ..sim.simulate import METRIC_NAMES, SimSettings, simulate_trajectory
 
 __all__ = [
     "SweepResult",
+    "loop_metrics",
     "run_batch",
     "make_chunk_runner",
     "cpu_threads",
@@ -58,6 +59,15 @@ class SweepResult(NamedTuple):
     labels: dict[str, list[str]] | None = None  # structural axis -> its value in each row
     parts: list | None = None  # a structural sweep's result for each combination
     scenarios_computed: int = 0  # by this call (scenarios_per_s is theirs)
+    #: The metrics of the loop that ran the scenarios, in results.csv's order (loop_metrics).
+    metric_names: tuple[str, ...] = ()
+
+
+def loop_metrics(params: ScenarioParams) -> tuple[str, ...]:
+    """The metrics of the loop that runs ``params``' base, in results.csv's order: the whole
+    robot's (:data:`~ara_jax.sim.free_flight.FREE_SWEEP_METRICS`) for a body that flies, else
+    the prescribed loop's (:data:`~ara_jax.sim.simulate.METRIC_NAMES`)."""
+    return FREE_SWEEP_METRICS if params.base.flies else METRIC_NAMES
 
 
 #: Scenarios per group of the sweep kernel, in every precision. XLA's CPU runtime runs a loop
@@ -451,5 +461,5 @@ def run_batch(
 
     return SweepResult(
         values, metrics, status, wall, rate, traj, store.out_dir if store else None, computed,
-        skipped, scenarios_computed=n_computed,
+        skipped, scenarios_computed=n_computed, metric_names=loop_metrics(base),
     )  # fmt: skip
