@@ -214,8 +214,8 @@ class CascadedFlightParams(AbstractFlightParams):
         "rad", math.radians(45.0), "largest tilt of the thrust (MPC_TILTMAX_AIR)"
     )
     thrust_min: Float[Array, ""] = _limit(
-        "", 0.12, "least vertical thrust, a fraction of the weight (MPC_THR_MIN)", **NONNEG
-    )
+        "", 0.12, "least vertical thrust, a fraction of the weight (MPC_THR_MIN)"
+    )  # > 0: the thrust's direction and the tilt limit need a thrust
     rate_max: Float[Array, 3] = param(
         "vec", 3, unit="rad/s", default=[math.radians(220.0), math.radians(220.0),
         math.radians(200.0)], doc="body-rate set point limit (MC_*RATE_MAX)", **POS,
