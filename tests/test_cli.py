@@ -322,15 +322,13 @@ def test_xla_options_fit_the_program_the_command_runs(tmp_path):
 
 
 def test_the_small_loop_option_only_where_the_programs_run_long(tmp_path):
-    """The arm's small-loop option for a sweep or a tuning run of at least LONG_WORK
-    trajectory-steps (a sweep's scenarios x horizon steps; a tuning run's generations x
-    population x training scenarios x horizon steps, a gradient step 4 of them); the README
-    tour's sweep and tuning run, a simulation, an export and the demo compile more than they
-    run: XLA's default, with the vector width still added."""
+    """The arm's small-loop option for a sweep and for a tuning run of at least LONG_TUNE_WORK
+    trajectory-steps (generations x population x training scenarios x horizon steps, a
+    gradient step 4 of them); the README tour's tuning run, a simulation, an export and the
+    demo compile more than they run: XLA's default, with the vector width still added."""
     from ara_jax.app._xla import (
-        LONG_WORK,
+        LONG_TUNE_WORK,
         VECTOR_WIDTH_FLAG,
-        sweep_work,
         tune_work,
         wants_small_loops,
         with_fast_loops,
@@ -338,15 +336,11 @@ def test_the_small_loop_option_only_where_the_programs_run_long(tmp_path):
 
     assert with_fast_loops("", avx512=False, small_loops=False) == ""
     assert with_fast_loops("", avx512=True, small_loops=False) == VECTOR_WIDTH_FLAG
-    experiments = Path(__file__).resolve().parents[1] / "experiments"
-    tour = experiments / "tour" / "tune.toml"
+    tour = Path(__file__).resolve().parents[1] / "experiments" / "tour" / "tune.toml"
+    raw = tomllib.loads(tour.read_text())
     # 6 generations x 16 (the default population) x 8 payloads x 2 s / 2e-4 s
-    assert tune_work(tomllib.loads(tour.read_text())) == 6 * 16 * 8 * 10_000 < LONG_WORK
+    assert tune_work(raw) == 6 * 16 * 8 * 10_000 < LONG_TUNE_WORK
     assert not wants_small_loops(["tune", str(tour), "--out", "o"])
-    payloads = experiments / "tour" / "payloads.toml"  # 64 payloads x 10 s / 2e-4 s
-    assert sweep_work(tomllib.loads(payloads.read_text())) == 64 * 50_000 < LONG_WORK
-    assert not wants_small_loops(["sweep", str(payloads)])
-    assert wants_small_loops(["sweep", str(experiments / "sweep_100k.toml")])
     study = tmp_path / "study.toml"
     study.write_text(
         '[sim]\ndt = 1e-4\n[tune]\nmethod = "gradient"\nsteps = 200\nt_final = 2.0\n'
@@ -356,6 +350,7 @@ def test_the_small_loop_option_only_where_the_programs_run_long(tmp_path):
     )
     assert tune_work(tomllib.loads(study.read_text())) == 200 * 4.0 * 16 * 20_000
     assert wants_small_loops(["tune", str(study)])
+    assert wants_small_loops(["sweep", str(tour)])
     for argv in (["simulate"], ["export-c", "t.json"], ["demo"], [], ["tune", "missing.toml"]):
         assert not wants_small_loops(argv), argv
 

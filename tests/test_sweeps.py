@@ -318,10 +318,8 @@ def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
     _same_results(tmp_path / "one" / "results.csv", tmp_path / "four" / "results.csv", 9)
     manifest = json.loads((tmp_path / "mp" / "manifest.json").read_text())
     assert manifest["processes"] == 2
-    # The processes say which XLA options they ran with: the suite's, and not the small-loop
-    # option, which a sweep this short does not get (app/_xla.py::wants_small_loops).
-    assert "xla_cpu_use_fusion_emitters=false" in manifest["xla_flags"]
-    assert "xla_cpu_small_while_loop_byte_threshold" not in manifest["xla_flags"]
+    # The command's processes run with XLA's small-loop option, and say so.
+    assert "xla_cpu_small_while_loop_byte_threshold" in manifest["xla_flags"]
     _same_results(tmp_path / "mp" / "results.csv", tmp_path / "one" / "results.csv", 9)
 
 
@@ -549,12 +547,9 @@ chunk_size = 4
 
 
 def test_float64_sweep_compiles_within_memory_under_the_commands_xla_options(tmp_path):
-    """With the command's XLA options for a long sweep (small-loop kernels, 512-bit vectors), a
-    float64 group of 64 lanes made LLVM take over 20 GB; groups are 128 lanes now. The
-    command's own process, capped at 6 GB of address space and given the small-loop option
-    (a sweep this short would not get it), finishes a float64 sweep."""
-    from ara_jax.app._xla import SMALL_LOOP_FLAG
-
+    """With the command's XLA options (small-loop kernels, 512-bit vectors), a float64 group of
+    64 lanes made LLVM take over 20 GB; groups are 128 lanes now. The command's own process,
+    capped at 6 GB of address space, finishes a float64 sweep."""
     cfg_path = tmp_path / "r.toml"
     cfg_path.write_text(_with_precision("float64"))
     cap = 6 * 1024**3
@@ -565,7 +560,7 @@ def test_float64_sweep_compiles_within_memory_under_the_commands_xla_options(tmp
         f"sys.argv = ['ara-jax', 'sweep', *{args!r}]; "
         "runpy.run_module('ara_jax', run_name='__main__')"
     )
-    env = command_environment(JAX_PLATFORMS="cpu", XLA_FLAGS=SMALL_LOOP_FLAG)
+    env = command_environment(JAX_PLATFORMS="cpu")
     r = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
     )

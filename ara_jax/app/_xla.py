@@ -27,11 +27,10 @@ Both are measured in docs/benchmarks.md (``python benchmarks/ladder.py``).
   closed loop into one function costs compile time (a short tuning run, 6 CMA-ES generations
   of 8 x 8 scenarios, compiled for 118 s with it and 54 s without, and took 150 s against 93 s
   cold, the tuned gains the same to the printed digit; ``ara-jax simulate`` of case 7.2 23 s
-  against 18 s cold; the README's 64-payload sweep 24.4 s against 17.7 s cold, 2-core AMD
-  EPYC). A sweep or a tuning run gets it when its work (:func:`sweep_work`: scenarios x
-  horizon steps; :func:`tune_work`: generations x population x training scenarios x horizon
-  steps) is at least :data:`LONG_WORK` trajectory-steps; every other command (a simulation,
-  an export, identify, the demo) compiles more than it runs and gets XLA's default.
+  against 18 s cold, 2-core AMD EPYC). A sweep gets it; a tuning run when its work
+  (generations x population x training scenarios x horizon steps, :func:`tune_work`) is at
+  least :data:`LONG_TUNE_WORK` trajectory-steps; every other command (a simulation, an
+  export, identify, the demo) compiles more than it runs and gets XLA's default.
 
 They are process-wide options that XLA reads once, from ``XLA_FLAGS``, when JAX starts its CPU
 backend (a per-program ``compiler_options`` refuses the backend's extra options, the small-loop
@@ -111,17 +110,16 @@ def runs_free_base(argv) -> bool:
     return False
 
 
-#: The work (trajectory-steps) from which a sweep or a tuning run gets the small-loop option.
-#: The short tuning run above (7.7e6) ran 39 s besides compiling without it and 32 s with it,
-#: against a minute more of compiling: the option pays from about 7e7.
-LONG_WORK = 1e8
+#: The tuning work (trajectory-steps) from which a tuning run gets the small-loop option. The
+#: short run above (7.7e6) ran 39 s besides compiling without it and 32 s with it, against a
+#: minute more of compiling: the option pays from about 7e7.
+LONG_TUNE_WORK = 1e8
 #: A gradient step's cost in trajectory-steps of the loss (the tangents or the adjoint pass).
 GRADIENT_COST = 4.0
 
 
 def _count(axes_table) -> int:
-    """The scenarios of a sweep-like table (``[sweep]``, ``[tune.train]``): its samples, or its
-    grid's size (every axis's values, structural ones included)."""
+    """The scenarios of a sweep-like table (``[tune.train]``): its samples, or its grid's size."""
     if not isinstance(axes_table, dict):
         return 1
     if axes_table.get("mode") == "random":
@@ -155,25 +153,16 @@ def tune_work(raw: dict) -> float:
     return float(num(t.get("steps"), d["steps"]) * pop * _count(t.get("train")) * horizon)
 
 
-def sweep_work(raw: dict) -> float:
-    """A sweep configuration's work in trajectory-steps: its scenarios (``[sweep]``: the
-    samples, or the grid's size) x the horizon's steps
-    (``sim.t_final / sim.dt``, the defaults where missing). An estimate for choosing options."""
-    sweep = raw.get("sweep") if isinstance(raw.get("sweep"), dict) else {}
-    sim = raw.get("sim") if isinstance(raw.get("sim"), dict) else {}
-    num = lambda x, default: x if isinstance(x, int | float) and x > 0 else default  # noqa: E731
-    return float(_count(sweep) * num(sim.get("t_final"), 10.0) / num(sim.get("dt"), 2e-4))
-
-
 def wants_small_loops(argv) -> bool:
     """Whether a command line's arm programs run long enough for the small-loop option (see
-    above): ``sweep`` or ``tune`` when the first configuration it names that parses has
-    :func:`sweep_work` or :func:`tune_work` of at least :data:`LONG_WORK`; no other command."""
+    above): ``sweep`` always; ``tune`` when the first configuration it names that parses has
+    :func:`tune_work` of at least :data:`LONG_TUNE_WORK`; no other command."""
     import tomllib
 
     command = next((a for a in argv if not a.startswith("-")), None)
-    work = {"sweep": sweep_work, "tune": tune_work}.get(command)
-    if work is None:
+    if command == "sweep":
+        return True
+    if command != "tune":
         return False
     for arg in argv:
         if arg.endswith(".toml"):
@@ -181,7 +170,7 @@ def wants_small_loops(argv) -> bool:
                 raw = tomllib.loads(Path(arg).read_text())
             except (OSError, ValueError, UnicodeDecodeError):
                 continue
-            return work(raw) >= LONG_WORK
+            return tune_work(raw) >= LONG_TUNE_WORK
     return False
 
 
