@@ -4,7 +4,6 @@ import csv
 import json
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
@@ -319,40 +318,6 @@ def test_xla_options_fit_the_program_the_command_runs(tmp_path):
     assert not runs_free_base(["simulate", str(arm)])
     assert not runs_free_base(["simulate", str(broken), str(tmp_path / "missing.toml")])
     assert not runs_free_base(["demo"])
-
-
-def test_the_small_loop_option_only_where_the_programs_run_long(tmp_path):
-    """The arm's small-loop option for a sweep and for a tuning run of at least LONG_TUNE_WORK
-    trajectory-steps (generations x population x training scenarios x horizon steps, a
-    gradient step 4 of them); the README tour's tuning run, a simulation, an export and the
-    demo compile more than they run: XLA's default, with the vector width still added."""
-    from ara_jax.app._xla import (
-        LONG_TUNE_WORK,
-        VECTOR_WIDTH_FLAG,
-        tune_work,
-        wants_small_loops,
-        with_fast_loops,
-    )
-
-    assert with_fast_loops("", avx512=False, small_loops=False) == ""
-    assert with_fast_loops("", avx512=True, small_loops=False) == VECTOR_WIDTH_FLAG
-    tour = Path(__file__).resolve().parents[1] / "experiments" / "tour" / "tune.toml"
-    raw = tomllib.loads(tour.read_text())
-    # 6 generations x 16 (the default population) x 8 payloads x 2 s / 2e-4 s
-    assert tune_work(raw) == 6 * 16 * 8 * 10_000 < LONG_TUNE_WORK
-    assert not wants_small_loops(["tune", str(tour), "--out", "o"])
-    study = tmp_path / "study.toml"
-    study.write_text(
-        '[sim]\ndt = 1e-4\n[tune]\nmethod = "gradient"\nsteps = 200\nt_final = 2.0\n'
-        '[tune.train]\nmode = "grid"\n[tune.train.axes]\n'
-        '"plant.payload_mass" = { start = 0.0, stop = 2.0, num = 8 }\n'
-        '"disturbance.coulomb[0]" = { values = [10.0, 25.0] }\n'
-    )
-    assert tune_work(tomllib.loads(study.read_text())) == 200 * 4.0 * 16 * 20_000
-    assert wants_small_loops(["tune", str(study)])
-    assert wants_small_loops(["sweep", str(tour)])
-    for argv in (["simulate"], ["export-c", "t.json"], ["demo"], [], ["tune", "missing.toml"]):
-        assert not wants_small_loops(argv), argv
 
 
 @pytest.mark.parametrize("switch", ["", "0"])

@@ -556,8 +556,7 @@ def entry() -> int:
     """The ``ara-jax`` command (and ``python -m ara_jax``): :func:`main` in a process that takes
     Ctrl-C as ``app/_interrupt.py`` says (installed first, before JAX is imported: exit 130 at
     any moment), started with the command's XLA options (``app/_xla.py``: those of the program
-    its configuration names, the whole free-flying robot's or the arm's, the arm's small-loop
-    option only for a sweep or a long tuning run), set before JAX starts
+    its configuration names, the whole free-flying robot's or the arm's), set before JAX starts
     its backend, and JAX's 64-bit mode on (what a float64 run needs; the float32 programs are the
     same with it)."""
     interrupts = Interrupts()
@@ -565,12 +564,9 @@ def entry() -> int:
     try:
         from .._x64 import ensure_x64
         from ._cache import configure_cache
-        from ._xla import configure_process, runs_free_base, wants_small_loops
+        from ._xla import configure_process, runs_free_base
 
-        argv = sys.argv[1:]
-        configure_process(
-            os.environ, free_base=runs_free_base(argv), small_loops=wants_small_loops(argv)
-        )
+        configure_process(os.environ, free_base=runs_free_base(sys.argv[1:]))
         configure_cache(os.environ)
         ensure_x64()
         code = main(interrupts=interrupts)
