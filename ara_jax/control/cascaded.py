@@ -35,12 +35,19 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._declare import NONNEG, POS, choice, param
+from .._declare import POS, choice, param
 from ..model import floating_scalar as fs
 from ..model import scalars as s
 from ..model.floating import FreeFlyer, FreeState, Rotors, total_mass
 from ..model.trig import sincos_vectorised
-from .flight import FLIGHT_KINDS, AbstractFlight, AbstractFlightParams, Allocation
+from .flight import (
+    FLIGHT_KINDS,
+    AbstractFlight,
+    AbstractFlightParams,
+    Allocation,
+    flight_gain,
+    weight_moment,
+)
 
 __all__ = [
     "CascadedFlight",
@@ -151,10 +158,7 @@ class CascadedFlight(AbstractFlight):
         )
         dI_w = tuple(_held(self.rate_i[i] * e_w[i], I_w[i], self.rate_i_max[i]) for i in range(3))
         if self.compensation == "static":
-            sf = fs.unpack(self.model)
-            frames = fs.joint_frames(sf, fs.cos_sin(x.q)) if at is None else at.frames
-            first = fs.first_moment(sf, frames)  # m c_b, body axes
-            M = s.vadd(M, s.vscale(self.g, s.cross(first, R[2])))  # R^T e3 = R's third row
+            M = s.vadd(M, weight_moment(self.model, self.g, x, R, at))
         return self.allocation.scalars(f, M), (*dI_v, *dv, *dI_w, *dw)
 
     def __call__(self, t, state: FreeState, tau_arm, at=None, flight_state=None):
@@ -165,11 +169,6 @@ class CascadedFlight(AbstractFlight):
         tau = tuple(tau_arm[i] for i in range(n))
         cmd, _ = self.scalar_step(t, fs.unpack_state(state), tau, None, z)
         return jnp.stack([s.to_value(c, state.v[0]) for c in cmd])
-
-
-def _gain(n, unit, default, doc, tunable=True):
-    kw = dict(tunable="log", tune_doc="log {name}, per axis") if tunable else {}
-    return param("vec", n, unit=unit, default=default, doc=doc, gain=True, **kw, **NONNEG)
 
 
 def _limit(unit, default, doc, **spec):
@@ -185,26 +184,26 @@ class CascadedFlightParams(AbstractFlightParams):
     geometric controller's defaults (1500 N m/rad, 200 N m s/rad)."""
 
     kind = "cascaded"
-    pos_p: Float[Array, 3] = _gain(3, "1/s", [0.95, 0.95, 1.0], "position P (MPC_XY_P, MPC_Z_P)")
-    vel_p: Float[Array, 3] = _gain(3, "1/s", [1.8, 1.8, 4.0], "velocity P (MPC_*_VEL_P_ACC)")
-    vel_i: Float[Array, 3] = _gain(3, "1/s^2", [0.4, 0.4, 2.0], "velocity I (MPC_*_VEL_I_ACC)")
-    vel_d: Float[Array, 3] = _gain(
-        3, "", [0.2, 0.2, 0.0], "velocity D, on the filtered acceleration (MPC_*_VEL_D_ACC)",
+    pos_p: Float[Array, 3] = flight_gain("1/s", [0.95, 0.95, 1.0], "position P (MPC_XY_P, MPC_Z_P)")
+    vel_p: Float[Array, 3] = flight_gain("1/s", [1.8, 1.8, 4.0], "velocity P (MPC_*_VEL_P_ACC)")
+    vel_i: Float[Array, 3] = flight_gain("1/s^2", [0.4, 0.4, 2.0], "velocity I (MPC_*_VEL_I_ACC)")
+    vel_d: Float[Array, 3] = flight_gain(
+        "", [0.2, 0.2, 0.0], "velocity D, on the filtered acceleration (MPC_*_VEL_D_ACC)",
         tunable=False,
     )  # fmt: skip
-    att_p: Float[Array, 3] = _gain(3, "1/s", [7.5, 7.5, 7.5], "attitude P (MC_ROLL_P, ...)")
-    rate_p: Float[Array, 3] = _gain(
-        3, "N m s/rad", [200.0, 200.0, 200.0], "body-rate P (MC_ROLLRATE_P, ...)"
+    att_p: Float[Array, 3] = flight_gain("1/s", [7.5, 7.5, 7.5], "attitude P (MC_ROLL_P, ...)")
+    rate_p: Float[Array, 3] = flight_gain(
+        "N m s/rad", [200.0, 200.0, 200.0], "body-rate P (MC_ROLLRATE_P, ...)"
     )
-    rate_i: Float[Array, 3] = _gain(
-        3, "N m/rad", [200.0, 200.0, 100.0], "body-rate I (MC_ROLLRATE_I, ...)"
+    rate_i: Float[Array, 3] = flight_gain(
+        "N m/rad", [200.0, 200.0, 100.0], "body-rate I (MC_ROLLRATE_I, ...)"
     )
-    rate_d: Float[Array, 3] = _gain(
-        3, "N m s^2/rad", [2.0, 2.0, 0.0], "body-rate D, on the filtered rates (MC_ROLLRATE_D)",
+    rate_d: Float[Array, 3] = flight_gain(
+        "N m s^2/rad", [2.0, 2.0, 0.0], "body-rate D, on the filtered rates (MC_ROLLRATE_D)",
         tunable=False,
     )  # fmt: skip
-    rate_ff: Float[Array, 3] = _gain(
-        3, "N m s/rad", [0.0, 0.0, 0.0], "body-rate feed-forward (MC_ROLLRATE_FF)", tunable=False
+    rate_ff: Float[Array, 3] = flight_gain(
+        "N m s/rad", [0.0, 0.0, 0.0], "body-rate feed-forward (MC_ROLLRATE_FF)", tunable=False
     )
     vel_max_xy: Float[Array, ""] = _limit("m/s", 12.0, "horizontal speed limit (MPC_XY_VEL_MAX)")
     vel_max_up: Float[Array, ""] = _limit("m/s", 3.0, "climb-rate limit (MPC_Z_VEL_MAX_UP)")

@@ -40,6 +40,8 @@ __all__ = [
     "COMPENSATIONS",
     "FLIGHT_KINDS",
     "AbstractFlightParams",
+    "flight_gain",
+    "weight_moment",
     "GeometricFlightParams",
     "OpenLoopFlightParams",
     "allocation_matrix",
@@ -113,6 +115,17 @@ class AbstractFlight(eqx.Module):
         scalars, ``tau_arm`` the net joint torque (n-tuple), ``at`` the dynamics terms where
         the plant's are known (or None)."""
         return self.scalar_call(t, x, tau_arm, at), ()
+
+
+def weight_moment(model: FreeFlyer, g, x: fs.ScalarState, R, at: fs.ScalarTerms | None = None):
+    """The moment (3 scalars, N m, body axes) of the robot's weight about the body origin at the
+    measured joint angles, ``g (m c_b) x R^T e3`` (``m c_b`` the first moment of mass, ``R``
+    the attitude's rows, ``at`` the state's terms if known): the ``"static"`` compensation of
+    the flight kinds."""
+    sf = fs.unpack(model)
+    frames = fs.joint_frames(sf, fs.cos_sin(x.q)) if at is None else at.frames
+    first = fs.first_moment(sf, frames)  # m c_b, body axes
+    return s.vscale(g, s.cross(first, R[2]))  # R^T e3 = R's third row
 
 
 def vee(S):
@@ -255,10 +268,7 @@ class GeometricFlight(AbstractFlight):
             J = s.unpack_matrix(self.inertia)
             M = s.vadd(pdR, s.cross(w, s.mv(J, w)))
             if self.compensation == "static":
-                sf = fs.unpack(self.model)
-                frames = fs.joint_frames(sf, fs.cos_sin(x.q))
-                first = fs.first_moment(sf, frames)  # m c_b, body axes
-                M = s.vadd(M, s.vscale(self.g, s.cross(first, R[2])))  # R^T e3 = R's third row
+                M = s.vadd(M, weight_moment(self.model, self.g, x, R, at))
         return f, M
 
     def _scalar_thrust_and_attitude(self, F, R):
@@ -329,10 +339,11 @@ class AbstractFlightParams(eqx.Module):
 FLIGHT_KINDS = KindRegistry("flight", "kind", "geometric")
 
 
-def _gain(unit: str, default, doc: str):
-    """A flight gain (3,), one per axis: written to tuned.json, tuned through its logarithm."""
-    return param("vec", 3, unit=unit, default=default, doc=doc, gain=True, tunable="log",
-                 tune_doc="log {name}, per axis", **NONNEG)  # fmt: skip
+def flight_gain(unit: str, default, doc: str, tunable: bool = True):
+    """A flight gain (3,), one per axis, at least 0: written to tuned.json, and with
+    ``tunable`` tuned through its logarithm (a gain that may be 0, a D gain, is not)."""
+    kw = dict(tunable="log", tune_doc="log {name}, per axis") if tunable else {}
+    return param("vec", 3, unit=unit, default=default, doc=doc, gain=True, **kw, **NONNEG)
 
 
 @FLIGHT_KINDS.register
@@ -345,10 +356,12 @@ class GeometricFlightParams(AbstractFlightParams):
     3.8 kg m^2 roll inertia alone, slower with the arm's inertia."""
 
     kind = "geometric"
-    kx: Float[Array, 3] = _gain("N/m", [72.0] * 3, "position gain per earth axis")
-    kv: Float[Array, 3] = _gain("N s/m", [25.2] * 3, "velocity gain per earth axis")
-    kR: Float[Array, 3] = _gain("N m/rad", [1500.0] * 3, "attitude gain per body axis")
-    kW: Float[Array, 3] = _gain("N m s/rad", [200.0] * 3, "angular-velocity gain per body axis")
+    kx: Float[Array, 3] = flight_gain("N/m", [72.0] * 3, "position gain per earth axis")
+    kv: Float[Array, 3] = flight_gain("N s/m", [25.2] * 3, "velocity gain per earth axis")
+    kR: Float[Array, 3] = flight_gain("N m/rad", [1500.0] * 3, "attitude gain per body axis")
+    kW: Float[Array, 3] = flight_gain(
+        "N m s/rad", [200.0] * 3, "angular-velocity gain per body axis"
+    )
     position: Float[Array, 3] = param(
         "vec", 3, unit="m", default=[0.0, 0.0, 0.0], doc="the set point, earth frame"
     )
