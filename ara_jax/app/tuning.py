@@ -77,34 +77,28 @@ def _per_joint(x, ok, fn):
     return [float(v) for v in fn(x[ok], axis=0)] if ok.any() else None
 
 
-#: The whole robot's metrics :func:`_free_figures` summarises (a loop that reports them: a free
-#: base's).
-WHOLE_ROBOT = (
-    "ee_error_rms_settled", "ee_error_max", "base_position_error_max", "tilt_max",
-    "rotor_saturation_fraction", "thrust_max_used",
-)  # fmt: skip
+#: A free base's scenario-set figures: ``(figure, the metric it reads, how)``.
+FREE_FIGURES = (
+    ("ee_error_rms_settled_median", "ee_error_rms_settled", np.median),
+    ("ee_error_rms_settled_p95", "ee_error_rms_settled", _p95),
+    ("ee_error_rms_settled_worst", "ee_error_rms_settled", np.max),
+    ("ee_error_rms_settled_mean", "ee_error_rms_settled", np.mean),
+    ("ee_error_max_worst", "ee_error_max", np.max),
+    ("base_position_error_max_median", "base_position_error_max", np.median),
+    ("base_position_error_max_worst", "base_position_error_max", np.max),
+    ("tilt_max_worst", "tilt_max", np.max),
+    ("rotor_saturation_fraction_mean", "rotor_saturation_fraction", np.mean),
+    ("thrust_max_used_worst", "thrust_max_used", np.max),
+)
+#: The whole robot's metrics those figures read: a loop that reports them gets them.
+WHOLE_ROBOT = tuple(dict.fromkeys(name for _, name, _ in FREE_FIGURES))
 
 
 def _free_figures(m: dict, ok: np.ndarray) -> dict:
-    """A free base's scenario-set figures: the end effector's settled RMS error (m) median,
-    95th percentile, worst and mean; the body's largest excursion (m) and tilt (rad); the share
-    of saturated rotor commands; the largest thrust."""
-
-    def stat(name, fn):
-        return float(fn(m[name][ok])) if ok.any() else None
-
-    return {
-        "ee_error_rms_settled_median": stat("ee_error_rms_settled", np.median),
-        "ee_error_rms_settled_p95": stat("ee_error_rms_settled", _p95),
-        "ee_error_rms_settled_worst": stat("ee_error_rms_settled", np.max),
-        "ee_error_rms_settled_mean": stat("ee_error_rms_settled", np.mean),
-        "ee_error_max_worst": stat("ee_error_max", np.max),
-        "base_position_error_max_median": stat("base_position_error_max", np.median),
-        "base_position_error_max_worst": stat("base_position_error_max", np.max),
-        "tilt_max_worst": stat("tilt_max", np.max),
-        "rotor_saturation_fraction_mean": stat("rotor_saturation_fraction", np.mean),
-        "thrust_max_used_worst": stat("thrust_max_used", np.max),
-    }
+    """A free base's scenario-set figures (:data:`FREE_FIGURES`): the end effector's settled
+    RMS error (m) median, 95th percentile, worst and mean; the body's largest excursion (m) and
+    tilt (rad); the share of saturated rotor commands; the largest thrust."""
+    return {fig: float(fn(m[name][ok])) if ok.any() else None for fig, name, fn in FREE_FIGURES}
 
 
 def _joint_figures(m: dict, ok: np.ndarray) -> dict:

@@ -192,7 +192,7 @@ def _fail(problems):
     raise ConfigError(problems)
 
 
-def _vec(where: str, v, n: int, problems: list, positive=True):
+def _vec(where: str, v, n: int, problems: list, positive=True, nonneg=False):
     ok = (
         isinstance(v, list)
         and len(v) == n
@@ -205,6 +205,8 @@ def _vec(where: str, v, n: int, problems: list, positive=True):
         problems.append(f"{where}: expected finite values, got {shown(v)}")
     elif positive and not all(x > 0 for x in v):
         problems.append(f"{where}: expected values > 0, got {shown(v)}")
+    elif nonneg and not all(x >= 0 for x in v):
+        problems.append(f"{where}: expected values >= 0, got {shown(v)}")
 
 
 def _fields(where: str, d, required: set, problems: list, optional: set = frozenset()) -> bool:
@@ -341,10 +343,8 @@ def _flight(source: str, f: Any, p: list) -> None:
         return
     for g in flight_gains(kind):
         if g in f:  # a gain tuned through its logarithm is positive, any other at least 0
-            before = len(p)
-            _vec(f"{where}.{g}", f[g], own[g].n, p, positive=own[g].tunable is not None)
-            if len(p) == before and not all(x >= 0 for x in f[g]):
-                p.append(f"{where}.{g}: expected values >= 0, got {shown(f[g])}")
+            log = own[g].tunable is not None
+            _vec(f"{where}.{g}", f[g], own[g].n, p, positive=log, nonneg=not log)
     if "arm_compensation" in f and f["arm_compensation"] not in own["arm_compensation"].choices:
         p.append(
             f"{where}.arm_compensation: expected one of "
