@@ -25,27 +25,11 @@ import time
 import tomllib
 from pathlib import Path
 
+from co_tuning import COLUMNS, cell  # the co-tuning study's table, the same columns
+
 from ara_jax.app._xla import with_fast_loops
 
 HERE = Path(__file__).resolve().parent
-COLUMNS = (
-    ("ee_error_rms_settled_median", "end effector RMS median (m)", "{:.4g}"),
-    ("ee_error_rms_settled_p95", "p95 (m)", "{:.4g}"),
-    ("ee_error_rms_settled_worst", "worst (m)", "{:.4g}"),
-    ("base_position_error_max_worst", "body max (m)", "{:.3g}"),
-    ("tilt_max_worst", "tilt max (rad)", "{:.3g}"),
-    ("rotor_saturation_fraction_mean", "rotor saturation", "{:.3g}"),
-    ("rms_error_settled_median", "joint RMS median (rad)", "{}"),
-    ("diverged", "diverged", "{}"),
-)
-
-
-def _cell(v, fmt):
-    if v is None:
-        return "n/a"
-    if isinstance(v, list):
-        return " / ".join(f"{x:.3g}" for x in v)
-    return fmt.format(v)
 
 
 def main(argv=None):
@@ -89,7 +73,7 @@ def main(argv=None):
     print("|---" * (len(COLUMNS) + 1) + "|")
     for name, m in out.items():
         if name != "float64":
-            print(f"| {name} | " + " | ".join(_cell(m[k], f) for k, _, f in COLUMNS) + " |")
+            print(f"| {name} | " + " | ".join(cell(m[k], f) for k, _, f in COLUMNS) + " |")
     if "float64" in out:
         a, b = out["cascaded, arm and flight co-tuned (regret), static"], out["float64"]
         keys = [k for k, _, _ in COLUMNS[:5]]

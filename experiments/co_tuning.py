@@ -54,7 +54,7 @@ HOLDOUT = {
 }
 
 
-def _cell(v, fmt):
+def cell(v, fmt):
     if v is None:
         return "n/a"
     if isinstance(v, list):
@@ -108,7 +108,7 @@ def main(argv=None):
     print("|---" * (len(COLUMNS) + 1) + "|")
     for name in runs:
         m = out[f"{name}|float32"]
-        print(f"| {name} | " + " | ".join(_cell(m[k], f) for k, _, f in COLUMNS) + " |")
+        print(f"| {name} | " + " | ".join(cell(m[k], f) for k, _, f in COLUMNS) + " |")
     if not args.no_float64:
         print("\nfloat32 against the float64 rerun (relative difference)\n")
         keys = [k for k, _, _ in COLUMNS[:5]]
