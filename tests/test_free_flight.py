@@ -320,13 +320,6 @@ def flying(compensation, amplitude=0.0, lag=0.02, keys=None):
     off: the paper's 25 N m Coulomb friction with the exact sign chatters at rest, which no
     fixed step resolves."""
     a = 0.5 / np.sqrt(2.0)
-    mass = 8.0 + TABLE2_LINKS
-    geometric = {
-        "flight.kx": 4.0 * mass,
-        "flight.kv": 1.4 * mass,
-        "flight.kR": 300.0,
-        "flight.kW": 40.0,
-    }
     cfg = resolve(
         nested(
             {
@@ -345,7 +338,7 @@ def flying(compensation, amplitude=0.0, lag=0.02, keys=None):
                 "rotors.time_constant": lag,
                 "flight.position": [0.0, 0.0, 1.0],
                 "flight.arm_compensation": compensation,
-                **(keys or geometric),
+                **(keys or GEOMETRIC),
             }
         )
     )
@@ -354,6 +347,14 @@ def flying(compensation, amplitude=0.0, lag=0.02, keys=None):
 
 #: The mass of the Table 2 arm's two links (kg).
 TABLE2_LINKS = 2 * TABLE2["m"]
+#: The geometric controller's gains for :func:`flying`'s robot (its mass m = 8 kg + the arm's
+#: links): kx = 4 m N/m, kv = 1.4 m N s/m.
+GEOMETRIC = {
+    "flight.kx": 4.0 * (8.0 + TABLE2_LINKS),
+    "flight.kv": 1.4 * (8.0 + TABLE2_LINKS),
+    "flight.kR": 300.0,
+    "flight.kW": 40.0,
+}
 
 
 FLY = jax.jit(simulate_free, static_argnums=(1, 2, 3))  # the hold (a 5th argument) is traced
@@ -519,25 +520,10 @@ def test_cascaded_flight_integrals_remove_a_steady_wind_offset():
     back (within 5 mm over the last second of 8 s), sampled at 250 Hz (its integrals and
     filters stepped once a sample) or continuous; the two agree within 5 mm."""
     wind = {"wind.force": [8.0, 0.0, 0.0]}
-    geo = FLY(
-        flying(
-            "static",
-            keys={
-                **wind,
-                **{
-                    "flight.kx": 4.0 * (8.0 + TABLE2_LINKS),
-                    "flight.kv": 1.4 * (8.0 + TABLE2_LINKS),
-                    "flight.kR": 300.0,
-                    "flight.kW": 40.0,
-                },
-            },
-        ),
-        1e-3,
-        8000,
-        100,
-    )  # fmt: skip  (the program of the test above: loaded, not compiled)
+    # The program of the geometric tests above: loaded from the cache, not compiled.
+    geo = FLY(flying("static", keys={**wind, **GEOMETRIC}), 1e-3, 8000, 100)
     offset = np.asarray(geo.state.p)[-10:, 0].mean()
-    assert offset == pytest.approx(8.0 / (4.0 * (8.0 + TABLE2_LINKS)), rel=0.05)
+    assert offset == pytest.approx(8.0 / GEOMETRIC["flight.kx"], rel=0.05)
     sampled = FLY(_cascaded("static", **wind), 1e-3, 8000, 100, 4)
     cont = FLY(_cascaded("static", **wind), 1e-3, 8000, 100)
     for tr in (sampled, cont):
