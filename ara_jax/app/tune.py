@@ -13,6 +13,7 @@ from ..config.schema import apply_override, cfg_kinds, key_spec, key_unit, resol
 from ..config.sweep import sweep_axes
 from ..config.tune import TuneSpec, check_tune, tune_hash
 from ..io.files import prepare_out_dir, save_figure, write_csv
+from ..sim.loops import LOOPS, loop_of
 from ..sim.params import apply_axes
 from .envelope import envelope_table, plot_envelope
 from .figures import plot_errors
@@ -164,7 +165,8 @@ def _write_outputs(out: Path, res: TuneResult, spec: TuneSpec, structure, before
     ax.semilogy(steps, [h["val_loss"] for h in res.history], label="validation")
     ax.set_xlabel("step" if spec.method == "gradient" else "generation")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
-    unit = "m^2 s" if res.tree is not None and res.tree.base.flies else "rad^2 s"
+    loop = LOOPS["prescribed"] if res.tree is None else loop_of(res.tree)
+    unit = loop.tracking_unit
     if spec.aggregate == "regret":  # a ratio to the baseline's losses
         ax.set_ylabel("regret loss (1 = the baseline's gains)")
     else:

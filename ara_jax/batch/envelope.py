@@ -13,7 +13,6 @@ part (docs/tuning.md, "Where tuned gains hold").
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
@@ -21,10 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._x64 import ensure_x64
-from ..model.floating import total_mass
-from ..sim.free_flight import reference_peaks
-from ..sim.params import ScenarioParams, apply_axes, build, build_free
-from ..sim.simulate import SimSettings, reference_peak_torque
+from ..sim.loops import loop_of, wind_factor
+from ..sim.params import ScenarioParams, apply_axes
+from ..sim.simulate import SimSettings
 
 __all__ = ["Feasibility", "feasible_grid", "compare", "wind_factor", "RATIO_STATS"]
 
@@ -57,35 +55,9 @@ class Feasibility(NamedTuple):
         return np.min(m, axis=1)
 
 
-def wind_factor(sc):
-    """How much more thrust a free base needs to hold its place in its wind than in still air:
-    ``|f| / W``, with ``W`` the robot's weight and ``f`` the force the rotors must make at the
-    wind's strongest (its steady force plus the gust's amplitude, per earth axis): ``W`` less
-    the wind's upward push, vertically, and the wind's horizontal force, which the body meets by
-    leaning into it. Every rotor's share of the thrust scales with it (the body tilted, the
-    moments the same)."""
-    w = sc.wind
-    weight = total_mass(sc.robot) * sc.robot.g
-    horizontal = jnp.sqrt(jnp.sum((jnp.abs(w.force[:2]) + jnp.abs(w.gust_amplitude[:2])) ** 2))
-    vertical = weight - w.force[2] + jnp.abs(w.gust_amplitude[2])
-    return jnp.sqrt(vertical**2 + horizontal**2) / weight
-
-
 def _demand(tree: ScenarioParams, settings: SimSettings, dtype):
     """One scenario's ``(demand (m,), limit (m,))`` (see :class:`Feasibility`)."""
-    inf = jnp.asarray(math.inf, dtype)
-    act = tree.actuator
-    tau_max = None if act is None else act.tau_max
-    if tree.base.flies:
-        sc = build_free(tree, dtype)
-        torque, thrust = reference_peaks(sc, settings.t_final)
-        thrust = thrust * wind_factor(sc)
-        tau_lim = jnp.full_like(torque, inf) if tau_max is None else jnp.asarray(tau_max, dtype)
-        demand = jnp.concatenate([torque, thrust])
-        return demand, jnp.concatenate([tau_lim * jnp.ones_like(torque), sc.thrust_max])
-    torque = reference_peak_torque(build(tree, dtype), settings)
-    tau_lim = jnp.full_like(torque, inf) if tau_max is None else jnp.asarray(tau_max, dtype)
-    return torque, tau_lim * jnp.ones_like(torque)
+    return loop_of(tree).demand(tree, settings, dtype)
 
 
 def feasible_grid(

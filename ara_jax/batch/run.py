@@ -20,16 +20,15 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ConfigError
 from ..io.files import read_npz, write_json, write_npz
-from ..sim.free_flight import FREE_SWEEP_METRICS, free_outcome
-from ..sim.params import ScenarioParams, apply_axes, build, build_free, cast
-from ..sim.simulate import METRIC_NAMES, SimSettings, simulate_trajectory
+from ..sim.loops import loop_of
+from ..sim.params import ScenarioParams, apply_axes, cast
+from ..sim.simulate import SimSettings
 
 __all__ = [
     "SweepResult",
@@ -64,10 +63,9 @@ class SweepResult(NamedTuple):
 
 
 def loop_metrics(params: ScenarioParams) -> tuple[str, ...]:
-    """The metrics of the loop that runs ``params``' base, in results.csv's order: the whole
-    robot's (:data:`~ara_jax.sim.free_flight.FREE_SWEEP_METRICS`) for a body that flies, else
-    the prescribed loop's (:data:`~ara_jax.sim.simulate.METRIC_NAMES`)."""
-    return FREE_SWEEP_METRICS if params.base.flies else METRIC_NAMES
+    """The metrics of the loop that runs ``params``' base (:func:`~ara_jax.sim.loops.loop_of`),
+    in results.csv's order."""
+    return loop_of(params).metric_names
 
 
 #: Scenarios per group of the sweep kernel, in every precision. XLA's CPU runtime runs a loop
@@ -78,36 +76,13 @@ def loop_metrics(params: ScenarioParams) -> tuple[str, ...]:
 GROUP_LANES = 128
 
 
-def _free_one(params: ScenarioParams, settings: SimSettings, dtype, save: bool = False):
-    """A free base's scenario: its metrics (a dict: every :data:`~ara_jax.sim.free_flight.
-    FREE_SWEEP_METRICS` entry, NaN where it diverged as a prescribed sweep's are, ``diverged``,
-    ``t_diverged``, ``nonfinite``), or with ``save`` its saved samples (a dict of arrays)."""
-    sc = build_free(params, dtype)
-    # The diagnostics of trajectory.csv are not a sweep's
-    sc = eqx.tree_at(lambda s: s.plant, sc, None)
-    m, tr = free_outcome(sc, settings)
-    if save:
-        st = tr.state
-        return {"t": tr.t, "base_p": st.p, "base_quat": st.quat, "base_v": st.v, "base_w": st.w,
-                "q": st.q, "dq": st.dq, "thrust": tr.thrust, "thrust_cmd": tr.thrust_cmd,
-                "tau": tr.tau}  # fmt: skip
-    bad = m["diverged"] > 0
-    out = {k: jnp.where(bad, jnp.nan, v) for k, v in m.items() if k not in _STATUS_KEYS}
-    return {**out, "diverged": bad, "t_diverged": m["t_diverged"], "nonfinite": m["nonfinite"]}
-
-
-_STATUS_KEYS = ("diverged", "t_diverged", "nonfinite")
-
-
 def _grouped(values, base: ScenarioParams, axes, settings: SimSettings, dtype_name: str):
     dtype = np.dtype(dtype_name)
     g = GROUP_LANES
 
     def one(row, base):
         params = apply_axes(base, axes, row)
-        if params.base.flies:
-            return _free_one(params, settings, dtype)
-        return simulate_trajectory(build(params, dtype), settings, False).metrics
+        return loop_of(params).outcome(params, settings, dtype)
 
     # The base enters unbatched: what depends on values no axis sets (the reference's sines at a
     # time step, products of gains) is computed once per group, not once per lane.
@@ -452,9 +427,7 @@ def run_batch(
 
         def saved(row, base):
             params = apply_axes(base, axes, row)
-            if params.base.flies:
-                return _free_one(params, settings, np.dtype(dtype), save=True)
-            return simulate_trajectory(build(params, dtype), settings, True).trajectory._asdict()
+            return loop_of(params).samples(params, settings, np.dtype(dtype))
 
         out = jax.jit(jax.vmap(saved, in_axes=(0, None)))(jnp.asarray(values[:k], dtype), shared)
         traj = {f: np.asarray(x) for f, x in out.items()}

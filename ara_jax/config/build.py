@@ -88,11 +88,17 @@ def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
         "actuator": _table(Actuator, cfg, "actuator") if cfg.get("actuator.present") else None,
         "sensor": _table(Sensor, cfg, "sensor") if cfg.get("sensor.present") else None,
     }
-    if BASE_KINDS[cfg["base.motion"]].flies:
-        tables["rotors"] = _table(RotorParams, cfg, "rotors")
-        tables["wind"] = _table(Wind, cfg, "wind")
-        tables["flight"] = _table(FLIGHT_KINDS[cfg["flight.kind"]], cfg, "flight")
+    for name in BASE_KINDS[cfg["base.motion"]].tables:  # the base kind's own tables
+        tables[name] = _table(_BASE_TABLES[name](cfg), cfg, name)
     return ScenarioParams(**tables)
+
+
+#: The module of each table a base kind may need (``AbstractBaseParams.tables``), for a config.
+_BASE_TABLES = {
+    "rotors": lambda cfg: RotorParams,
+    "wind": lambda cfg: Wind,
+    "flight": lambda cfg: FLIGHT_KINDS[cfg["flight.kind"]],
+}
 
 
 def accessor(key: str, index: int | None = None) -> Accessor:

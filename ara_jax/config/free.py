@@ -17,12 +17,14 @@ import numpy as np
 from .._declare import resolve_declared, specs
 from ..control.flight import FLIGHT_KINDS, allocation_rank
 from ..model.base import BASE_KINDS
+from ..sim.loops import LOOPS, AbstractLoop
 from ..sim.simulate import rate_problem
 
 __all__ = [
     "FREE_TABLES",
     "FLYING",
     "flies",
+    "config_loop",
     "free_key",
     "resolve_free",
     "hover_thrust",
@@ -38,8 +40,14 @@ def flies(cfg: dict) -> bool:
     return BASE_KINDS[cfg["base.motion"]].flies
 
 
-#: A free base's tables: resolved only for a body that flies.
-FREE_TABLES = ("rotors", "wind", "flight")
+def config_loop(cfg: dict) -> AbstractLoop:
+    """The loop that runs a resolved config's base kind (:data:`~ara_jax.sim.loops.LOOPS`)."""
+    return LOOPS[BASE_KINDS[cfg["base.motion"]].loop]
+
+
+#: The tables some base kind needs beyond every base's (``AbstractBaseParams.tables``: a free
+#: base's ``rotors``, ``wind``, ``flight``), resolved only for a kind that needs them.
+FREE_TABLES = tuple(dict.fromkeys(t for cls in BASE_KINDS.values() for t in cls.tables))
 #: The initial-state keys of a free body (``[initial]``).
 FREE_INITIAL = ("base_position", "base_euler", "base_velocity", "base_rates")
 #: The solver a free base runs: the Runge-Kutta-Munthe-Kaas RK4 on the attitude's manifold.

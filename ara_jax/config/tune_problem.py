@@ -39,7 +39,7 @@ from ..tune.tune import (
     TuneProblem,
 )
 from .build import accessor, params_from_config
-from .free import flies
+from .free import config_loop
 from .schema import belongs, resolve, sim_settings
 from .sweep import (
     SweepSpec,
@@ -163,7 +163,7 @@ def _training(raw: dict, spec: TuneSpec, nodes: int | None = None):
     c["sign"], c["sign_width"] = spec.train_sign, spec.train_sign_width
     sim = train_raw.setdefault("sim", {})
     sim["t_final"] = spec.t_final
-    if not flies(cfg_eval):  # a free base's loss reads its saved samples (sim.save_dt)
+    if not config_loop(cfg_eval).loss_reads_samples:  # else it reads them every sim.save_dt
         sim["save_dt"] = spec.t_final
     loss_from = spec.loss_start(cfg_eval["sim.settle_time"])
     sim["settle_time"] = loss_from

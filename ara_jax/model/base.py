@@ -96,6 +96,12 @@ class AbstractBaseParams(eqx.Module):
     #: loop, with ``[rotors]``, ``[wind]`` and a ``[flight]`` controller; ``build`` then makes
     #: the body (:class:`~.floating.FreeBody`).
     flies: ClassVar[bool] = False
+    #: The loop that runs it, by name (``sim/loops.py::LOOPS``): the arm's closed loop on a
+    #: prescribed motion, or the whole robot's.
+    loop: ClassVar[str] = "prescribed"
+    #: The tables of the parameter tree it needs beyond every base's (by name: ``[rotors]``,
+    #: ``[wind]``, ``[flight]`` for a body that flies).
+    tables: ClassVar[tuple[str, ...]] = ()
     #: Its loop steps on scalars (``model/floating_scalar.py``), which XLA's CPU backend fuses
     #: well only with multi-output fusion: the command starts with that option for it
     #: (``app/_xla.py``).
@@ -187,6 +193,8 @@ class FreeBaseParams(AbstractBaseParams):
 
     kind = "free"
     flies = True
+    loop = "coupled"
+    tables = ("rotors", "wind", "flight")
     scalar_step = True
     mass: Float[Array, ""] = param(
         "float", unit="kg", default=16.0, doc="the body's mass, the arm's not included", **POS

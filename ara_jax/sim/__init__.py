@@ -9,6 +9,11 @@ from .closed_loop import required_torque as required_torque
 from .closed_loop import vector_field as vector_field
 from .hardware import Actuator as Actuator
 from .hardware import Sensor as Sensor
+from .loops import LOOPS as LOOPS
+from .loops import AbstractLoop as AbstractLoop
+from .loops import CoupledLoop as CoupledLoop
+from .loops import PrescribedLoop as PrescribedLoop
+from .loops import loop_of as loop_of
 from .scenario import Scenario as Scenario
 from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
 from .simulate import METRIC_NAMES as METRIC_NAMES
@@ -56,6 +61,11 @@ __all__ = [
     "simulate_batch",
     "simulate_diffeqsolve",
     "simulate_trajectory",
+    "AbstractLoop",
+    "PrescribedLoop",
+    "CoupledLoop",
+    "LOOPS",
+    "loop_of",
     "Compensated",
     "LeanEuler",
     "LeanHeun",

@@ -100,7 +100,7 @@ class ReverseGradient(AbstractGradient):
     name: ClassVar[str] = "reverse"
 
     def scenario_value_and_grad(self, problem):
-        if problem.flies:
+        if not problem.loop.reverse_mode:
             raise ValueError(
                 "ReverseGradient: a free base's loop has no adjoint here; differentiate it in "
                 "forward mode (ForwardGradient or AutoGradient)"
@@ -125,7 +125,7 @@ class AutoGradient(AbstractGradient):
     name: ClassVar[str] = "auto"
 
     def resolve(self, problem, n_stacked=1):
-        if problem.flies:  # no adjoint of the free loop: forward mode whatever the count
+        if not problem.loop.reverse_mode:  # no adjoint of the loop: forward mode whatever the count
             return ForwardGradient()
         n = sum(int(np.size(v)) for v in problem.theta0.values())
         b = n_stacked * int(jax.tree_util.tree_leaves(problem.batches["train"])[0].shape[0])

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..sim.free_flight import ee_error, free_outcome
+from ..sim.loops import AbstractLoop, loop_of
 from ..sim.params import ScenarioParams, build, build_free
 from ..sim.simulate import AbstractAdjoint, SimSettings, simulate_batch
 from .gradients import AbstractGradient, AutoGradient
@@ -159,7 +160,9 @@ class TuneProblem:
             one = lambda th, t: of_free(build_free(apply_params(params, th, t), dtype))  # noqa: E731
             return jax.vmap(one, in_axes=axes)(theta, batch)
 
-        return free if self.flies else prescribed
+        # The loss reads what its loop gives: a prescribed base's metrics, through the batched
+        # loop and its adjoint; a free base's saved samples, a scenario at a time.
+        return {"prescribed": prescribed, "coupled": free}[self.loop.name]
 
     def parts_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
         """``parts(theta, scenarios) -> (B, J)``: each scenario's loss split into its parts
@@ -212,11 +215,11 @@ class TuneProblem:
         )
 
     @property
-    def flies(self) -> bool:
-        """Whether the scenarios are a free base's (the whole robot's loop, its loss the end
-        effector's error: :func:`free_loss`)."""
+    def loop(self) -> AbstractLoop:
+        """The loop that runs the scenarios (:func:`~ara_jax.sim.loops.loop_of`): a free
+        base's loss is the end effector's error (:func:`free_loss`)."""
         train = self.batches["train"]
-        return (train.scenarios if isinstance(train, Scored) else train).base.flies
+        return loop_of(train.scenarios if isinstance(train, Scored) else train)
 
     def loss_fn(self, adjoint: AbstractAdjoint | None = None):
         """``loss(theta, batch)``: the aggregate loss over a batch of trees, in one program

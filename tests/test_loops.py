@@ -1,0 +1,54 @@
+"""The loop behind each base kind (``sim/loops.py``): every registered base kind names a loop,
+and each loop's entries are what it declares, on every base kind that it runs (traced with
+``jax.eval_shape``: the shapes and names of a lane's outcome, samples and demand, no compile)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+from helpers import nested
+
+from ara_jax.config.build import params_from_config
+from ara_jax.config.free import FREE_TABLES, config_loop
+from ara_jax.config.schema import resolve, sim_settings
+from ara_jax.model.base import BASE_KINDS
+from ara_jax.sim.loops import LOOPS, STATUS_KEYS, AbstractLoop, loop_of
+
+KINDS = sorted(BASE_KINDS.keys())
+
+
+def _tree(kind: str):
+    flat = {"base.motion": kind, "plant.model": "physical", "sim.precision": "float64",
+            "sim.t_final": 0.01, "sim.save_dt": 0.005, "sim.settle_time": 0.0}  # fmt: skip
+    cfg = resolve(nested(flat))
+    return cfg, params_from_config(cfg), sim_settings(cfg)
+
+
+@pytest.mark.check
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_base_kind_names_a_loop_and_its_tables(kind):
+    cls = BASE_KINDS[kind]
+    assert cls.loop in LOOPS and isinstance(LOOPS[cls.loop], AbstractLoop)
+    assert set(cls.tables) <= set(FREE_TABLES)
+    cfg, tree, _ = _tree(kind)
+    assert loop_of(tree) is LOOPS[cls.loop] is config_loop(cfg)
+    for name in FREE_TABLES:  # exactly the tables the kind declares are in its tree
+        assert (getattr(tree, name) is not None) == (name in cls.tables), name
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_each_loop_gives_the_entries_it_declares(kind):
+    _, tree, settings = _tree(kind)
+    loop = loop_of(tree)
+    dtype = jnp.float64
+    out = jax.eval_shape(lambda t: loop.outcome(t, settings, dtype), tree)
+    out = out._asdict() if hasattr(out, "_asdict") else out
+    # every declared metric and the status (a loop may carry more: the tuner's integrals)
+    assert set(loop.metric_names) | set(STATUS_KEYS) <= set(out), sorted(out)
+    samples = jax.eval_shape(lambda t: loop.samples(t, settings, dtype), tree)
+    n = settings.n_save + 1
+    assert all(v.shape[0] == n for v in samples.values()), {k: v.shape for k, v in samples.items()}
+    assert "t" in samples and "tau" in samples
+    demand, limit = jax.eval_shape(lambda t: loop.demand(t, settings, dtype), tree)
+    assert demand.shape == limit.shape and demand.shape[0] >= 2
