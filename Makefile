@@ -10,7 +10,7 @@ PYTEST_ARGS ?=
 # pytest-xdist workers: one per core, at most 4 (each holds its compiled programs, ~3 GB).
 JOBS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); [ $$n -gt 4 ] && n=4; echo $$n)
 
-.PHONY: demo test check lint format bench slow docs clean
+.PHONY: demo test extended check lint format bench slow docs clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -43,8 +43,14 @@ format: $(STAMP_TEST)
 	$(VENV)/bin/ruff format ara_jax tests experiments benchmarks
 	$(VENV)/bin/ruff check --fix ara_jax tests experiments benchmarks
 
+# The suite in two tiers: make test runs every test but the second tier's (marked extended:
+# about 20 s or more each on a cold cache, the end-to-end command runs, the tuning runs, the
+# gradients of whole loops) and make extended runs those; CI (.ci/run) runs both, in that order.
 test: lint
-	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup -m "not slow and not extended" $(PYTEST_ARGS)
+
+extended: $(STAMP_TEST)
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup -m "extended and not slow" $(PYTEST_ARGS)
 
 # The inner loop: lint and the fast subset (tests marked check), under 2 minutes.
 check: lint

@@ -89,6 +89,7 @@ def test_simulate_batch_equals_single_runs(extra):
             np.testing.assert_allclose(np.asarray(a)[i], b, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.extended
 @pytest.mark.long
 def test_discrete_adjoint_gradient_equals_checkpointed_autodiff():
     # Gradients of a loss of the metrics w.r.t. controller gains, RBF centres and widths and the

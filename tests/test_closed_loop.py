@@ -87,6 +87,7 @@ def test_every_controller_runs_and_the_papers_beat_the_baselines():
         assert np.all(err["adaptive_rbf"] < err[baseline]), err
 
 
+@pytest.mark.extended
 def test_jit_equals_disable_jit():
     # 20 steps: without jit every operation of every step is dispatched on its own.
     flat = {"sim.t_final": 0.002, "sim.save_dt": 0.001, "sim.settle_time": 0.001}
@@ -157,6 +158,7 @@ def _reference_q_end():
     return SIM(sc, st, True).trajectory.q[-1]
 
 
+@pytest.mark.extended
 @pytest.mark.parametrize("solver,order", [("euler", 1), ("heun", 2), ("rk4", 4)])
 def test_solver_convergence_order(solver, order):
     # Three step sizes, halving: the fitted slope of log(error) against log(dt) is the order.

@@ -171,6 +171,7 @@ def test_a_missing_baseline_file_is_named(tmp_path):
     assert main(["validate", str(p)]) == 2
 
 
+@pytest.mark.extended
 def test_regret_is_one_at_the_baseline_and_its_gradient_is_central_differences():
     """The no-regret objective in float64: at the config's own gains every scenario's ratio is 1
     (the baseline is those gains), and its forward-mode gradient matches central differences."""
@@ -259,6 +260,7 @@ def test_a_free_base_needs_more_thrust_leaning_into_its_wind():
     assert np.all(feas.limit[:, 2:] == 55.0) and np.all(np.isinf(feas.limit[:, :2]))
 
 
+@pytest.mark.extended
 def test_a_free_base_regrets_its_end_effector_and_each_joint():
     """A free base's loss in parts: the end effector's loss itself, then each joint's settled
     integral of e^2 over the saved samples (the joint metrics' settled RMS, squared, times the

@@ -34,6 +34,7 @@ def write(tmp_path, text, name="c.toml"):
     return str(p)
 
 
+@pytest.mark.extended
 def test_simulate_writes_the_whole_robot(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["simulate", write(tmp_path, FREE), "--out", str(out), "--animate"]) == 0

@@ -365,6 +365,7 @@ def _position_error(tr):
     return np.linalg.norm(np.asarray(tr.state.p) - np.array([0.0, 0.0, 1.0]), axis=1)
 
 
+@pytest.mark.extended
 @pytest.mark.free_base_flags
 def test_geometric_controller_holds_the_set_point_with_the_arm_at_a_pose():
     """The arm still at a pose (its centre of mass 1.8 kg m out): with the arm's static moment
@@ -378,6 +379,7 @@ def test_geometric_controller_holds_the_set_point_with_the_arm_at_a_pose():
     assert none[60:].min() > 0.05
 
 
+@pytest.mark.extended
 def test_sampled_flight_controller_holds_its_command_and_approaches_continuous():
     """flight.rate_hz: the command is renewed every hold_steps steps and held in between (a
     2.5 Hz controller's saved commands agree within each of its periods, exactly), and the
@@ -399,6 +401,7 @@ def test_sampled_flight_controller_holds_its_command_and_approaches_continuous()
     assert gaps[0] > gaps[1] and gaps[0] < 1e-3, gaps  # measured 5.7e-4 and 1.4e-4 m
 
 
+@pytest.mark.extended
 def test_full_compensation_drifts_less_while_the_arm_follows_its_reference():
     """The arm following a sine (0.2 and 0.3 rad at 0.5 Hz): the body's largest excursion after
     the first second is at least halved by the full compensation against none."""
@@ -513,6 +516,7 @@ def test_cascaded_flight_in_the_configuration_tuned_json_and_px4_names():
     }  # fmt: skip
 
 
+@pytest.mark.extended
 @pytest.mark.free_base_flags
 def test_cascaded_flight_integrals_remove_a_steady_wind_offset():
     """A steady 8 N wind along x: the geometric controller (a PD with the weight fed forward)
@@ -624,6 +628,7 @@ def test_free_metrics_against_the_papers_kinematics():
     assert float(m_low["diverged"]) == 1.0
 
 
+@pytest.mark.extended
 @pytest.mark.free_base_flags
 def test_sampled_arm_controller_on_the_free_base_holds_its_torque_and_its_slew_limit():
     """controller.control_rate_hz on a free base: the loop approaches the continuous arm
@@ -654,6 +659,7 @@ def test_sampled_arm_controller_on_the_free_base_holds_its_torque_and_its_slew_l
     assert du.max() <= rate * 4e-3 * (1 + 1e-12) and du.max() > 0.5 * rate * 4e-3, du.max()
 
 
+@pytest.mark.extended
 @pytest.mark.free_base_flags
 def test_sensor_on_the_free_base_reads_the_arm_at_its_samples():
     """A [sensor] on a free base (the arm's controller sampled at 1 kHz, dt = 1 ms): encoder

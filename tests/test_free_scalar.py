@@ -118,6 +118,7 @@ def test_scalar_step_equals_mujoco_free_joint():
     assert_matches_mujoco(run(x0), x0, data)
 
 
+@pytest.mark.extended
 def test_scalar_step_equals_the_array_step_and_its_tangent_the_finite_difference():
     """200 steps of the scalar and the array RK4 from one state agree to 1e-12; the tangent
     of the final state along the payload mass (jax.jvp through the scalar step) equals the

@@ -35,6 +35,7 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.extended
 def test_free_sweep_rows_are_the_single_runs(tmp_path):
     """float64: every metric of a row equals ``ara-jax simulate``'s run of its scenario to 1e-9
     (vmap's other fusion cannot hide a difference at this tolerance); 3000 N of wind drives the
@@ -128,6 +129,7 @@ mode = "grid"
 """
 
 
+@pytest.mark.extended
 @pytest.mark.long
 @pytest.mark.free_base_flags
 def test_free_tuning_exports_flight_gains_that_reproduce_its_evaluation(tmp_path, capsys):
@@ -194,6 +196,7 @@ def test_flight_gains_on_a_prescribed_base_are_refused(tmp_path, capsys):
         assert f"tune.params: {key} needs base.motion = 'free'" in e
 
 
+@pytest.mark.extended
 @pytest.mark.long
 @pytest.mark.free_base_flags
 def test_free_forward_gradient_equals_finite_differences():

@@ -83,6 +83,7 @@ def test_the_controller_page_has_its_parts():
     assert [c[0] for c in cmds] == ["validate", "simulate"]
 
 
+@pytest.mark.extended
 @pytest.mark.long
 def test_a_controller_kind_added_as_the_page_says_runs(tmp_path):
     install_and_run(ROOT / "docs" / "howto_controller.md", tmp_path)

@@ -63,6 +63,7 @@ def nominal(tmp_path):
     return p
 
 
+@pytest.mark.extended
 @pytest.mark.long
 @pytest.mark.optimized
 def test_recovers_the_mujoco_arm_from_a_ros2_bag(tmp_path, nominal, mujoco_log, capsys):

@@ -139,6 +139,7 @@ def _setup(text=LEARN):
     return raw, spec, make_problem(raw, spec)
 
 
+@pytest.mark.extended
 def test_gradient_in_the_mlp_weights_equals_finite_differences():
     """The discrete adjoint's gradient of the training loss in every MLP weight (and a gain
     beside them), float64, against central differences along random directions: 1e-6."""

@@ -126,6 +126,7 @@ def test_float32_programs_hold_no_float64_operation(precision):
 
 
 # --------------------------------------------------------------------------- diffrax path
+@pytest.mark.extended
 def test_compensated_solver_through_diffeqsolve():
     """diffrax.diffeqsolve with the compensated solver: float32 states within 2e-6 rad of the
     float64 run (and of ara-jax's own compensated loop) over 1 s of the paper's 7.2 case."""
@@ -174,6 +175,7 @@ def _agree(flat, t_final, traj_atol=None, name=""):
         assert np.max(np.abs(e32 - e64)) < traj_atol, np.max(np.abs(e32 - e64))
 
 
+@pytest.mark.extended
 def test_rbf_rk4_fine_step_agrees_with_float64():
     """Representative: 4 s at dt = 1e-4 (4e4 RK4 steps) of a five-node RBF controller."""
     _agree(RBF5, 4.0, traj_atol=5e-5, name="rbf5 rk4")
@@ -242,6 +244,7 @@ def test_sweep_bitwise_independent_of_chunk_size(precision):
         _bitwise(runs[0], r)
 
 
+@pytest.mark.extended
 def test_sweep_bitwise_independent_of_host_threads():
     """A chunk cut into pieces for 1, 2 or 3 host threads (aligned chunks of 256, and 300 whose
     pieces start off a group boundary): the same bits as one thread."""

@@ -54,6 +54,7 @@ def test_the_tour_parses_into_the_commands_it_shows():
             assert name.split("_vs_")[0] in text, name
 
 
+@pytest.mark.extended
 @pytest.mark.long
 def test_every_command_of_the_tour_runs_and_writes_what_it_says(tmp_path):
     (tmp_path / "experiments").symlink_to(ROOT / "experiments")

@@ -125,6 +125,7 @@ def _weight_norm(leakage):
     return w[np.searchsorted(t, 12.0)], w[-1], out.metrics
 
 
+@pytest.mark.extended
 def test_leakage_bounds_the_weights_under_noise():
     """With encoder noise and the velocity from differences, the paper's adaptation lets the RBF
     weights drift on (their norm still grows by > 10% from 12 s to 24 s); a leakage of 0.05/s

@@ -276,6 +276,7 @@ def _same_results(a_path, b_path, n):
     assert a_path.read_bytes() == b_path.read_bytes()
 
 
+@pytest.mark.extended
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_four_devices_and_two_processes_equal_one(tmp_path, precision):
     """The same results.csv, bit for bit, on one host device, on 4 host devices (the group

@@ -61,7 +61,9 @@ def problem(text, **over):
     return raw, parse_tune(raw, resolve(raw))
 
 
-@pytest.mark.parametrize("mode", ["forward", pytest.param("reverse", marks=pytest.mark.long)])
+@pytest.mark.parametrize(
+    "mode", ["forward", pytest.param("reverse", marks=[pytest.mark.long, pytest.mark.extended])]
+)
 def test_tuner_gradient_equals_finite_differences(mode):
     # float64, and a smooth friction sign too: the plant's own sgn(dq) is not differentiable.
     text = TUNE.replace('precision = "float32"', "x64 = true").replace(
@@ -92,6 +94,7 @@ def test_tuner_gradient_equals_finite_differences(mode):
 TUNE_RUNS = pytest.mark.xdist_group("tune_runs")
 
 
+@pytest.mark.extended
 @TUNE_RUNS
 @pytest.mark.optimized
 @pytest.mark.long
@@ -155,6 +158,7 @@ class Interrupted(Exception):
     """Raised from ``on_step``: the run stops there, as a killed one would."""
 
 
+@pytest.mark.extended
 @TUNE_RUNS
 @pytest.mark.optimized
 @pytest.mark.long
@@ -205,6 +209,7 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, capsys):
     assert files(full) == before
 
 
+@pytest.mark.extended
 @pytest.mark.optimized
 @pytest.mark.long
 def test_cmaes_and_structure_search(tmp_path):
@@ -237,6 +242,7 @@ def test_cmaes_and_structure_search(tmp_path):
     assert (tmp_path / "o" / "structure.png").exists()
 
 
+@pytest.mark.extended
 @pytest.mark.long
 @pytest.mark.parametrize(
     "method, mode",

@@ -119,6 +119,7 @@ mode = "grid"
 )
 
 
+@pytest.mark.extended
 @pytest.mark.optimized
 @pytest.mark.long
 def test_actuated_tuning_with_cvar_leakage_and_anti_windup(tmp_path):
