@@ -82,6 +82,7 @@ nav:
       - A learned basis: learned.md
       - How to add a controller kind: howto_controller.md
       - How to add a metric: howto_metric.md
+      - How to add a base kind: howto_base.md
   - Sweeps:
       - sweeps.md
       - Benchmarks: benchmarks.md

@@ -127,3 +127,49 @@ def test_a_metric_added_as_the_page_says_is_reported_and_holds(tmp_path):
     # never more than the whole run's peak; joint 1's peak is the start-up's, above it.
     assert np.all(new >= 0.98 * sampled) and np.all(new <= peak), (new, sampled, peak)
     assert new[0] < 0.99 * peak[0]
+
+
+def test_the_base_page_has_its_parts():
+    files, cmds = page_files(ROOT / "docs" / "howto_base.md")
+    assert set(files) == {"ara_jax/model/circle.py", "ara_jax/model/__init__.py +", "circle.toml"}
+    assert [c[0] for c in cmds] == ["validate", "simulate", "simulate"]
+
+
+@pytest.mark.extended
+@pytest.mark.long
+def test_a_base_kind_added_as_the_page_says_runs(tmp_path):
+    install_and_run(ROOT / "docs" / "howto_base.md", tmp_path)
+    out = tmp_path / "out"
+    for name in ("metrics.json", "trajectory.csv", "states.png"):
+        assert (out / "circle" / name).is_file(), name
+    circle = json.loads((out / "circle" / "metrics.json").read_text())
+    still = json.loads((out / "still" / "metrics.json").read_text())
+    # A circle of radius 0 is the base at rest: the fixed base's run on the same plant (another
+    # route through the dynamics: the closed form against the floating base's).
+    text = (tmp_path / "circle.toml").read_text()
+    start, end = text.index("[base]"), text.index("[sim]")
+    (tmp_path / "fixed.toml").write_text(text[:start] + text[end:])
+    res = run(["simulate", "fixed.toml", "--out", "out/fixed"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    fixed = json.loads((out / "fixed" / "metrics.json").read_text())
+    for key in ("rms_error_settled", "rms_torque", "max_abs_error"):
+        np.testing.assert_allclose(still[key], fixed[key], rtol=1e-6, err_msg=key)
+    # The turning centripetal acceleration (1.6 m/s^2) is a load on the arm: following the
+    # reference needs more torque on both joints (measured +0.5% and +0.4%) and the controller
+    # gives more (rms_torque), while the run differs from the base at rest's.
+    ratio = np.divide(circle["reference_peak_torque"], fixed["reference_peak_torque"])
+    assert np.all(ratio > 1.002), ratio
+    assert np.all(np.greater(circle["rms_torque"], fixed["rms_torque"]))
+    assert not np.allclose(circle["rms_error_settled"], fixed["rms_error_settled"], rtol=1e-3)
+    # Its keys are the configuration's: a misspelt one is named with the suggestion, a value
+    # out of its bound with the bound.
+    (tmp_path / "bad.toml").write_text(
+        '[plant]\nmodel = "physical"\n[base]\nmotion = "circle"\nradious = 1.0\n'
+    )
+    res = run(["validate", "bad.toml"], tmp_path)
+    assert res.returncode == 2 and "did you mean base.radius?" in res.stderr, res.stderr
+    (tmp_path / "neg.toml").write_text(
+        '[plant]\nmodel = "physical"\n[base]\nmotion = "circle"\nradius = -1.0\n'
+    )
+    res = run(["validate", "neg.toml"], tmp_path)
+    assert res.returncode == 2 and "base.radius" in res.stderr, res.stderr
