@@ -101,7 +101,9 @@ def test_free_sweep_from_the_command(tmp_path, capsys):
     code = main(["sweep", str(cfg), "--out", str(tmp_path / "p"), "--metric", "torque_variation"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert err[0].startswith("ara-jax: error: --metric: a free base reports base_position_error")
+    assert err[0].startswith(
+        "ara-jax: error: --metric: base.motion = 'free' reports base_position_error"
+    )
 
 
 TUNE = """

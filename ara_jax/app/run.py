@@ -21,7 +21,7 @@ import numpy as np
 
 from .._errors import AraNotice
 from ..config.build import build_free_scenario, build_scenario
-from ..config.free import flies
+from ..config.free import config_loop
 from ..config.load import config_dtype
 from ..config.schema import sim_settings
 from ..model.floating import arm_points
@@ -45,7 +45,9 @@ from ..sim.simulate import (
 __all__ = [
     "RunResult",
     "run",
+    "run_prescribed",
     "feasibility",
+    "feasibility_warning",
     "metrics_dict",
     "trajectory_dict",
     "trajectory_table",
@@ -158,13 +160,24 @@ _SIMULATE = jax.jit(simulate, static_argnums=(1, 2))
 
 def run(cfg: dict, save_trajectory: bool = True, params=None, programs=None) -> RunResult:
     """Simulate one resolved config (or the tree ``params`` of its structure, with other values:
-    tuned gains). Warns (``AraNotice``) before the run when the reference needs more torque
-    than ``actuator.tau_max``; metrics include ``reference_peak_torque``. A free base
-    (``base.motion = "free"``) runs the whole robot (:func:`run_free`). ``programs``: a
+    tuned gains) on the loop of its base kind (:func:`~ara_jax.config.free.config_loop`):
+    :func:`run_prescribed` or, for the whole robot, :func:`run_free`. ``programs``: a
     :class:`~ara_jax.app._programs.ProgramCache` to take the traced programs from (the
-    command's; a run of ``params`` traces as without it)."""
-    if flies(cfg):
-        return run_free(cfg, save_trajectory, params)
+    command's; a run of ``params`` traces as without it; the free base's keeps none)."""
+    return _RUNS[config_loop(cfg).name](cfg, save_trajectory, params, programs)
+
+
+def feasibility_warning(cfg: dict) -> str | None:
+    """The one-line warning of the config's feasibility check on its loop (:func:`feasibility`:
+    the joints' torque against ``actuator.tau_max``, checked only where it is set;
+    :func:`free_feasibility`: the rotors' thrust too), or None within the limits."""
+    return _FEASIBILITY[config_loop(cfg).name](cfg)
+
+
+def run_prescribed(cfg: dict, save_trajectory: bool = True, params=None, programs=None):
+    """:func:`run` on a prescribed base: warns (``AraNotice``) before the run when the
+    reference needs more torque than ``actuator.tau_max``; metrics include
+    ``reference_peak_torque``."""
     dtype = config_dtype(cfg)
     scenario = build_scenario(cfg, dtype) if params is None else build(params, dtype)
     settings = sim_settings(cfg)
@@ -236,7 +249,7 @@ def free_feasibility(cfg: dict, scenario=None) -> tuple[dict, str | None]:
     return peaks, message
 
 
-def run_free(cfg: dict, save_trajectory: bool = True, params=None) -> RunResult:
+def run_free(cfg: dict, save_trajectory: bool = True, params=None, programs=None) -> RunResult:
     """Simulate one resolved free-base config (``base.motion = "free"``): the whole robot
     (docs/free_flight.md §11). Warns (``AraNotice``) before the run when hovering while the
     arm follows the reference needs more than ``rotors.thrust_max``."""
@@ -290,3 +303,11 @@ def free_samples(tr, scenario) -> dict:
         "rotor_points": st.p[:, None] + jnp.einsum("tij,kj->tki", R, scenario.rotors.positions),
         "thrust_max": scenario.thrust_max,
     }
+
+
+#: The run and the feasibility warning of each loop (:data:`~ara_jax.sim.loops.LOOPS`), by name.
+_RUNS = {"prescribed": run_prescribed, "coupled": run_free}
+_FEASIBILITY = {
+    "prescribed": lambda cfg: None if cfg.get("actuator.tau_max") is None else feasibility(cfg)[1],
+    "coupled": lambda cfg: free_feasibility(cfg)[1],
+}

@@ -14,7 +14,7 @@ import numpy as np
 from .._errors import AraNotice, ConfigError
 from .._version import __version__
 from ..batch.run import GROUP_LANES, STATUS, ChunkStore, SweepResult, rate_text, run_batch
-from ..config.free import flies
+from ..config.free import config_loop
 from ..config.load import load_raw
 from ..config.schema import apply_override, key_unit, resolve, sim_settings
 from ..config.sweep import (
@@ -26,7 +26,8 @@ from ..config.sweep import (
     sweep_base,
 )
 from ..io.files import mark_out_dir, prepare_out_dir, save_figure, write_csv, write_json, write_npz
-from ..sim.free_flight import FREE_METRIC_UNITS, FREE_SWEEP_METRICS
+from ..sim.free_flight import FREE_METRIC_UNITS
+from ..sim.loops import LOOPS
 from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
 from .run import config_jsonable
 
@@ -360,13 +361,16 @@ def _safe(s: str) -> str:
 #: The figures a sweep draws without ``--metric``: the arm's settled error on a prescribed
 #: base; on a free base the whole robot's headline metrics, the end effector's settled error
 #: and the body's largest tilt.
-DEFAULT_PLOTS = {False: ("rms_error_settled",), True: ("ee_error_rms_settled", "tilt_max")}
+DEFAULT_PLOTS = {
+    "prescribed": ("rms_error_settled",),
+    "coupled": ("ee_error_rms_settled", "tilt_max"),
+}
 
 
 def run_sweep_command(args, progress=print) -> int:
     _init_distributed(args)
     metric = getattr(args, "metric", None)
-    every = dict.fromkeys((*METRIC_NAMES, *FREE_SWEEP_METRICS))
+    every = dict.fromkeys(n for loop in LOOPS.values() for n in loop.metric_names)
     if metric is not None and metric not in every:
         raise ConfigError(f"--metric: expected one of {', '.join(every)}, got {metric!r}")
     threads = getattr(args, "threads", None)
@@ -374,11 +378,12 @@ def run_sweep_command(args, progress=print) -> int:
         raise ConfigError(f"--threads: expected an integer >= 1, got {threads}")
     raw = load_raw(args.config, args.set or (), args.gains)
     cfg, spec = check_sweep(raw)  # every problem, before anything is computed or written
-    free = flies(cfg)
-    known = FREE_SWEEP_METRICS if free else METRIC_NAMES
-    if metric is not None and metric not in known:
-        base = "a free base" if free else "a prescribed base"
-        raise ConfigError(f"--metric: {base} reports {', '.join(known)}; got {metric!r}")
+    loop = config_loop(cfg)
+    if metric is not None and metric not in loop.metric_names:
+        raise ConfigError(
+            f"--metric: base.motion = {cfg['base.motion']!r} reports "
+            f"{', '.join(loop.metric_names)}; got {metric!r}"
+        )
     out = prepare_out_dir(args.out, force=getattr(args, "force", False))
     if jax.process_index() == 0:
         progress(
@@ -387,10 +392,10 @@ def run_sweep_command(args, progress=print) -> int:
             + f"), chunks of {spec.chunk_size}, "
             f"{len(jax.devices())} device(s), {jax.process_count()} process(es) -> {out}/"
         )
-    if jax.process_index() == 0 and (free or cfg.get("actuator.tau_max") is not None):
-        from .run import feasibility, free_feasibility
+    if jax.process_index() == 0:
+        from .run import feasibility_warning
 
-        _, message = (free_feasibility if free else feasibility)(cfg)
+        message = feasibility_warning(cfg)
         if message:  # checked on the config's own values; the sweep's scenarios vary them
             warnings.warn(f"{message} (at the config's own values)", AraNotice, stacklevel=2)
     columns = None
@@ -406,7 +411,7 @@ def run_sweep_command(args, progress=print) -> int:
     )
     if jax.process_index() == 0:
         if not args.no_plots:
-            for name in (metric,) if metric is not None else DEFAULT_PLOTS[free]:
+            for name in (metric,) if metric is not None else DEFAULT_PLOTS[loop.name]:
                 sweep_plots(out, spec, res, name)
         progress(sweep_summary(res, out))
     return 0
