@@ -11,7 +11,7 @@ call; batch with ``jax.vmap``.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -204,6 +204,21 @@ class FreeTrajectory(NamedTuple):
     diagnostics: Array | None = None
 
 
+class Inputs(NamedTuple):
+    """What drives the whole robot at one instant (:func:`_inputs`, :func:`_scalar_inputs`):
+    the arm's torque at the joints (after the limit and the motor lag), the net joint torque
+    (less the friction), the arm controller's state rate, the flight command, the rotors'
+    thrusts, and the rates ``(dthrust, darm, dflight)`` of the rotors' lag, the arm's lag and
+    the flight controller's state (each () where there is none)."""
+
+    tau: Any
+    net: Any
+    dctrl: Any
+    cmd: Any
+    thrust: Any
+    rates: tuple
+
+
 def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm_held=None):
     """The arm's torque (what reaches the joints: after the limit and the motor lag), the net
     joint torque, the arm controller's state rate, the flight command (``held``, a sampled
@@ -222,7 +237,9 @@ def _inputs(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, held=None, arm_he
     vec = lambda v: jnp.stack([sm.to_value(e, like) for e in v]) if len(v) else ()  # noqa: E731
     dctrl = unflatten_scalars(tuple(sm.to_value(e, like) for e in dctrl), aux.ctrl)
     dflight = tuple(sm.to_value(e, like) for e in dflight)
-    return vec(tau), vec(net), dctrl, vec(cmd), vec(thrust), (vec(dthrust), vec(darm), dflight)
+    return Inputs(
+        vec(tau), vec(net), dctrl, vec(cmd), vec(thrust), (vec(dthrust), vec(darm), dflight)
+    )
 
 
 def _limited(sc: FreeFlightScenario, tau, dctrl, prev=None, Tc=None):
@@ -294,8 +311,7 @@ def _limited_scalars(sc: FreeFlightScenario, tau, ds, prev=None, Tc=None):
 
 
 def _scalar_inputs(sc, sf, t, x: fs.ScalarState, z: ScalarAux, at=None, held=None, arm_held=None):
-    """:func:`_inputs` on scalars: ``(tau, net, dctrl, cmd, thrust, (dthrust, darm,
-    dflight))``, each a tuple; ``sf`` the robot's
+    """:func:`_inputs` on scalars: an :class:`Inputs` of tuples of scalars; ``sf`` the robot's
     :class:`~ara_jax.model.floating_scalar.ScalarFlyer`. A held flight command freezes the
     flight controller's state (its rate zero: it moved at the sample)."""
     darm = ()
@@ -318,7 +334,7 @@ def _scalar_inputs(sc, sf, t, x: fs.ScalarState, z: ScalarAux, at=None, held=Non
     else:
         thrust = z.thrust
         dthrust = tuple((c - f) / sc.time_constant for c, f in zip(clipped, thrust))
-    return tau, net, dctrl, cmd, thrust, (dthrust, darm, tuple(dflight))
+    return Inputs(tau, net, dctrl, cmd, thrust, (dthrust, darm, tuple(dflight)))
 
 
 def free_field_scalar(sc, sf, t, x: fs.ScalarState, z: ScalarAux, held=None, arm_held=None):
@@ -326,7 +342,8 @@ def free_field_scalar(sc, sf, t, x: fs.ScalarState, z: ScalarAux, held=None, arm
     :func:`~ara_jax.model.floating_scalar.unpack` gives it, ``held`` a k-tuple and
     ``arm_held`` a 2-tuple where a sampled controller holds its command (else None)."""
     at = fs.terms(sf, x) if sc.shared_model else None
-    _, net, dctrl, _, thrust, rates = _scalar_inputs(sc, sf, t, x, z, at, held, arm_held)
+    u = _scalar_inputs(sc, sf, t, x, z, at, held, arm_held)
+    net, dctrl, thrust, rates = u.net, u.dctrl, u.thrust, u.rates
     dthrust, darm, dflight = rates
     R = fs.rotation(x.quat) if at is None else at.R
     wind = sc.wind
@@ -416,7 +433,7 @@ def simulate_free(
         first_cmd = None
         if arm_sampled:
             start, (first_cmd, _) = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
-        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_cmd)[3]
+        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_cmd).cmd
         aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
 
     def commands(t, x, aux, n, held, arm_held):
@@ -426,7 +443,8 @@ def simulate_free(
             aux, arm_held = _arm_sample(sc, t, x, aux, n, arm_held, arm_hold_steps, dt)
         arm = arm_held[0] if arm_sampled else None
         if sampled:
-            _, _, _, fresh, _, (_, _, dflight) = _inputs(sc, t, x, aux, arm_held=arm)
+            now_in = _inputs(sc, t, x, aux, arm_held=arm)
+            fresh, dflight = now_in.cmd, now_in.rates[2]
             now = n % hold_steps == 0
             held = jnp.where(now, fresh, held)
             # The flight controller's state: one Euler step over the sample period, there.
@@ -437,7 +455,8 @@ def simulate_free(
 
     def sample(t, x, aux, n, held, arm_held):
         aux, _, _, h, arm = commands(t, x, aux, n, held, arm_held)
-        tau, _, _, cmd, thrust, _ = _inputs(sc, t, x, aux, held=h, arm_held=arm)
+        u = _inputs(sc, t, x, aux, held=h, arm_held=arm)
+        tau, cmd, thrust = u.tau, u.cmd, u.thrust
         if sc.plant is None:
             return t, x, thrust, cmd, tau, None
         view = _ArmView(sc.plant, sc.arm, sc.reference)
