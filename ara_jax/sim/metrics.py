@@ -149,16 +149,26 @@ def _e2_settled(acc, f):
 _zero_lo = lambda S: jnp.zeros_like(S.tau[-1])  # noqa: E731 - an adaptive sum's (absent) lo
 
 #: The metrics, in the order of results.csv's columns and metrics.json: the one list of them.
+
+
+def _sqrt(x):
+    """``sqrt(x)`` of a mean of squares, its derivative 0 rather than NaN where ``x`` is 0 (a
+    run with no torque, a joint with no error: the tuner's loss squares the RMS, and
+    ``d sqrt(x) ** 2`` at 0 is ``0 * inf``); the value is sqrt's, NaN stays NaN."""
+    pos, one = x > 0, jnp.ones_like(x)  # constants in x's dtype: a float32 run stays float32
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, one)), x * (one - one))
+
+
 METRICS: tuple[Metric, ...] = (
     Metric(
         "rms_error", "rad", "sqrt of the mean of e^2 over the run",
-        finish=lambda acc, f: jnp.sqrt(f.quad.e2 / f.T),
+        finish=lambda acc, f: _sqrt(f.quad.e2 / f.T),
     ),
     Metric(
         "rms_error_settled", "rad", "the same from sim.settle_time on",
         init=_sum_init,
         step=_sum_step(lambda v, k: jnp.where(v.settled, v.e2[k], v.zero)),
-        finish=lambda acc, f: jnp.sqrt(_e2_settled(acc, f) / f.Ts),
+        finish=lambda acc, f: _sqrt(_e2_settled(acc, f) / f.Ts),
         samples=lambda S: (S.quad.e2[-1] - S.quad.e2[S.i_settle], _zero_lo(S)),
         raw=("e2_settled_integral", lambda acc, f: _e2_settled(acc, f)),
     ),
@@ -182,7 +192,7 @@ METRICS: tuple[Metric, ...] = (
     ),
     Metric(
         "rms_torque", "N m", "sqrt of the mean of tau^2",
-        finish=lambda acc, f: jnp.sqrt(f.quad.tau2 / f.T),
+        finish=lambda acc, f: _sqrt(f.quad.tau2 / f.T),
     ),
     Metric(
         "torque_variation", "N m/s", "the total variation of tau per second",
