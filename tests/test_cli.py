@@ -87,6 +87,7 @@ def test_set_overrides_key_and_index(tmp_path):
     assert cfg["plant.payload_mass"] == 1.5
 
 
+@pytest.mark.extended
 def test_diverged_run_reports_no_numbers(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["simulate", "--set", "sim.dt=4e-3", "--set", "sim.save_dt=0.02", "--out", str(out)]

@@ -232,6 +232,7 @@ def test_adaptive_7_2_finite_over_10s():
     assert np.all(np.asarray(m.rms_error_settled) < np.asarray(m.rms_error))
 
 
+@pytest.mark.extended
 def test_sampled_controller_approaches_continuous():
     base = {
         "sim.t_final": 1.0,
@@ -331,6 +332,7 @@ def test_hover_at_zero_amplitude_equals_fixed_base():
     np.testing.assert_allclose(hover.trajectory.q, fixed.trajectory.q, atol=1e-10)
 
 
+@pytest.mark.extended
 def test_adaptive_solver_reference_run_agrees_with_rk4():
     smooth = {
         "controller.sign": "tanh",

@@ -118,6 +118,7 @@ def test_bad_free_input_is_one_line_naming_the_key(tmp_path, capsys, table, line
     assert len(err) == 1 and expect in err[0], err
 
 
+@pytest.mark.extended
 def test_torque_limit_on_the_free_base(tmp_path):
     """actuator.tau_max on a free base: the arm receives the clipped command (trajectory.csv's
     tau, metrics' max_abs_torque), and the run is still the whole robot's."""

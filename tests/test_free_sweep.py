@@ -80,6 +80,7 @@ def test_free_sweep_rows_are_the_single_runs(tmp_path):
     np.testing.assert_allclose(tr["base_p"][:, 0], [[0.0, 0.0, 2.0]] * 2)
 
 
+@pytest.mark.extended
 def test_free_sweep_from_the_command(tmp_path, capsys):
     """The command: a whole robot's metric drawn (one figure per axis pair, not per joint); a
     prescribed base's metric refused with one line naming what a free base reports."""

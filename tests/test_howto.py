@@ -110,6 +110,7 @@ def test_the_metric_page_has_its_parts():
     assert [c[0] for c in cmds] == ["simulate"]
 
 
+@pytest.mark.extended
 @pytest.mark.long
 def test_a_metric_added_as_the_page_says_is_reported_and_holds(tmp_path):
     for res in install_and_run(ROOT / "docs" / "howto_metric.md", tmp_path):

@@ -229,6 +229,7 @@ def _bitwise(a, b):
     assert a.status == b.status
 
 
+@pytest.mark.extended
 @pytest.mark.parametrize(
     "precision",
     [

@@ -47,6 +47,7 @@ def test_noise_is_reproducible_and_seed_dependent():
     assert 0.0 < dev.max() < 20.0
 
 
+@pytest.mark.extended
 def test_noise_alone_equals_noise_in_a_sweep():
     """A sweep over sensor.seed: equal seeds give equal rows, each the single run's numbers."""
     flat = {**NOISY, "sim.t_final": 0.4, "sim.save_dt": 0.02, "sim.settle_time": 0.2}

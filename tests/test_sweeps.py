@@ -391,6 +391,7 @@ def test_bad_sweep_table_keys(tmp_path, capsys):
     assert "sweep.mode" in err and "sweep.chunksize" in err
 
 
+@pytest.mark.extended
 def test_plots_and_manifest(tmp_path):
     p = tmp_path / "g.toml"
     p.write_text(GRID)
@@ -491,6 +492,7 @@ chunk_size = 4
 )
 
 
+@pytest.mark.extended
 def test_structural_axis_is_one_results_csv(tmp_path, capsys):
     """Robust against adaptive RBF over payload x friction in one command: one program per
     kind, one results.csv with a controller.kind column, each row its kind's own sweep's."""
@@ -547,6 +549,7 @@ chunk_size = 4
 )
 
 
+@pytest.mark.extended
 def test_float64_sweep_compiles_within_memory_under_the_commands_xla_options(tmp_path):
     """With the command's XLA options (small-loop kernels, 512-bit vectors), a float64 group of
     64 lanes made LLVM take over 20 GB; groups are 128 lanes now. The command's own process,
