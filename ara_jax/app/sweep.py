@@ -36,7 +36,6 @@ __all__ = [
     "run_structured_sweep",
     "results_table",
     "results_units",
-    "metric_names",
     "write_results",
     "run_sweep_command",
     "sweep_plots",
@@ -80,14 +79,6 @@ def _write_unless_finished(res: SweepResult, cfg, spec: SweepSpec, mesh_devices,
     write_results(out_dir, cfg, spec, res, devices, __version__, config_hash(cfg, spec), columns)
 
 
-def metric_names(res: SweepResult) -> tuple[str, ...]:
-    """The metrics of a sweep's results in results.csv's order: those of the loop that ran it
-    (:func:`~ara_jax.batch.run.loop_metrics`: a prescribed base's
-    :data:`~ara_jax.sim.simulate.METRIC_NAMES`, a free base's
-    :data:`~ara_jax.sim.free_flight.FREE_SWEEP_METRICS`)."""
-    return res.metric_names
-
-
 def _metric_unit(name: str) -> str:
     return FREE_METRIC_UNITS.get(name) or METRIC_UNITS[name]
 
@@ -96,7 +87,7 @@ def _columns(res: SweepResult) -> list[tuple[str, str, int | None]]:
     """``(column, metric, joint index or None)`` for each metric column of results.csv: a
     joint's metric a column per joint (``_1``, ``_2``: 1-based), the whole robot's one."""
     cols = []
-    for name in metric_names(res):
+    for name in res.metric_names:  # the loop's that ran it
         if np.ndim(res.metrics[name]) == 2:
             cols += [(f"{name}_{j + 1}", name, j) for j in range(res.metrics[name].shape[1])]
         else:

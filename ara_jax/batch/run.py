@@ -32,7 +32,6 @@ from ..sim.simulate import SimSettings
 
 __all__ = [
     "SweepResult",
-    "loop_metrics",
     "run_batch",
     "make_chunk_runner",
     "cpu_threads",
@@ -58,14 +57,9 @@ class SweepResult(NamedTuple):
     labels: dict[str, list[str]] | None = None  # structural axis -> its value in each row
     parts: list | None = None  # a structural sweep's result for each combination
     scenarios_computed: int = 0  # by this call (scenarios_per_s is theirs)
-    #: The metrics of the loop that ran the scenarios, in results.csv's order (loop_metrics).
+    #: The metrics of the loop that ran the scenarios, in results.csv's order
+    #: (:attr:`~ara_jax.sim.loops.AbstractLoop.metric_names`).
     metric_names: tuple[str, ...] = ()
-
-
-def loop_metrics(params: ScenarioParams) -> tuple[str, ...]:
-    """The metrics of the loop that runs ``params``' base (:func:`~ara_jax.sim.loops.loop_of`),
-    in results.csv's order."""
-    return loop_of(params).metric_names
 
 
 #: Scenarios per group of the sweep kernel, in every precision. XLA's CPU runtime runs a loop
@@ -434,5 +428,5 @@ def run_batch(
 
     return SweepResult(
         values, metrics, status, wall, rate, traj, store.out_dir if store else None, computed,
-        skipped, scenarios_computed=n_computed, metric_names=loop_metrics(base),
+        skipped, scenarios_computed=n_computed, metric_names=loop_of(base).metric_names,
     )  # fmt: skip

@@ -95,13 +95,14 @@ class PrescribedLoop(AbstractLoop):
         return build(params, dtype)
 
     def outcome(self, params, settings, dtype):
-        return simulate_trajectory(build(params, dtype), settings, False).metrics
+        return simulate_trajectory(self.build(params, dtype), settings, False).metrics
 
     def samples(self, params, settings, dtype):
-        return simulate_trajectory(build(params, dtype), settings, True).trajectory._asdict()
+        sc = self.build(params, dtype)
+        return simulate_trajectory(sc, settings, True).trajectory._asdict()
 
     def demand(self, params, settings, dtype):
-        torque = reference_peak_torque(build(params, dtype), settings)
+        torque = reference_peak_torque(self.build(params, dtype), settings)
         return torque, _torque_limit(params, torque, dtype)
 
 
@@ -133,7 +134,7 @@ class CoupledLoop(AbstractLoop):
         return build_free(params, dtype)
 
     def _run(self, params, settings, dtype):
-        sc = build_free(params, dtype)
+        sc = self.build(params, dtype)
         sc = eqx.tree_at(lambda s: s.plant, sc, None)  # trajectory.csv's diagnostics only
         return free_outcome(sc, settings)
 
@@ -151,7 +152,7 @@ class CoupledLoop(AbstractLoop):
                 "tau": st.tau}  # fmt: skip
 
     def demand(self, params, settings, dtype):
-        sc = build_free(params, dtype)
+        sc = self.build(params, dtype)
         torque, thrust = reference_peaks(sc, settings.t_final)
         thrust = thrust * wind_factor(sc)
         limit = jnp.concatenate([_torque_limit(params, torque, dtype), sc.thrust_max])
