@@ -217,3 +217,30 @@ def test_every_public_name_resolves_in_a_fresh_interpreter():
     probe = "import ara_jax as aj\nfor n in aj.__all__:\n    getattr(aj, n)\nprint('ok')\n"
     res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+
+
+def _word_lines(root: Path, word: str) -> list[tuple[str, int]]:
+    """``(file, line)`` of every line of the package's modules that spells ``word`` as a word."""
+    import re
+
+    pattern = re.compile(rf"\b{word}\b")
+    return [
+        (path.relative_to(root).as_posix(), i)
+        for path in sorted(root.rglob("*.py"))
+        for i, line in enumerate(path.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
+
+
+@pytest.mark.check
+def test_no_module_asks_whether_the_body_flies():
+    """The base kinds declare their loop, tables and initial state; nothing in the package
+    branches on a ``flies`` flag (the loop interface and the declarations answer instead), and
+    the check finds one where it is written."""
+    assert _word_lines(Path(graph_mod.ROOT), "flies") == []
+
+
+@pytest.mark.check
+def test_the_word_check_can_fail(tmp_path):
+    (tmp_path / "a.py").write_text("x = 1\nif base.flies:\n    pass\n")
+    assert _word_lines(tmp_path, "flies") == [("a.py", 2)]

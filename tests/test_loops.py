@@ -75,3 +75,19 @@ def test_each_loop_declares_a_sweep_group_width_the_plan_keeps(name):
             off = start % g
             assert lanes.shape[0] == plan.width and off + size <= plan.width
             np.testing.assert_array_equal(lanes[off : off + size, 0], rows[start : start + size, 0])
+
+
+@pytest.mark.check
+def test_each_loop_has_the_commands_run_feasibility_and_outputs():
+    """The command reaches a loop only through its entries (app/run.py's run and feasibility
+    check, app/outputs.py's figures, units and terminal table), one each per loop: a loop added
+    without them fails here, not at a user's first ``simulate``."""
+    from ara_jax.app import outputs, run
+
+    for table in (run._RUNS, run._FEASIBILITY, outputs.LOOP_OUTPUTS):
+        assert set(table) == set(LOOPS)
+    for kind in KINDS:
+        cfg, _, _ = _tree(kind)
+        shown = outputs.loop_outputs(cfg)
+        assert shown is outputs.LOOP_OUTPUTS[config_loop(cfg).name]
+        assert shown.describe(cfg) and shown.label(cfg)

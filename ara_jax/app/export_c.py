@@ -209,7 +209,7 @@ def run_export_c_command(args, progress=print) -> int:
     if not config_loop(cfg).arm_alone:
         raise ConfigError(
             f"base.motion: export-c exports the arm's controller on a prescribed base; "
-            f"{cfg['base.motion']!r} flies (the flight controller is not exported)"
+            f"{cfg['base.motion']!r} runs the whole robot (the flight controller is not exported)"
         )
     double = bool(getattr(args, "double", False))
     if double:

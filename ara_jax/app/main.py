@@ -49,7 +49,7 @@ def cmd_validate(args) -> int:
     for a ``[tune]``, ``simulate`` otherwise; a ``.json`` file is a tuned.json, checked as
     ``--gains`` reads it), every problem listed."""
     from .._errors import Problems
-    from ..config.free import FLYING
+    from ..config.free import readers
     from ..config.gains import apply_gains, load_gains
     from ..config.load import load_raw
     from ..config.schema import resolve
@@ -61,9 +61,9 @@ def cmd_validate(args) -> int:
         try:
             if str(path).endswith(".json"):  # tuned gains: the document, then on the defaults
                 doc = load_gains(path)
-                # A flight block's gains need a body that flies (the coupled model's): the
-                # default free base then.
-                free = {"base": {"motion": FLYING[0]}, "plant": {"model": "physical"}}
+                # A flight block's gains need a base kind that reads [flight] (the coupled
+                # model's): the first such kind's defaults then.
+                free = {"base": {"motion": readers("flight")[0]}, "plant": {"model": "physical"}}
                 on = free if "flight" in doc else {}
                 resolve(apply_gains(on, doc))
                 continue
@@ -90,37 +90,30 @@ def _at(path, problem: str) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from ..config.free import flies
     from ..config.load import load_config
     from ..io.files import prepare_out_dir
-    from .outputs import write_run
+    from .outputs import loop_outputs, write_run
     from .run import run
 
     cfg = load_config(args.config, args.set or (), args.gains)
-    free = flies(cfg)
+    shown = loop_outputs(cfg)
     if args.gains:
         from .envelope import warn_outside
 
         warn_outside(args.gains, cfg)
-    if args.animate and not free:
+    if args.animate and not shown.animates:
         return _err([f"--animate: the side view is a free base's, got base.motion = "
                      f"{cfg['base.motion']!r}"])  # fmt: skip
     out = prepare_out_dir(args.out, force=args.force)
-    where = (
-        f"the free-flying robot ({cfg['flight.kind']} flight, {cfg['rotors.positions'].shape[0]}"
-        " rotors)"
-        if free
-        else f"the {cfg['plant.model']} plant"
-    )
     _progress(
-        f"simulating {cfg['controller.kind']} on {where} "
+        f"simulating {cfg['controller.kind']} on {shown.describe(cfg)} "
         f"({cfg['sim.t_final']:g} s, {cfg['sim.solver']}, dt = {cfg['sim.dt']:g}) ..."
     )
     t0 = time.perf_counter()
     result = run(cfg, programs=_program_cache())
     write_run(out, cfg, result, animate=args.animate)
     _progress(f"done in {time.perf_counter() - t0:.1f} s (compile and run); results in {out}/")
-    (_print_free_metrics if free else _print_metrics)(result.metrics)
+    shown.print_metrics(result.metrics)
     return 0
 
 
@@ -132,38 +125,6 @@ def _program_cache():
 
     folder = cache_dir(os.environ)
     return None if folder is None else ProgramCache(folder.parent / "programs")
-
-
-def _print_free_metrics(m: dict) -> None:
-    """A free base's metrics: the whole robot's (a number each), the arm's (per joint), the
-    feasibility figures (per joint, per rotor: their range)."""
-    from .run import FREE_RUN_METRIC_UNITS as units
-
-    if m["diverged"]:
-        print("DIVERGED (a non-finite state, or past sim.tilt_bound or sim.position_bound): the")
-        print("  metrics below are of the whole run, None where not finite")
-    for k, v in m.items():
-        u = units.get(k, "")
-        if isinstance(v, bool):
-            continue
-        if isinstance(v, list) and len(v) == 2:
-            print(f"  {k:26s} {v[0]:12.6g} {v[1]:12.6g}  {u} (joint 1, joint 2)")
-        elif isinstance(v, list):
-            print(f"  {k:26s} {min(v):12.6g} {max(v):12.6g}  {u} (min, max over the rotors)")
-        elif v is not None:
-            print(f"  {k:26s} {v:12.6g}  {u}")
-
-
-def _print_metrics(m: dict) -> None:
-    from .run import RUN_METRIC_UNITS as units
-
-    if m["diverged"]:
-        print(f"DIVERGED at t = {m['t_diverged']} s: no metrics are reported")
-        return
-    print(f"  {'metric':24s} {'joint 1':>12s} {'joint 2':>12s}  unit")
-    for k, v in m.items():
-        if isinstance(v, list):
-            print(f"  {k:24s} {v[0]:12.6g} {v[1]:12.6g}  {units.get(k, '')}")
 
 
 def cmd_reproduce(args) -> int:

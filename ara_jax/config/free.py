@@ -2,8 +2,10 @@
 the ``[rotors]``, ``[wind]`` and ``[flight]`` tables and ``initial.base_*``, resolved only for a
 free base, and the checks that need the whole robot (the rotors' layout and their authority).
 
-Under another base these keys are unread (a notice, :mod:`.load`), but a ``[flight]`` table is
-an error: a flight controller needs a body that flies.
+Which base kind reads which of these follows from the kinds' declarations
+(``AbstractBaseParams.tables`` and ``initial``, :func:`readers`). Under another base these keys are
+unread (a notice, :mod:`.load`), but a ``[flight]`` table is an error: a flight controller needs a
+base kind that reads it.
 """
 
 from __future__ import annotations
@@ -17,27 +19,36 @@ import numpy as np
 from .._declare import resolve_declared, specs
 from ..control.flight import FLIGHT_KINDS, allocation_rank
 from ..model.base import BASE_KINDS
+from ..sim.hardware import MIN_LAG_STEPS
 from ..sim.loops import LOOPS, AbstractLoop
 from ..sim.simulate import rate_problem
 
 __all__ = [
     "FREE_TABLES",
-    "FLYING",
-    "flies",
+    "FREE_INITIAL",
+    "readers",
+    "reads",
     "config_loop",
-    "free_key",
+    "key_readers",
     "resolve_free",
     "hover_thrust",
 ]
 
-#: The base kinds whose body flies (``base.motion``), and their names as messages say them.
-FLYING = tuple(k for k, cls in BASE_KINDS.items() if cls.flies)
-_FLYING = " or ".join(repr(k) for k in FLYING)
+
+def readers(table: str) -> tuple[str, ...]:
+    """The base kinds (``base.motion`` names) whose declaration reads ``[table]``
+    (``AbstractBaseParams.tables``; ``("free",)`` for ``"flight"``)."""
+    return tuple(k for k, cls in BASE_KINDS.items() if table in cls.tables)
 
 
-def flies(cfg: dict) -> bool:
-    """Whether a resolved config's body flies (a free base: the whole robot's loop)."""
-    return BASE_KINDS[cfg["base.motion"]].flies
+def reads(cfg: dict, table: str) -> bool:
+    """Whether a resolved config's base kind reads ``[table]``."""
+    return table in BASE_KINDS[cfg["base.motion"]].tables
+
+
+def _said(kinds) -> str:
+    """Base kinds as a message says them: ``'free'`` or ``'free' or 'other'``."""
+    return " or ".join(repr(k) for k in kinds)
 
 
 def config_loop(cfg: dict) -> AbstractLoop:
@@ -48,16 +59,22 @@ def config_loop(cfg: dict) -> AbstractLoop:
 #: The tables some base kind needs beyond every base's (``AbstractBaseParams.tables``: a free
 #: base's ``rotors``, ``wind``, ``flight``), resolved only for a kind that needs them.
 FREE_TABLES = tuple(dict.fromkeys(t for cls in BASE_KINDS.values() for t in cls.tables))
-#: The initial-state keys of a free body (``[initial]``).
-FREE_INITIAL = ("base_position", "base_euler", "base_velocity", "base_rates")
+#: The initial-state keys some base kind reads beyond the arm's (``AbstractBaseParams.initial``).
+FREE_INITIAL = tuple(dict.fromkeys(k for cls in BASE_KINDS.values() for k in cls.initial))
 #: The solver a free base runs: the Runge-Kutta-Munthe-Kaas RK4 on the attitude's manifold.
 FREE_SOLVER = "rk4"
 
 
-def free_key(key: str) -> bool:
-    """Whether ``key`` (dotted, a table or a key) is read only with a free base."""
+def key_readers(key: str) -> tuple[str, ...] | None:
+    """The base kinds that read ``key`` (dotted, a table or a key), or None where every base
+    kind reads it (a key outside the kinds' own tables and initial state)."""
     table, _, name = key.partition(".")
-    return table in FREE_TABLES or (table == "initial" and name.split("[")[0] in FREE_INITIAL)
+    if table in FREE_TABLES:
+        return readers(table)
+    name = name.split("[")[0]
+    if table == "initial" and name in FREE_INITIAL:
+        return tuple(k for k, cls in BASE_KINDS.items() if name in cls.initial)
+    return None
 
 
 def _table(values: dict, out: dict, table: str, cls) -> None:
@@ -95,16 +112,17 @@ def resolve_free(
     from ..sim.free_flight import RotorParams, Wind
 
     motion = out["base.motion"]
-    if not flies(out) and out.get("base.preset") is not None:
+    flight = _said(readers("flight"))
+    if not reads(out, "flight") and out.get("base.preset") is not None:
         problems.append(
             f"base.preset: {out['base.preset']!r} is a free-flying robot; it needs base.motion "
-            f"= {_FLYING} (or no base.motion), got {motion!r}"
+            f"= {flight} (or no base.motion), got {motion!r}"
         )
-    if not flies(out):
+    if not reads(out, "flight"):
         if isinstance(raw.get("flight"), dict) or any(k.startswith("flight.") for k in values):
             problems.append(
-                f"flight: a flight controller needs base.motion = {_FLYING}, got {motion!r} "
-                f"(the body's motion is prescribed or fixed); set base.motion = {_FLYING} or "
+                f"flight: a flight controller needs base.motion = {flight}, got {motion!r} "
+                f"(the body's motion is prescribed or fixed); set base.motion = {flight} or "
                 "drop [flight]"
             )
         return
@@ -185,10 +203,11 @@ def _rotor_problems(out: dict, problems: list[str], clean: bool) -> None:
         )
         return
     tc = out["rotors.time_constant"]
-    floor = 5 * float(out["sim.dt"])
+    floor = MIN_LAG_STEPS * float(out["sim.dt"])
     if tc is not None and float(tc) < floor:
         problems.append(
-            f"rotors.time_constant: expected at least 5 steps of sim.dt ({floor:g} s) for an "
+            f"rotors.time_constant: expected at least {MIN_LAG_STEPS} steps of sim.dt "
+            f"({floor:g} s) for an "
             f"accurate lag, got {float(tc):g}; shorten sim.dt or drop the lag"
         )
     if problems or not clean:

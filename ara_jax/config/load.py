@@ -15,7 +15,7 @@ from ..control.sign import SMOOTH_SIGNS
 from ..sim.simulate import (
     precision_dtype,
 )
-from .free import FLYING, FREE_TABLES, free_key
+from .free import FREE_TABLES, key_readers
 from .gains import apply_gains, load_gains
 from .presets import apply_preset
 from .schema import (
@@ -92,11 +92,12 @@ def _unused(raw: dict, key: str) -> tuple[str, str | bool] | None:
     """Why the options of ``raw`` leave ``key`` unread, and the kind key (``controller.kind``,
     ``base.motion``) when the key belongs to another kind (else False); None when some run of
     the config reads it."""
-    if free_key(key) and not key.startswith("flight"):  # [flight] elsewhere is an error
+    kinds = key_readers(key)
+    if kinds is not None and not key.startswith("flight"):  # [flight] elsewhere is an error
         motions = _run_values(raw, "base.motion")
-        if not motions & set(FLYING):
+        if not motions & set(kinds):
             said = " or ".join(repr(k) for k in sorted(motions))
-            who = " or ".join(repr(k) for k in FLYING)
+            who = " or ".join(repr(k) for k in kinds)
             return f"only base.motion = {who} reads it, and base.motion is {said}", "base.motion"
     for prefix, (kind_key, readers) in KIND_KEYS.items():
         if not belongs(key, prefix):

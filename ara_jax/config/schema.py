@@ -30,7 +30,7 @@ from ..model.base import BASE_KINDS
 from ..model.params import PLANT_CONFIG_KEYS, PlantParams
 from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
 from ..sim.free_flight import RotorParams, Wind
-from ..sim.hardware import Actuator, Sensor
+from ..sim.hardware import MIN_LAG_STEPS, Actuator, Sensor
 from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
 from .presets import PRESETS, apply_preset
@@ -60,8 +60,6 @@ __all__ = [
     "TABLES",
     "table_specs",
 ]
-#: The shortest motor lag, in steps of sim.dt, that the fixed-step solvers integrate accurately.
-MIN_LAG_STEPS = 5
 
 #: The tables of a scenario and the modules that declare their keys (``[controller]`` is each
 #: kind's own, :func:`kind_specs`); beside them the keys that are no field of the module.
@@ -128,7 +126,7 @@ KIND_COMMON = {
     },
     "base": {
         "motion": _kind_key(BASE_KINDS, "the body: fixed, a prescribed hover, or free "
-                                        "(the whole robot flies: [rotors], [flight])"),
+                                        "(the whole robot in flight: [rotors], [flight])"),
         "preset": Spec("str", choices=tuple(PRESETS), numeric=False, default=None,
                        default_text="none",
                        doc="a whole free-flying robot the other keys default to "

@@ -92,16 +92,17 @@ class AbstractBaseParams(eqx.Module):
     resolved config so far (one line per problem, naming the key)."""
 
     kind: ClassVar[str]
-    #: The body flies (its motion is the coupled model's, not prescribed): the whole robot's
-    #: loop, with ``[rotors]``, ``[wind]`` and a ``[flight]`` controller; ``build`` then makes
-    #: the body (:class:`~.floating.FreeBody`).
-    flies: ClassVar[bool] = False
     #: The loop that runs it, by name (``sim/loops.py::LOOPS``): the arm's closed loop on a
-    #: prescribed motion, or the whole robot's.
+    #: prescribed motion, or the whole robot's (``"coupled"``: its motion is the coupled
+    #: model's; ``build`` then makes the body, :class:`~.floating.FreeBody`).
     loop: ClassVar[str] = "prescribed"
     #: The tables of the parameter tree it needs beyond every base's (by name: ``[rotors]``,
-    #: ``[wind]``, ``[flight]`` for a body that flies).
+    #: ``[wind]``, ``[flight]`` for the whole robot); the configuration reads them only for a
+    #: kind that names them, and a ``[flight]`` table under another kind is an error.
     tables: ClassVar[tuple[str, ...]] = ()
+    #: The ``[initial]`` keys of its own state beyond the arm's (the body's position, attitude
+    #: and rates for the whole robot), read only for this kind.
+    initial: ClassVar[tuple[str, ...]] = ()
     #: Its loop steps on scalars (``model/floating_scalar.py``), which XLA's CPU backend fuses
     #: well only with multi-output fusion: the command starts with that option for it
     #: (``app/_xla.py``).
@@ -192,9 +193,9 @@ class FreeBaseParams(AbstractBaseParams):
     (the ``[rotors]`` defaults) hover case 7.2's reference with a 2 kg payload."""
 
     kind = "free"
-    flies = True
     loop = "coupled"
     tables = ("rotors", "wind", "flight")
+    initial = ("base_position", "base_euler", "base_velocity", "base_rates")
     scalar_step = True
     mass: Float[Array, ""] = param(
         "float", unit="kg", default=16.0, doc="the body's mass, the arm's not included", **POS

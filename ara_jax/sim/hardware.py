@@ -30,9 +30,12 @@ from jaxtyping import Array, Float
 
 from .._declare import NONNEG, POS, choice, param
 
-__all__ = ["Actuator", "Sensor", "DQ_ESTIMATES"]
+__all__ = ["Actuator", "Sensor", "DQ_ESTIMATES", "MIN_LAG_STEPS"]
 
 DQ_ESTIMATES = ("measured", "difference")
+#: The shortest first-order lag (a joint's motor, a rotor's), in steps of ``sim.dt``, that the
+#: fixed-step solvers integrate accurately: the configuration refuses a shorter time constant.
+MIN_LAG_STEPS = 5
 
 
 class Actuator(eqx.Module):

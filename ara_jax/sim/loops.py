@@ -134,7 +134,7 @@ def wind_factor(sc):
 
 
 class CoupledLoop(AbstractLoop):
-    """The whole robot: the body flies under its rotors and flight controller, coupled with the
+    """The whole robot: the body in flight under its rotors and flight controller, coupled with the
     arm (:func:`~.free_flight.free_outcome`). No adjoint: forward mode only."""
 
     name: ClassVar[str] = "coupled"
