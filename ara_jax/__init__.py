@@ -56,8 +56,8 @@ if TYPE_CHECKING:  # what editors and type checkers read
     from .sim import simulate_batch as simulate_batch
     from .sim import simulate_trajectory as simulate_trajectory
     from .sim.free_flight import FreeFlightScenario as FreeFlightScenario
-    from .sim.free_flight import free_metrics as free_metrics
     from .sim.free_flight import simulate_free as simulate_free
+    from .sim.free_metrics import free_metrics as free_metrics
     from .sim.params import Accessor as Accessor
     from .sim.params import ScenarioParams as ScenarioParams
     from .sim.params import build as build
@@ -100,7 +100,7 @@ _LAZY = {
     "simulate_trajectory": ("sim", "simulate_trajectory"),
     "FreeFlightScenario": ("sim.free_flight", "FreeFlightScenario"),
     "simulate_free": ("sim.free_flight", "simulate_free"),
-    "free_metrics": ("sim.free_flight", "free_metrics"),
+    "free_metrics": ("sim.free_metrics", "free_metrics"),
     "Accessor": ("sim.params", "Accessor"),
     "ScenarioParams": ("sim.params", "ScenarioParams"),
     "build": ("sim.params", "build"),

@@ -36,13 +36,12 @@ from helpers import make  # noqa: E402
 from ara_jax.control.flight import Allocation, GeometricFlight  # noqa: E402
 from ara_jax.model import floating as fl  # noqa: E402
 from ara_jax.sim.free_flight import (  # noqa: E402
-    FREE_METRIC_UNITS,
     FreeFlightScenario,
     Wind,
     free_flyer,
-    free_metrics,
     simulate_free,
 )
+from ara_jax.sim.free_metrics import FREE_METRIC_UNITS, free_metrics  # noqa: E402
 
 DT = 2e-4
 PAYLOADS = (0.0, 1.0, 2.0)

@@ -265,7 +265,8 @@ def test_a_free_base_regrets_its_end_effector_and_each_joint():
     """A free base's loss in parts: the end effector's loss itself, then each joint's settled
     integral of e^2 over the saved samples (the joint metrics' settled RMS, squared, times the
     settled span)."""
-    from ara_jax.sim.free_flight import free_outcome, joint_metrics
+    from ara_jax.sim.free_flight import free_outcome
+    from ara_jax.sim.free_metrics import joint_metrics
     from ara_jax.sim.params import build_free
     from ara_jax.tune.tune import LossSpec, free_loss, free_parts
 

@@ -28,11 +28,11 @@ from ara_jax.model.rotation import (
 )
 from ara_jax.sim.free_flight import (
     free_flyer,
-    free_metrics,
     hover_wrench,
     reference_thrust,
     simulate_free,
 )
+from ara_jax.sim.free_metrics import free_metrics
 
 
 def _rotation(rv):

@@ -15,7 +15,7 @@ from ara_jax.app.run import run
 from ara_jax.app.sweep import run_sweep
 from ara_jax.config.schema import apply_override, resolve
 from ara_jax.config.sweep import parse_sweep
-from ara_jax.sim.free_flight import FREE_JOINT_METRICS, FREE_METRIC_UNITS, FREE_SWEEP_METRICS
+from ara_jax.sim.free_metrics import FREE_JOINT_METRICS, FREE_METRIC_UNITS, FREE_SWEEP_METRICS
 
 # helpers.FREE_PD at a 1 ms step for 0.3 s, with a bound the strongest wind crosses.
 FREE = FREE_PD.replace("t_final = 0.2", "t_final = 0.3\ndt = 1e-3") + "position_bound = 0.5\n"

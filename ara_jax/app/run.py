@@ -26,12 +26,8 @@ from ..config.load import config_dtype
 from ..config.schema import sim_settings
 from ..model.floating import arm_points
 from ..model.rotation import euler_from_quat, quat_to_rotation
-from ..sim.free_flight import (
-    FREE_JOINT_METRICS,
-    FREE_METRIC_UNITS,
-    free_outcome,
-    reference_peaks,
-)
+from ..sim.free_flight import free_outcome, reference_peaks
+from ..sim.free_metrics import FREE_JOINT_METRICS, FREE_METRIC_UNITS
 from ..sim.params import build, build_free
 from ..sim.simulate import (
     DIAGNOSTIC_NAMES,

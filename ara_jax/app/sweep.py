@@ -26,7 +26,7 @@ from ..config.sweep import (
     sweep_base,
 )
 from ..io.files import mark_out_dir, prepare_out_dir, save_figure, write_csv, write_json, write_npz
-from ..sim.free_flight import FREE_METRIC_UNITS
+from ..sim.free_metrics import FREE_METRIC_UNITS
 from ..sim.loops import LOOPS
 from ..sim.simulate import METRIC_NAMES, METRIC_UNITS
 from .run import config_jsonable

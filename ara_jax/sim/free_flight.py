@@ -33,12 +33,10 @@ from ..model.floating import (
     FreeState,
     Rotors,
     inverse_dynamics,
-    tip_position,
 )
-from ..model.kinematics import rot_z
 from ..model.plants import PhysicalArm
-from ..model.rotation import quat_to_rotation
 from ..model.trig import sincos_vectorised
+from .free_metrics import free_metrics, joint_metrics
 from .hardware import Actuator, Sensor
 from .simulate import batched_as, diagnostics
 
@@ -55,14 +53,7 @@ __all__ = [
     "hover_thrust",
     "reference_thrust",
     "reference_peaks",
-    "FREE_JOINT_METRICS",
-    "joint_metrics",
-    "FREE_METRIC_UNITS",
-    "set_point",
-    "free_metrics",
-    "FREE_SWEEP_METRICS",
     "free_outcome",
-    "ee_error",
 ]
 
 
@@ -564,134 +555,6 @@ def reference_thrust(robot: FreeFlyer, rotors: Rotors, reference: SineReference,
         return hover_thrust(robot, alloc, ref.qd, ref.dqd, ref.ddqd)[1]
 
     return jax.vmap(at)(t)
-
-
-#: The free base's metrics and their units (metrics.json, results.csv, the tuner).
-FREE_METRIC_UNITS = {
-    "base_position_error_rms": "m",
-    "base_position_error_max": "m",
-    "tilt_max": "rad",
-    "ee_error_rms_settled": "m",
-    "ee_error_max": "m",
-    "rotor_saturation_fraction": "1",
-    "thrust_min": "N",
-    "thrust_max_used": "N",
-    "diverged": "1",
-    "t_diverged": "s",
-}
-
-
-def set_point(sc: FreeFlightScenario):
-    """The body's set point ``(position (3,) m, yaw rad)``: the flight controller's, or for an
-    open-loop flight the initial position and yaw."""
-    fl_ = sc.flight
-    if hasattr(fl_, "position"):
-        return fl_.position, fl_.yaw
-    R = quat_to_rotation(sc.x0.quat)
-    return sc.x0.p, jnp.arctan2(R[1, 0], R[0, 0])
-
-
-def ee_error(tr: FreeTrajectory, sc: FreeFlightScenario, R=None):
-    """The end effector's distance (T,), m, at each saved sample from where the reference
-    joint angles would put it with the body level at its set point, yawed to the set yaw
-    (earth frame). ``R``: the samples' body rotations (T, 3, 3), if computed already."""
-    p_set, yaw = set_point(sc)
-    chain = sc.robot.chain
-    if R is None:
-        R = jax.vmap(quat_to_rotation)(tr.state.quat)
-    ee = tr.state.p + jnp.einsum(
-        "tij,tj->ti", R, jax.vmap(lambda q: tip_position(chain, q))(tr.state.q)
-    )
-    qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
-    Ry = rot_z(yaw)
-    ee_ref = p_set + jax.vmap(lambda q: Ry @ tip_position(chain, q))(qd)
-    return jnp.linalg.norm(ee - ee_ref, axis=-1)
-
-
-def free_metrics(
-    tr: FreeTrajectory,
-    sc: FreeFlightScenario,
-    settle_time: float = 0.0,
-    tilt_bound: float = 1.0,
-    position_bound: float = 10.0,
-):
-    """The run's metrics (:data:`FREE_METRIC_UNITS`) over its saved samples, as scalars.
-
-    Errors are distances: the body origin from the set point; the end effector (earth frame)
-    from where the reference joint angles would put it with the body level at its set point,
-    yawed to the set yaw. ``ee_error_rms_settled`` over the samples at ``t >= settle_time``
-    (s). Tilt: the angle between body z and earth z. ``rotor_saturation_fraction``: the share
-    of (sample, rotor) pairs whose command lay outside ``[0, thrust_max]``. ``diverged``: a
-    non-finite state, a tilt past ``tilt_bound`` (rad) or the body past ``position_bound`` (m)
-    from the set point at any sample; ``t_diverged`` the first such sample's time (s, NaN if
-    none); ``nonfinite`` whether the state became non-finite (not in
-    :data:`FREE_METRIC_UNITS`: a sweep's status).
-    """
-    p_set, _ = set_point(sc)
-    R = jax.vmap(quat_to_rotation)(tr.state.quat)
-    e_base = jnp.linalg.norm(tr.state.p - p_set, axis=-1)
-    tilt = jnp.arccos(jnp.clip(R[:, 2, 2], -1.0, 1.0))
-    e_ee = ee_error(tr, sc, R)
-    settled = tr.t >= settle_time - 1e-9
-    rms_settled = jnp.sqrt(
-        jnp.sum(jnp.where(settled, e_ee**2, 0.0)) / jnp.maximum(jnp.sum(settled), 1)
-    )
-    out_of_range = (tr.thrust_cmd < 0.0) | (tr.thrust_cmd > sc.thrust_max)
-    finite_t = jnp.all(jnp.isfinite(tr.state.p), axis=-1) & jnp.all(
-        jnp.isfinite(tr.state.quat), axis=-1
-    )
-    # (a NaN tilt or distance compares False: the finite test catches those samples)
-    bad = (~finite_t) | (tilt > tilt_bound) | (e_base > position_bound)
-    diverged = jnp.any(bad)
-    t_diverged = jnp.where(diverged, tr.t[jnp.argmax(bad)], jnp.nan)
-    return {
-        "base_position_error_rms": jnp.sqrt(jnp.mean(e_base**2)),
-        "base_position_error_max": jnp.max(e_base),
-        "tilt_max": jnp.max(tilt),
-        "ee_error_rms_settled": rms_settled,
-        "ee_error_max": jnp.max(e_ee),
-        "rotor_saturation_fraction": jnp.mean(out_of_range.astype(tr.thrust.dtype)),
-        "thrust_min": jnp.min(tr.thrust),
-        "thrust_max_used": jnp.max(tr.thrust),
-        "diverged": diverged.astype(tr.thrust.dtype),
-        "t_diverged": t_diverged,
-        "nonfinite": ~jnp.all(finite_t),
-    }
-
-
-#: The arm's joint metrics a free base reports, as the prescribed loop names them
-#: (:data:`~.metrics.METRIC_UNITS`), each (n,), computed from the saved samples.
-FREE_JOINT_METRICS = (
-    "rms_error_settled",
-    "max_abs_error_settled",
-    "max_abs_error",
-    "max_abs_torque",
-)
-
-
-def joint_metrics(tr: FreeTrajectory, sc: FreeFlightScenario, settle_time: float = 0.0):
-    """The arm's :data:`FREE_JOINT_METRICS` of a run, each (n,), from its saved samples (the
-    prescribed loop integrates them per step; these read every ``save_every`` steps): the
-    joint error ``e = q_d - q`` (rad) and the torque ``tau`` (N m). ``rms_error_settled`` is
-    the root mean square over the samples at ``t >= settle_time``."""
-    qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
-    e = jnp.abs(qd - tr.state.q)
-    settled = (tr.t >= settle_time - 1e-9)[:, None]
-    count = jnp.maximum(jnp.sum(settled), 1)
-    return {
-        "rms_error_settled": jnp.sqrt(jnp.sum(jnp.where(settled, e**2, 0.0), axis=0) / count),
-        "max_abs_error_settled": jnp.max(jnp.where(settled, e, 0.0), axis=0),
-        "max_abs_error": jnp.max(e, axis=0),
-        "max_abs_torque": jnp.max(jnp.abs(tr.tau), axis=0),
-    }
-
-
-#: A free base's metrics per scenario in a sweep's results.csv and the tuner, in order: the whole
-#: robot's (one column each) and the arm's joint metrics (a column per joint).
-FREE_SWEEP_METRICS = (
-    *(k for k in FREE_METRIC_UNITS if k not in ("diverged", "t_diverged")),
-    *FREE_JOINT_METRICS,
-)
 
 
 def free_outcome(sc: FreeFlightScenario, settings):

@@ -27,7 +27,8 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ..model.floating import total_mass
-from .free_flight import FREE_SWEEP_METRICS, free_outcome, reference_peaks
+from .free_flight import free_outcome, reference_peaks
+from .free_metrics import FREE_SWEEP_METRICS
 from .params import ScenarioParams, build, build_free
 from .simulate import METRIC_NAMES, SimSettings, reference_peak_torque, simulate_trajectory
 

@@ -1,5 +1,9 @@
 """A run's metrics, each declared once: what it accumulates over a step, how it is finished.
 
+The arm's (:data:`METRICS`) are integrated along the prescribed loop's steps; the whole robot's
+(:data:`FLIGHT_METRICS`, :class:`SampledMetric`) are read off its saved samples
+(:class:`FlightSamples`, made by :func:`~.free_metrics.flight_samples`).
+
 Every metric is per joint, a (2,) array once finished; a diverged run reports it as NaN. A
 :class:`Metric` declares its name and unit, its accumulator (``init``: a tuple of per-joint
 2-tuples, or none for a metric read off the loop's running integrals), what one solver step adds
@@ -35,6 +39,9 @@ __all__ = [
     "METRIC_NAMES",
     "METRIC_UNITS",
     "RAW_INTEGRALS",
+    "FlightSamples",
+    "SampledMetric",
+    "FLIGHT_METRICS",
 ]
 
 
@@ -252,3 +259,99 @@ def step_view(dquad, dt, first, settled, t_mid, zero, add) -> StepView:
         zero=zero,
         add=add,
     )
+
+
+# --------------------------------------------------------------------------- the whole robot's
+class FlightSamples(NamedTuple):
+    """What a metric of the whole robot sees of a run's saved samples (T samples, k rotors, n
+    joints): ``t`` (T,) s; ``e_base`` (T,) m the body origin's distance from the set point;
+    ``tilt`` (T,) rad the angle between body z and earth z; ``e_ee`` (T,) m the end effector's
+    distance from where the reference puts it (the body level at its set point, yawed to the set
+    yaw); ``settled`` (T,) bool at or after ``settle_time``; ``saturated`` (T, k) bool a rotor's
+    command outside ``[0, thrust_max]``; ``thrust`` (T, k) N; ``e_joint`` (T, n) rad the joints'
+    ``|q_d - q|``; ``tau`` (T, n) N m."""
+
+    t: Array
+    e_base: Array
+    tilt: Array
+    e_ee: Array
+    settled: Array
+    saturated: Array
+    thrust: Array
+    e_joint: Array
+    tau: Array
+
+
+@dataclasses.dataclass(frozen=True)
+class SampledMetric:
+    """One metric of the whole robot, read off its saved samples: ``name``, ``unit``, ``doc``,
+    ``value(S)`` from a :class:`FlightSamples` (a scalar, or (n,) where ``per_joint``: the arm's
+    metrics, named as the prescribed loop's :data:`METRICS` name theirs)."""
+
+    name: str
+    unit: str
+    doc: str
+    value: Callable[[FlightSamples], Array]
+    per_joint: bool = False
+
+
+def _settled_rms(x, settled):
+    """The root mean square of ``x`` (T,) or (T, n) over the settled samples (at least one)."""
+    count = jnp.maximum(jnp.sum(settled), 1)
+    if x.ndim == 2:
+        return jnp.sqrt(jnp.sum(jnp.where(settled[:, None], x**2, 0.0), axis=0) / count)
+    return jnp.sqrt(jnp.sum(jnp.where(settled, x**2, 0.0)) / count)
+
+
+#: The whole robot's metrics, in the order of metrics.json and results.csv's columns: the body's
+#: and the end effector's (a number each), then the arm's (a column per joint).
+FLIGHT_METRICS: tuple[SampledMetric, ...] = (
+    SampledMetric(
+        "base_position_error_rms", "m", "the body origin's RMS distance from the set point",
+        lambda S: jnp.sqrt(jnp.mean(S.e_base**2)),
+    ),
+    SampledMetric(
+        "base_position_error_max", "m", "the body origin's largest distance from the set point",
+        lambda S: jnp.max(S.e_base),
+    ),
+    SampledMetric(
+        "tilt_max", "rad", "the largest angle between body z and earth z",
+        lambda S: jnp.max(S.tilt),
+    ),
+    SampledMetric(
+        "ee_error_rms_settled", "m", "the end effector's RMS error from sim.settle_time on",
+        lambda S: _settled_rms(S.e_ee, S.settled),
+    ),
+    SampledMetric(
+        "ee_error_max", "m", "the end effector's largest error, start-up included",
+        lambda S: jnp.max(S.e_ee),
+    ),
+    SampledMetric(
+        "rotor_saturation_fraction", "1",
+        "the share of (sample, rotor) pairs whose command lay outside [0, thrust_max]",
+        lambda S: jnp.mean(S.saturated.astype(S.thrust.dtype)),
+    ),
+    SampledMetric(
+        "thrust_min", "N", "the smallest thrust any rotor gave", lambda S: jnp.min(S.thrust)
+    ),
+    SampledMetric(
+        "thrust_max_used", "N", "the largest thrust any rotor gave", lambda S: jnp.max(S.thrust)
+    ),
+    SampledMetric(
+        "rms_error_settled", "rad", "the joints' RMS error from sim.settle_time on (samples)",
+        lambda S: _settled_rms(S.e_joint, S.settled), per_joint=True,
+    ),
+    SampledMetric(
+        "max_abs_error_settled", "rad", "max |e| from sim.settle_time on (samples)",
+        lambda S: jnp.max(jnp.where(S.settled[:, None], S.e_joint, 0.0), axis=0),
+        per_joint=True,
+    ),
+    SampledMetric(
+        "max_abs_error", "rad", "max |e| over the whole run (samples)",
+        lambda S: jnp.max(S.e_joint, axis=0), per_joint=True,
+    ),
+    SampledMetric(
+        "max_abs_torque", "N m", "max |tau| the arm received (samples)",
+        lambda S: jnp.max(jnp.abs(S.tau), axis=0), per_joint=True,
+    ),
+)  # fmt: skip

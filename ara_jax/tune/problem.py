@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..sim.free_flight import ee_error, free_outcome
+from ..sim.free_flight import free_outcome
+from ..sim.free_metrics import ee_error
 from ..sim.loops import AbstractLoop, loop_of
 from ..sim.params import ScenarioParams, build, build_free
 from ..sim.simulate import AbstractAdjoint, SimSettings, simulate_batch
@@ -233,7 +234,7 @@ class TuneProblem:
 def free_loss(sc, settings: SimSettings, spec: LossSpec):
     """One free-base scenario's loss (docs/free_flight.md §12), from its saved samples (every
     ``settings.save_dt``): the tracking term is the end effector's squared error
-    (:func:`~ara_jax.sim.free_flight.ee_error`, m^2 s) summed over the samples from the settle
+    (:func:`~ara_jax.sim.free_metrics.ee_error`, m^2 s) summed over the samples from the settle
     time (or weighted by time from 0: ITSE), the torque terms the arm's ``int |tau|^2 dt`` and
     its total variation over the samples; a diverged run (a non-finite state, past
     ``sim.tilt_bound`` or ``sim.position_bound``) costs the penalty ``(1 + (T - t_div) / T)``
