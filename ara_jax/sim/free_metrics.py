@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from ..model.floating import tip_position
 from ..model.kinematics import rot_z
 from ..model.rotation import quat_to_rotation
-from .metrics import FLIGHT_METRICS, METRIC_UNITS, FlightSamples
+from .metrics import FLIGHT_METRICS, METRIC_UNITS, FlightSamples, distance
 
 __all__ = [
     "FREE_METRIC_UNITS",
@@ -60,7 +60,8 @@ def set_point(sc):
 def ee_error(tr, sc, R=None):
     """The end effector's distance (T,), m, at each saved sample from where the reference
     joint angles would put it with the body level at its set point, yawed to the set yaw
-    (earth frame). ``R``: the samples' body rotations (T, 3, 3), if computed already."""
+    (earth frame); its derivative 0 where the distance is 0 (:func:`~.metrics.distance`). ``R``:
+    the samples' body rotations (T, 3, 3), if computed already."""
     p_set, yaw = set_point(sc)
     chain = sc.robot.chain
     if R is None:
@@ -71,7 +72,7 @@ def ee_error(tr, sc, R=None):
     qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
     Ry = rot_z(yaw)
     ee_ref = p_set + jax.vmap(lambda q: Ry @ tip_position(chain, q))(qd)
-    return jnp.linalg.norm(ee - ee_ref, axis=-1)
+    return distance(ee - ee_ref)
 
 
 def flight_samples(tr, sc, settle_time: float = 0.0, R=None) -> FlightSamples:
@@ -84,7 +85,7 @@ def flight_samples(tr, sc, settle_time: float = 0.0, R=None) -> FlightSamples:
     qd = jax.vmap(lambda t: sc.reference(t).qd)(tr.t)
     return FlightSamples(
         t=tr.t,
-        e_base=jnp.linalg.norm(tr.state.p - p_set, axis=-1),
+        e_base=distance(tr.state.p - p_set),
         tilt=jnp.arccos(jnp.clip(R[:, 2, 2], -1.0, 1.0)),
         e_ee=ee_error(tr, sc, R),
         settled=tr.t >= settle_time - 1e-9,

@@ -42,6 +42,7 @@ __all__ = [
     "FlightSamples",
     "SampledMetric",
     "FLIGHT_METRICS",
+    "distance",
 ]
 
 
@@ -296,11 +297,20 @@ class SampledMetric:
 
 
 def _settled_rms(x, settled):
-    """The root mean square of ``x`` (T,) or (T, n) over the settled samples (at least one)."""
+    """The root mean square of ``x`` (T,) or (T, n) over the settled samples (at least one);
+    its derivative 0 where every such sample is 0 (:func:`_sqrt`)."""
     count = jnp.maximum(jnp.sum(settled), 1)
     if x.ndim == 2:
-        return jnp.sqrt(jnp.sum(jnp.where(settled[:, None], x**2, 0.0), axis=0) / count)
-    return jnp.sqrt(jnp.sum(jnp.where(settled, x**2, 0.0)) / count)
+        return _sqrt(jnp.sum(jnp.where(settled[:, None], x**2, 0.0), axis=0) / count)
+    return _sqrt(jnp.sum(jnp.where(settled, x**2, 0.0)) / count)
+
+
+def distance(v):
+    """``|v|`` over the last axis (a Euclidean distance, m), its derivative 0 rather than NaN
+    where ``v`` is 0 (the body starts at its set point: ``d |v|`` there is ``0 / 0``, and a
+    loss that squares the distance would carry the NaN); the value is ``jnp.linalg.norm``'s,
+    NaN stays NaN."""
+    return _sqrt(jnp.sum(v * v, axis=-1))
 
 
 #: The whole robot's metrics, in the order of metrics.json and results.csv's columns: the body's
@@ -308,7 +318,7 @@ def _settled_rms(x, settled):
 FLIGHT_METRICS: tuple[SampledMetric, ...] = (
     SampledMetric(
         "base_position_error_rms", "m", "the body origin's RMS distance from the set point",
-        lambda S: jnp.sqrt(jnp.mean(S.e_base**2)),
+        lambda S: _sqrt(jnp.mean(S.e_base**2)),
     ),
     SampledMetric(
         "base_position_error_max", "m", "the body origin's largest distance from the set point",
