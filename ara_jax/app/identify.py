@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -148,9 +149,35 @@ def run_identify(args, progress=print) -> int:
     t_start = time.perf_counter()
     ensure_x64()
     cfg = load_config(args.config, args.set or (), None)
-    keys = [k.strip() for group in args.params or [] for k in group.split(",") if k.strip()]
-    tree = params_from_config(cfg)
-    params = identify_params(keys, cfg, tree)
+    prep = _prepare(args, cfg)
+    problem, params, seg = prep.problem, prep.params, prep.seg
+    progress(
+        f"identify: {_count(len(params), 'parameter')} ({', '.join(p.name for p in params)}) "
+        f"from {_count(len(args.logs), 'log')}: {seg.n} segments of {seg.length} samples at "
+        f"{1 / seg.dt:g} Hz, {seg.substeps} RK4 steps a sample"
+        + (f", {prep.dropped} left out in gaps" if prep.dropped else "")
+    )
+    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
+    t_fit = time.perf_counter()
+    if prep.sign_note:
+        progress(f"  {prep.sign_note}")
+    fit = solve(
+        problem,
+        max_steps=args.max_steps,
+        progress=lambda n, c: progress(f"  step {n}: cost {c:.6g}"),
+    )
+    fit_s = time.perf_counter() - t_fit
+    est = _estimates(prep, fit, cfg)
+    progress(f"fit: {fit.steps} steps in {fit_s:.1f} s" + ("" if fit.converged else " (max steps)"))
+    _say_fit(progress, est, prep.sigma0)
+    times = {"fit": fit_s, "total": time.perf_counter() - t_start}
+    _write_identified(out, args, prep, fit, est, times)
+    progress(f"wrote {out}/identified.toml, identify.json, fit.csv and fit.png")
+    return 0
+
+
+def _check_args(args) -> None:
+    """The command's own options, each checked (a config error naming the option)."""
     if args.segment <= 0:
         raise ConfigError(f"--segment: expected a duration > 0 s, got {args.segment:g}")
     if args.rate is not None and not args.rate > 0:
@@ -159,6 +186,33 @@ def run_identify(args, progress=print) -> int:
         raise ConfigError(f"--substeps: expected an integer >= 1, got {args.substeps}")
     if not args.sign_width > 0:
         raise ConfigError(f"--sign-width: expected a width > 0 rad/s, got {args.sign_width:g}")
+
+
+class _Prepared(NamedTuple):
+    """What the fit starts from: the problem, its parameters, the config's tree (fit-ready), the
+    segments cut from the logs (``grids``, ``parts``: the logs as read, for the figure),
+    ``dropped`` the samples left out in gaps, ``sigma0`` the logs' noise per joint (rad), and
+    the note on the friction sign (or None)."""
+
+    problem: Any
+    params: list
+    tree: Any
+    seg: Any
+    grids: Any
+    parts: list
+    dropped: int
+    sigma0: np.ndarray
+    sign_note: str | None
+
+
+def _prepare(args, cfg) -> _Prepared:
+    """The identification problem of the logs under the config: the parameters named by
+    ``--params``, the segments, RK4 steps enough for the friction's stiffness, and a refusal of
+    a parameter the logged angles do not depend on."""
+    keys = [k.strip() for group in args.params or [] for k in group.split(",") if k.strip()]
+    tree = params_from_config(cfg)
+    params = identify_params(keys, cfg, tree)
+    _check_args(args)
     tree, sign_note = fit_tree(tree, args.sign_width)
     # Device arrays once: the fit's programs take the tree as an argument at every call.
     tree = jax.tree_util.tree_map(jnp.asarray, tree)
@@ -186,22 +240,27 @@ def run_identify(args, progress=print) -> int:
             [f"--params: {n}: cannot be identified from these logs (the simulated angles do not "
              "depend on it: its Jacobian column is zero)" for n in flat]
         )  # fmt: skip
-    progress(
-        f"identify: {_count(len(params), 'parameter')} ({', '.join(p.name for p in params)}) "
-        f"from {_count(len(args.logs), 'log')}: {seg.n} segments of {seg.length} samples at "
-        f"{1 / seg.dt:g} Hz, {substeps} RK4 steps a sample"
-        + (f", {dropped} left out in gaps" if dropped else "")
-    )
-    out = prepare_out_dir(args.out, force=getattr(args, "force", False))
-    t_fit = time.perf_counter()
-    if sign_note:
-        progress(f"  {sign_note}")
-    fit = solve(
-        problem,
-        max_steps=args.max_steps,
-        progress=lambda n, c: progress(f"  step {n}: cost {c:.6g}"),
-    )
-    fit_s = time.perf_counter() - t_fit
+    return _Prepared(problem, params, tree, seg, grids, parts, dropped, sigma0, sign_note)
+
+
+class _Estimates(NamedTuple):
+    """The fit read: ``rows`` a dict per parameter (name, unit, start, estimate, standard
+    error), ``rms`` (2,) the residual's per joint (rad), ``corr`` the estimates' correlation,
+    ``white`` the residual's whiteness per joint, ``res`` the residuals (segments, samples, 2),
+    ``leaves`` the overlay's values by key."""
+
+    rows: list
+    rms: np.ndarray
+    corr: np.ndarray
+    white: list
+    res: np.ndarray
+    leaves: dict
+
+
+def _estimates(prep: _Prepared, fit, cfg) -> _Estimates:
+    """The estimates, their standard errors (the covariance scaled by the residual's rms,
+    through the delta method where a parameter is fitted by its log) and the residual."""
+    problem, params, seg = prep.problem, prep.params, prep.seg
     res = fit.residuals.reshape(seg.n, seg.length, 2) / np.asarray(problem.weights)
     mask = np.asarray(seg.mask)[..., None]
     rms = np.sqrt(np.sum((res * mask) ** 2, axis=(0, 1)) / np.sum(mask, axis=(0, 1)))
@@ -211,9 +270,7 @@ def run_identify(args, progress=print) -> int:
     cov_x = cov * np.outer(jac, jac)  # the delta method: d value / d theta
     se = np.sqrt(np.diag(cov_x))
     corr = cov_x / np.outer(se, se)
-    white = whiteness(res)
     kinds = cfg_kinds(cfg)
-    leaves = identified_leaves(params, values, tree)
     rows = []
     for p, v, s, th0 in zip(params, values, se, problem.theta0()):
         unit = key_unit(".".join(p.accessor.path), kinds)
@@ -222,24 +279,34 @@ def run_identify(args, progress=print) -> int:
             {"name": p.name, "unit": unit, "start": start, "estimate": float(v),
              "std_error": float(s), "relative_std_error": float(s / abs(v)) if v else None}
         )  # fmt: skip
-    progress(f"fit: {fit.steps} steps in {fit_s:.1f} s" + ("" if fit.converged else " (max steps)"))
+    leaves = identified_leaves(params, values, prep.tree)
+    return _Estimates(rows, rms, corr, whiteness(res), res, leaves)
+
+
+def _say_fit(progress, est: _Estimates, sigma0) -> None:
+    """The fit's table on the terminal: each estimate, then the residual against the noise."""
     progress(f"  {'parameter':26s} {'start':>10s} {'estimate':>12s} {'std error':>10s}")
-    for r in rows:
+    for r in est.rows:
         progress(
             f"  {r['name']:26s} {r['start']:10.4g} {r['estimate']:12.6g} {r['std_error']:10.2g}"
             + (f" {r['unit']}" if r["unit"] else "")
         )
+    white = est.white
     chi2_95 = {20: 31.41}.get(white[0]["lags"])
     progress(
         "  residual rms "
-        + ", ".join(f"joint {j + 1} {rms[j]:.3g} rad" for j in range(2))
+        + ", ".join(f"joint {j + 1} {est.rms[j]:.3g} rad" for j in range(2))
         + "; noise (log) "
         + ", ".join(f"{s:.3g}" for s in sigma0)
         + "; Ljung-Box Q(20) "
         + ", ".join(f"{w['ljung_box']:.1f}" for w in white)
         + (f" (white noise: below {chi2_95} at 95%)" if chi2_95 else "")
     )
-    # The outputs, each written whole.
+
+
+def _write_identified(out, args, prep: _Prepared, fit, est: _Estimates, times: dict) -> None:
+    """identified.toml, identify.json, fit.csv and fit.png, each written whole."""
+    params, seg, res = prep.params, prep.seg, est.res
     sim_q = res + np.asarray(seg.q)  # simulated = residual + logged
     header = [
         f"ara-jax identify: {len(params)} parameters fitted to {', '.join(map(str, args.logs))}",
@@ -248,7 +315,7 @@ def run_identify(args, progress=print) -> int:
         "each value: the estimate; the comment: its standard error (1 sigma)",
     ]
     notes = {}
-    for p, r in zip(params, rows):
+    for p, r in zip(params, est.rows):
         key = ".".join(p.accessor.path)
         notes[key] = (notes.get(key, "") + "; " if key in notes else "") + (
             f"{r['name']} +- {r['std_error']:.3g}"
@@ -256,25 +323,25 @@ def run_identify(args, progress=print) -> int:
     doc = {
         "config": args.config,
         "logs": [str(p) for p in args.logs],
-        "params": rows,
-        "correlation": corr.tolist(),
+        "params": est.rows,
+        "correlation": est.corr.tolist(),
         "residual": {
-            "rms": rms.tolist(),
+            "rms": est.rms.tolist(),
             "unit": "rad",
-            "noise_from_log": sigma0.tolist(),
-            "rho": [w["rho"].tolist() for w in white],
-            "ljung_box": [w["ljung_box"] for w in white],
-            "ljung_box_lags": white[0]["lags"],
+            "noise_from_log": prep.sigma0.tolist(),
+            "rho": [w["rho"].tolist() for w in est.white],
+            "ljung_box": [w["ljung_box"] for w in est.white],
+            "ljung_box_lags": est.white[0]["lags"],
         },
         "segments": {
             "count": seg.n,
             "samples": seg.length,
             "seconds": seg.length * seg.dt,
             "rate_hz": 1.0 / seg.dt,
-            "dropped": dropped,
+            "dropped": prep.dropped,
             "substeps": seg.substeps,
         },
-        "friction_sign": sign_note or f"the config's ({tree.disturbance.sign})",
+        "friction_sign": prep.sign_note or f"the config's ({prep.tree.disturbance.sign})",
         "solver": {
             "name": "Levenberg-Marquardt, the segments' starts eliminated (Schur complement)",
             "steps": fit.steps,
@@ -282,8 +349,8 @@ def run_identify(args, progress=print) -> int:
             "cost_start": fit.costs[0],
             "cost_end": fit.costs[-1],
         },
-        "overlay": leaves,
-        "time_s": {"fit": fit_s, "total": time.perf_counter() - t_start},
+        "overlay": est.leaves,
+        "time_s": times,
     }
     csv_rows = []
     t0s, qs, masks = np.asarray(seg.t0), np.asarray(seg.q), np.asarray(seg.mask)
@@ -291,7 +358,7 @@ def run_identify(args, progress=print) -> int:
         ts = t0s[s] + seg.dt * np.arange(seg.length)
         for k in range(seg.length):
             csv_rows.append([s, ts[k], *qs[s, k], *sim_q[s, k], *res[s, k], int(masks[s, k])])
-    fig = plot_fit(grids, parts, sim_q, [p.name for p in params])
+    fig = plot_fit(prep.grids, prep.parts, sim_q, [p.name for p in params])
     write_csv(
         out / "fit.csv",
         ["segment", "t", "q_1", "q_2", "q_1_sim", "q_2_sim", "residual_1", "residual_2", "logged"],
@@ -299,6 +366,4 @@ def run_identify(args, progress=print) -> int:
     )
     save_figure(fig, out / "fit.png")
     write_json(out / "identify.json", doc)
-    atomic_write_text(out / "identified.toml", overlay_text(leaves, header, notes))
-    progress(f"wrote {out}/identified.toml, identify.json, fit.csv and fit.png")
-    return 0
+    atomic_write_text(out / "identified.toml", overlay_text(est.leaves, header, notes))

@@ -213,50 +213,21 @@ def tune_config(
     the pieces of each batch (a new ``programs``'s; default one per CPU this process may use)
     and the evaluations' sweeps; the results do not depend on it."""
     t0, cpu0 = time.perf_counter(), time.process_time()
-    method, run = method_of(spec)
-    structure = []
     programs = Programs(threads) if programs is None else programs  # this run's problems share it
     threads = programs.threads
     baseline = None
     if spec.aggregate == "regret":  # the baseline's losses, once for every node count
         progress("the baseline's losses on the training sets (the regret objective) ...")
         baseline = baseline_losses(raw, spec)
+    opt = dict(out=out, resume=resume, progress=progress, on_step=on_step, programs=programs,
+               keep=keep)  # fmt: skip
     if spec.nodes:
-        setups = [make_problem(raw, spec, nodes=n, baseline=baseline) for n in spec.nodes]
-        probs = [su.problem for su in setups]
-        if spec.structure_batched:
-            progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
-            labels = [f"n={n}" for n in spec.nodes]
-            runs, timing = optimise(
-                probs, method, run, out, resume, progress, labels=labels, on_step=on_step,
-                programs=programs, keep=keep,
-            )  # fmt: skip
-        else:
-            runs = []
-            for n, prob in zip(spec.nodes, probs):
-                progress(f"structure: {n} nodes")
-                (run_n,), timing = optimise(
-                    [prob], method, run, out, resume, progress, tag=f"_n{n}", on_step=on_step,
-                    programs=programs, keep=keep,
-                )  # fmt: skip
-                runs.append(run_n)
-        for n, (_, hist, bv) in zip(spec.nodes, runs):
-            structure.append(
-                {
-                    "nodes": n,
-                    "best_val_loss": bv,
-                    "train_loss": hist[-1]["train_loss"],
-                    "steps": len(hist),
-                }
-            )
-        i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
-        setup, (theta, history, best_val) = setups[i], runs[i]
+        setup, (theta, history, best_val), timing, structure = _search(raw, spec, baseline, opt)
     else:
+        method, run = method_of(spec)
         setup = make_problem(raw, spec, baseline=baseline)
-        ((theta, history, best_val),), timing = optimise(
-            [setup.problem], method, run, out, resume, progress, on_step=on_step,
-            programs=programs, keep=keep,
-        )  # fmt: skip
+        ((theta, history, best_val),), timing = optimise([setup.problem], method, run, **opt)
+        structure = []
     timing["programs_built"] = programs.built
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
 
@@ -282,25 +253,8 @@ def tune_config(
             "last_train": history[-1]["train_loss"],
         },
     }
-    prov = {
-        "ara_jax_version": __version__,
-        "jax_version": jax.__version__,
-        "config_sha256": config_hash(cfg_before, spec.train),
-        "tune_sha256": tune_hash(raw),  # what --resume compares to call a run finished
-        "method": spec.method,
-        "precision": cfg_t["sim.precision"],
-        "params": list(spec.params),
-        "steps": len(history),
-        "wall_s": wall,  # the optimisation (compilation included), before the evaluations
-        "cpu_s": cpu,  # this process's CPU time over the same span, every thread's
-        "threads": threads,
-        "pieces": spec.pieces,
-        "train": spec.train.to_json(),
-        "validate": spec.validate.to_json(),
-        "holdout": spec.holdout.to_json() if spec.holdout is not None else None,
-        "timing": timing,
-        "structure": structure or None,
-    }
+    prov = _provenance(raw, spec, cfg_before, cfg_t, history, wall, cpu, threads, timing)
+    prov["structure"] = structure or None
     gains = gains_from_params(tree.controller, prov, metrics, tree.flight)
     if spec.envelope is not None:
         progress(
@@ -322,3 +276,53 @@ def tune_config(
         tree=tree,
         cfg=cfg_t,
     )
+
+
+def _search(raw: dict, spec: TuneSpec, baseline, opt: dict):
+    """A structure search over ``spec.nodes``: every node count tuned (as one batch, or one
+    after another), the best validation loss's kept. Returns ``(setup, (theta, history, best
+    validation loss), timing, structure)``, ``structure`` a row per node count."""
+    method, run = method_of(spec)
+    progress = opt["progress"]
+    setups = [make_problem(raw, spec, nodes=n, baseline=baseline) for n in spec.nodes]
+    probs = [su.problem for su in setups]
+    if spec.structure_batched:
+        progress(f"structure: {', '.join(map(str, spec.nodes))} nodes, tuned as one batch")
+        labels = [f"n={n}" for n in spec.nodes]
+        runs, timing = optimise(probs, method, run, labels=labels, **opt)
+    else:
+        runs = []
+        for n, prob in zip(spec.nodes, probs):
+            progress(f"structure: {n} nodes")
+            (run_n,), timing = optimise([prob], method, run, tag=f"_n{n}", **opt)
+            runs.append(run_n)
+    structure = [
+        {"nodes": n, "best_val_loss": bv, "train_loss": hist[-1]["train_loss"],
+         "steps": len(hist)}
+        for n, (_, hist, bv) in zip(spec.nodes, runs)
+    ]  # fmt: skip
+    i = int(np.argmin([bv for _, _, bv in runs]))  # the first of equal losses
+    return setups[i], runs[i], timing, structure
+
+
+def _provenance(raw, spec, cfg_before, cfg_t, history, wall, cpu, threads, timing) -> dict:
+    """tuned.json's ``provenance``: the versions, the config's and the [tune] table's hashes,
+    the method, the sets and what the run cost."""
+    return {
+        "ara_jax_version": __version__,
+        "jax_version": jax.__version__,
+        "config_sha256": config_hash(cfg_before, spec.train),
+        "tune_sha256": tune_hash(raw),  # what --resume compares to call a run finished
+        "method": spec.method,
+        "precision": cfg_t["sim.precision"],
+        "params": list(spec.params),
+        "steps": len(history),
+        "wall_s": wall,  # the optimisation (compilation included), before the evaluations
+        "cpu_s": cpu,  # this process's CPU time over the same span, every thread's
+        "threads": threads,
+        "pieces": spec.pieces,
+        "train": spec.train.to_json(),
+        "validate": spec.validate.to_json(),
+        "holdout": spec.holdout.to_json() if spec.holdout is not None else None,
+        "timing": timing,
+    }

@@ -18,7 +18,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -319,9 +319,7 @@ def run_batch(
 
     g_w = loop_of(base).group_lanes
     plan = _plan(n, chunk_size, mesh_devices, threads, g_w)
-    chunk, n_chunks, pieces, width_sub = plan.chunk, plan.n_chunks, plan.pieces, plan.width
-    mine = plan.local_devices
-    runner = make_chunk_runner(axes, settings, dtype)
+    chunk, n_chunks = plan.chunk, plan.n_chunks
     shared = cast(base, np.dtype(dtype))
     multi = jax.process_count() > 1
     writer = jax.process_index() == 0
@@ -329,72 +327,25 @@ def run_batch(
     if plan.threads > 1:
         from concurrent.futures import ThreadPoolExecutor
 
-        pool = ThreadPoolExecutor(len(pieces), thread_name_prefix="ara-jax-sweep")
-
-    done = np.zeros(n_chunks, bool)
-    if store is not None:
-        done = store.open(n, chunk, n_chunks, writer)
-        if multi:
-            from jax.experimental import multihost_utils
-
-            done = np.asarray(multihost_utils.broadcast_one_to_all(done))
-
-    results: dict[int, dict[str, np.ndarray]] = {}
+        pool = ThreadPoolExecutor(len(plan.pieces), thread_name_prefix="ara-jax-sweep")
+    done = _finished(store, n, chunk, n_chunks, writer, multi)
     bar = Progress(n_chunks, n, enabled=progress and writer)
     skipped = int(done.sum())
-    if skipped == n_chunks:
-        bar.note(f"already finished: all {n_chunks} chunks are on disk in {store.chunk_dir}/")
-    elif skipped:
-        bar.note(
-            f"resuming: {skipped} of {n_chunks} chunks already on disk, "
-            f"computing the other {n_chunks - skipped}"
-        )
-    if skipped < n_chunks:
-        bar.note(
-            f"compiling the sweep program ({chunk} scenarios a chunk, {settings.n_steps} steps); "
-            "the first chunk includes it ..."
-        )
-    on_device = {d: jax.device_put(shared, d) for _, d in mine}
-    computed = 0
-    n_computed = 0
+    _announce(bar, skipped, n_chunks, store, chunk, settings)
+    run = _ChunkRun(
+        values, np.dtype(dtype), n, chunk, plan.pieces, plan.width, g_w,
+        make_chunk_runner(axes, settings, dtype),
+        {d: jax.device_put(shared, d) for _, d in plan.local_devices}, pool, multi,
+    )  # fmt: skip
+    results: dict[int, dict[str, np.ndarray]] = {}
+    computed = n_computed = 0
     t_compute = time.perf_counter()
     try:
         for c in range(n_chunks):
-            lo, hi = c * chunk, min(n, (c + 1) * chunk)
             if done[c]:
                 continue
-            idx = np.arange(lo, lo + chunk)
-            idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
-            rows = values[idx].astype(np.dtype(dtype))
-
-            def piece(start, size, d):
-                lanes = _lanes(rows, start, size, lo + start, width_sub, g_w)
-                return runner(jax.device_put(lanes, d), on_device[d])
-
-            if pool is None:  # dispatched asynchronously: the devices run at once
-                outs = [piece(*pc) for pc in pieces]
-            else:  # one host thread a piece: XLA runs each piece's program on its own core
-                futures = [
-                    pool.submit(lambda pc: jax.block_until_ready(piece(*pc)), pc) for pc in pieces
-                ]
-                outs = [f.result() for f in futures]
-            m = jax.tree_util.tree_map(
-                lambda *x: np.concatenate(
-                    [
-                        np.asarray(a)[(lo + st) % g_w : (lo + st) % g_w + size]
-                        for a, (st, size, _) in zip(x, pieces)
-                    ]  # fmt: skip
-                ),
-                *outs,
-            )
-            if multi:
-                from jax.experimental import multihost_utils
-
-                m = multihost_utils.process_allgather(m, tiled=True)
-            m = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], m)
-            items = m._asdict() if hasattr(m, "_asdict") else m
-            arrays = {name: np.asarray(v) for name, v in items.items()}
-            results[c] = arrays
+            lo, hi = c * chunk, min(n, (c + 1) * chunk)
+            results[c] = arrays = run(c)
             computed += 1
             n_computed += hi - lo
             if store is not None and writer:
@@ -407,30 +358,112 @@ def run_batch(
             pool.shutdown()
 
     # Gather every chunk (the computed ones and those a previous run finished).
-    parts = []
-    for c in range(n_chunks):
-        if c in results:
-            parts.append(results[c])
-        else:
-            parts.append(store.load(c))
+    parts = [results[c] if c in results else store.load(c) for c in range(n_chunks)]
     metrics = {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
     status = _status(metrics["diverged"], metrics["nonfinite"])
     wall = time.perf_counter() - t_start
     elapsed = time.perf_counter() - t_compute
     rate = n_computed / elapsed if n_computed and elapsed > 0 else 0.0
-
-    traj = None
     k = min(save_trajectories, n)
-    if k > 0 and writer:
-
-        def saved(row, base):
-            params = apply_axes(base, axes, row)
-            return loop_of(params).samples(params, settings, np.dtype(dtype))
-
-        out = jax.jit(jax.vmap(saved, in_axes=(0, None)))(jnp.asarray(values[:k], dtype), shared)
-        traj = {f: np.asarray(x) for f, x in out.items()}
-
+    traj = _trajectories(values[:k], axes, shared, settings) if k > 0 and writer else None
     return SweepResult(
         values, metrics, status, wall, rate, traj, store.out_dir if store else None, computed,
         skipped, scenarios_computed=n_computed, metric_names=loop_of(base).metric_names,
     )  # fmt: skip
+
+
+def _finished(store, n: int, chunk: int, n_chunks: int, writer: bool, multi: bool) -> np.ndarray:
+    """Which chunks a store already holds (n_chunks,) bool (none without a store); the first
+    process's answer for every process of a multi-process run."""
+    done = np.zeros(n_chunks, bool)
+    if store is not None:
+        done = store.open(n, chunk, n_chunks, writer)
+        if multi:
+            from jax.experimental import multihost_utils
+
+            done = np.asarray(multihost_utils.broadcast_one_to_all(done))
+    return done
+
+
+def _announce(bar, skipped: int, n_chunks: int, store, chunk: int, settings) -> None:
+    """Say what the sweep will do: nothing (all on disk), resume, and compile."""
+    if skipped == n_chunks:
+        bar.note(f"already finished: all {n_chunks} chunks are on disk in {store.chunk_dir}/")
+    elif skipped:
+        bar.note(
+            f"resuming: {skipped} of {n_chunks} chunks already on disk, "
+            f"computing the other {n_chunks - skipped}"
+        )
+    if skipped < n_chunks:
+        bar.note(
+            f"compiling the sweep program ({chunk} scenarios a chunk, {settings.n_steps} steps); "
+            "the first chunk includes it ..."
+        )
+
+
+class _ChunkRun(NamedTuple):
+    """One chunk's computation: its rows of ``values`` cut into the plan's ``pieces`` (each
+    ``(start, size, device)``, ``width`` lanes, groups of ``g_w``), each piece run by
+    ``runner`` on its device (``on_device``: the shared tree there), on a host thread of
+    ``pool`` where there is one; the results gathered across processes where ``multi``."""
+
+    values: np.ndarray
+    dtype: np.dtype
+    n: int
+    chunk: int
+    pieces: list
+    width: int
+    g_w: int
+    runner: Any
+    on_device: dict
+    pool: Any
+    multi: bool
+
+    def __call__(self, c: int) -> dict[str, np.ndarray]:
+        """Chunk ``c``'s entries, each (scenarios of the chunk, ...)."""
+        n, chunk, g_w = self.n, self.chunk, self.g_w
+        lo, hi = c * chunk, min(n, (c + 1) * chunk)
+        idx = np.arange(lo, lo + chunk)
+        idx = np.minimum(idx, n - 1)  # pad the last chunk by repeating its last scenario
+        rows = self.values[idx].astype(self.dtype)
+
+        def piece(start, size, d):
+            lanes = _lanes(rows, start, size, lo + start, self.width, g_w)
+            return self.runner(jax.device_put(lanes, d), self.on_device[d])
+
+        if self.pool is None:  # dispatched asynchronously: the devices run at once
+            outs = [piece(*pc) for pc in self.pieces]
+        else:  # one host thread a piece: XLA runs each piece's program on its own core
+            futures = [
+                self.pool.submit(lambda pc: jax.block_until_ready(piece(*pc)), pc)
+                for pc in self.pieces
+            ]
+            outs = [f.result() for f in futures]
+        m = jax.tree_util.tree_map(
+            lambda *x: np.concatenate(
+                [
+                    np.asarray(a)[(lo + st) % g_w : (lo + st) % g_w + size]
+                    for a, (st, size, _) in zip(x, self.pieces)
+                ]  # fmt: skip
+            ),
+            *outs,
+        )
+        if self.multi:
+            from jax.experimental import multihost_utils
+
+            m = multihost_utils.process_allgather(m, tiled=True)
+        m = jax.tree_util.tree_map(lambda x: np.asarray(x)[: hi - lo], m)
+        items = m._asdict() if hasattr(m, "_asdict") else m
+        return {name: np.asarray(v) for name, v in items.items()}
+
+
+def _trajectories(values: np.ndarray, axes, shared, settings) -> dict[str, np.ndarray]:
+    """The saved samples of the scenarios of ``values`` (k, n_axes), one program over them."""
+    dtype = np.dtype(settings.dtype)
+
+    def saved(row, base):
+        params = apply_axes(base, axes, row)
+        return loop_of(params).samples(params, settings, dtype)
+
+    out = jax.jit(jax.vmap(saved, in_axes=(0, None)))(jnp.asarray(values, dtype), shared)
+    return {f: np.asarray(x) for f, x in out.items()}

@@ -232,6 +232,77 @@ def _check_axis_values(ax: Axis, vals: np.ndarray, cfg: dict, table: str = "swee
         raise ConfigError(f"{name}: values out of range for controller.mu (expected > 0)")
 
 
+def _parse_axis(table: str, key: str, spec, mode: str, cfg: dict | None, problems: list[str]):
+    """One axis of ``[sweep.axes]``: ``("structure", axis)`` for a structural one (its
+    choices), ``("axis", axis)`` for a numeric one (checked against ``cfg`` where given), or
+    None with its problem added to ``problems``."""
+    name = f"{table}.axes.{key}"
+    if not isinstance(spec, dict):
+        problems.append(f"{name}: expected {{ values = [...] }} or {{ start, stop, num }}")
+        return None
+    extra = set(spec) - {"values", "start", "stop", "num", "log"}
+    if extra:
+        problems.append(f"{name}: unknown field(s) {sorted(extra)}")
+        return None
+    if key in STRUCTURAL_AXES:
+        choices = SCHEMA[key].choices or ()
+        v = spec.get("values")
+        if set(spec) != {"values"} or not isinstance(v, list) or not v:
+            problems.append(f"{name}: a structural axis takes values = [...] of {choices}")
+            return None
+        wrong = [x for x in v if x not in choices]
+        if wrong or len(set(v)) != len(v):
+            what = f"unknown {wrong}" if wrong else "repeated values"
+            problems.append(f"{name}: {what}; expected distinct values of {choices}")
+            return None
+        return "structure", Axis(key=key, choices=tuple(v))
+    if "values" in spec:
+        v = spec["values"]
+        if not isinstance(v, list) or not v or not all(_num(x) for x in v):
+            problems.append(f"{name}: expected a non-empty list of numbers in values")
+            return None
+        if set(spec) - {"values"}:
+            problems.append(f"{name}: give either values or start/stop/num")
+            return None
+        ax = Axis(key=key, values=tuple(float(x) for x in v))
+    else:
+        if mode == "grid" and "num" not in spec:
+            problems.append(f"{name}: a grid axis needs num (how many points from start to stop)")
+            return None
+        s, e, n = spec.get("start"), spec.get("stop"), spec.get("num", 0)
+        log = spec.get("log", False)
+        if not (_num(s) and _num(e)):
+            problems.append(f"{name}: expected numbers start and stop")
+            return None
+        if mode == "grid" and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            problems.append(f"{name}: expected an integer num >= 1 (an empty range)")
+            return None
+        if not isinstance(log, bool):
+            problems.append(f"{name}: log must be true or false")
+            return None
+        if log and (s <= 0 or e <= 0):
+            problems.append(f"{name}: a log range needs start > 0 and stop > 0")
+            return None
+        if mode == "random" and not s < e:
+            problems.append(f"{name}: expected start < stop (an empty range)")
+            return None
+        ax = Axis(key=key, start=float(s), stop=float(e), num=int(n) if n else None, log=log)
+    if cfg is None:  # the config does not resolve: still name an axis no config has
+        base = key.split("[", 1)[0]
+        if base not in ALIASES and key_spec(base) is None:
+            problems.append(f"{name}: unknown key{suggest(base)}")
+            return None
+    else:
+        try:
+            axis_targets(key, cfg, table)
+            vals = ax.grid() if (mode == "grid" or ax.values) else np.array([ax.start, ax.stop])
+            _check_axis_values(ax, vals, cfg, table)
+        except ConfigError as err:
+            problems += err.problems
+            return None
+    return "axis", ax
+
+
 def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> SweepSpec:
     """Parse and check ``[sweep]``; with ``cfg`` (resolved) the axes are checked against it.
 
@@ -268,74 +339,9 @@ def parse_sweep(raw: dict, cfg: dict | None = None, table: str = "sweep") -> Swe
     axes: list[Axis] = []
     structure: list[Axis] = []
     for key, spec in axes_raw.items():
-        name = f"{table}.axes.{key}"
-        if not isinstance(spec, dict):
-            problems.append(f"{name}: expected {{ values = [...] }} or {{ start, stop, num }}")
-            continue
-        extra = set(spec) - {"values", "start", "stop", "num", "log"}
-        if extra:
-            problems.append(f"{name}: unknown field(s) {sorted(extra)}")
-            continue
-        if key in STRUCTURAL_AXES:
-            choices = SCHEMA[key].choices or ()
-            v = spec.get("values")
-            if set(spec) != {"values"} or not isinstance(v, list) or not v:
-                problems.append(f"{name}: a structural axis takes values = [...] of {choices}")
-                continue
-            wrong = [x for x in v if x not in choices]
-            if wrong or len(set(v)) != len(v):
-                what = f"unknown {wrong}" if wrong else "repeated values"
-                problems.append(f"{name}: {what}; expected distinct values of {choices}")
-                continue
-            structure.append(Axis(key=key, choices=tuple(v)))
-            continue
-        if "values" in spec:
-            v = spec["values"]
-            if not isinstance(v, list) or not v or not all(_num(x) for x in v):
-                problems.append(f"{name}: expected a non-empty list of numbers in values")
-                continue
-            if set(spec) - {"values"}:
-                problems.append(f"{name}: give either values or start/stop/num")
-                continue
-            ax = Axis(key=key, values=tuple(float(x) for x in v))
-        else:
-            if mode == "grid" and "num" not in spec:
-                problems.append(
-                    f"{name}: a grid axis needs num (how many points from start to stop)"
-                )
-                continue
-            s, e, n = spec.get("start"), spec.get("stop"), spec.get("num", 0)
-            log = spec.get("log", False)
-            if not (_num(s) and _num(e)):
-                problems.append(f"{name}: expected numbers start and stop")
-                continue
-            if mode == "grid" and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-                problems.append(f"{name}: expected an integer num >= 1 (an empty range)")
-                continue
-            if not isinstance(log, bool):
-                problems.append(f"{name}: log must be true or false")
-                continue
-            if log and (s <= 0 or e <= 0):
-                problems.append(f"{name}: a log range needs start > 0 and stop > 0")
-                continue
-            if mode == "random" and not s < e:
-                problems.append(f"{name}: expected start < stop (an empty range)")
-                continue
-            ax = Axis(key=key, start=float(s), stop=float(e), num=int(n) if n else None, log=log)
-        if cfg is None:  # the config does not resolve: still name an axis no config has
-            base = key.split("[", 1)[0]
-            if base not in ALIASES and key_spec(base) is None:
-                problems.append(f"{name}: unknown key{suggest(base)}")
-                continue
-        else:
-            try:
-                axis_targets(key, cfg, table)
-                vals = ax.grid() if (mode == "grid" or ax.values) else np.array([ax.start, ax.stop])
-                _check_axis_values(ax, vals, cfg, table)
-            except ConfigError as err:
-                problems += err.problems
-                continue
-        axes.append(ax)
+        parsed = _parse_axis(table, key, spec, mode, cfg, problems)
+        if parsed is not None:
+            (structure if parsed[0] == "structure" else axes).append(parsed[1])
     if problems:
         raise ConfigError(problems)
     return SweepSpec(

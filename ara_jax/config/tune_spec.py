@@ -192,6 +192,27 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
     for k in t:
         if k not in TUNE_KEYS:
             p.append(f"tune.{k}: unknown key{suggest(k, TUNE_KEYS, 'tune.')}")
+    vals = _scalars(t, p)
+    params = _params(t, vals, cfg, p)
+    sets, holdout, envelope = _sets(t, cfg, p)
+    nodes, batched = _structure(t, cfg, p)
+    if p:
+        raise ConfigError(p)
+    return TuneSpec(
+        params=tuple(params),
+        train=sets["train"],
+        validate=sets["validate"],
+        nodes=tuple(nodes) if nodes else None,
+        structure_batched=bool(batched),
+        holdout=holdout,
+        envelope=envelope,
+        **vals,
+    )
+
+
+def _scalars(t: dict, p: list[str]) -> dict:
+    """``[tune]``'s settings (every key but the params, the sets and the structure), each
+    checked, with the checks between them; a problem is added to ``p``."""
     vals = {}
 
     def get(key, check, expected):
@@ -253,6 +274,12 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
     if "regret_weight" in vals and vals.get("aggregate", "mean") != "regret":
         p.append("tune.regret_weight: only aggregate = 'regret' reads it")
     get("gradient", lambda v: v in GRADIENT_MODES, "'auto', 'forward' or 'reverse'")
+    return vals
+
+
+def _params(t: dict, vals: dict, cfg: dict | None, p: list[str]) -> list[str]:
+    """``tune.params``: tunable keys, once each, that the config's kinds read and whose
+    log parametrisation can start from the config's values."""
     params = t.get("params")
     if not (isinstance(params, list) and params and all(isinstance(x, str) for x in params)):
         p.append(f"tune.params: expected a non-empty list of keys, got {params!r}")
@@ -319,6 +346,12 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                         f"tune.params: {k} starts at {np.asarray(cfg[k]).tolist()}; its log "
                         "parametrisation needs values > 0"
                     )
+    return params
+
+
+def _sets(t: dict, cfg: dict | None, p: list[str]):
+    """``(sets, holdout, envelope)``: the train and validate sets (disjoint), the held-out
+    set and the envelope over the training set, each None where absent or refused."""
     sets = {}
     for name in ("train", "validate"):
         sub = t.get(name)
@@ -353,6 +386,12 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
             envelope = parse_envelope(t.get("envelope"), sets["train"], cfg)
         except ConfigError as e:
             p += e.problems
+    return sets, holdout, envelope
+
+
+def _structure(t: dict, cfg: dict | None, p: list[str]):
+    """``(nodes, batched)`` of ``[tune.structure]``: a node-count search of the Gaussian
+    basis."""
     nodes = None
     batched = True
     st = t.get("structure")
@@ -381,18 +420,7 @@ def parse_tune(raw: dict, cfg: dict | None = None) -> TuneSpec:
                 nets = [k for k, c in CONTROLLER_KINDS.items() if "rbf" in subtables(c)]
                 who = " or ".join(repr(k) for k in nets)
                 p.append(f"tune.structure: needs controller.kind = {who} (a kind with networks)")
-    if p:
-        raise ConfigError(p)
-    return TuneSpec(
-        params=tuple(params),
-        train=sets["train"],
-        validate=sets["validate"],
-        nodes=tuple(nodes) if nodes else None,
-        structure_batched=bool(batched),
-        holdout=holdout,
-        envelope=envelope,
-        **vals,
-    )
+    return nodes, batched
 
 
 def envelope_of(sset: SweepSpec, num: int | None = None) -> SweepSpec | None:

@@ -168,6 +168,73 @@ def optimise(
     labels = labels or [""] * K
     if len({p.structure for p in problems}) != 1:  # node counts differ only in values
         raise RuntimeError("tune: problems batched together must share their structure")
+    stack, train, val = _stacked(problems, programs)
+    ckpt_path = out / f"checkpoint{tag}.npz" if out is not None else None
+    if out is not None:
+        mark_out_dir(out)
+    h = "".join(p.fingerprint for p in problems)
+    aux, mstate, timing = _compile_and_time(first, method, stack, train, progress)
+
+    ts = TrainState.start(stack.flat0)
+    if resume and ckpt_path is not None and ckpt_path.exists():
+        ts, arrays = _restore(ckpt_path, h)
+        mstate = method.load(aux, mstate, arrays, stack)
+        progress(f"resumed from step {ts.step}")
+    elif resume:
+        progress(f"no checkpoint{tag}.npz in {out}: starting from step 1")
+
+    last = [hist[-1]["wall_s"] for hist in ts.histories if hist]
+    t_start = time.perf_counter() - (max(last) if last else 0.0)
+    ck = _Checkpoint(ckpt_path, method, stack, h, ts, mstate)
+    if keep is not None:
+        keep(ck.write_newer)
+    try:
+        for step in range(ts.step, run.steps):
+            if not ts.active.any():
+                break
+            t_step, cpu_step = time.perf_counter(), time.process_time()
+            mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
+            loss = np.asarray(loss, float)
+            vloss = np.asarray(stack.loss(cand, val), float)
+            now = time.perf_counter()
+            wall, step_s, cpu_s = now - t_start, now - t_step, time.process_time() - cpu_step
+            flat = np.asarray(stack.ravel_k(cand))
+            ts, stopped = ts.record(
+                step + 1, loss, vloss, flat, gnorm, wall, run.patience, step_s, cpu_s
+            )
+            _report(progress, step, run, tag, labels, method, ts, loss, vloss, gnorm, step_s)
+            _report_stops(progress, stopped, labels, run.patience)
+            ts = ts.stop(stopped)
+            ck.done = (ts, mstate)  # one assignment: an interrupt sees this step whole or not
+            if ckpt_path is not None and (
+                (step + 1) % run.checkpoint_every == 0 or stopped or step + 1 == run.steps
+            ):
+                ck.save(ts, mstate)
+            if on_step is not None:
+                on_step(step + 1)
+    except BaseException:
+        # Ctrl-C, or an exception from on_step: the steps finished since the last checkpoint are
+        # in memory; write them, then let the exception go on.
+        line = ck.write_newer()
+        if line:
+            progress(line)
+        raise
+    finally:
+        if keep is not None:
+            keep(None)
+    ts = ck.done[0]
+    best = [stack.unravel(jnp.asarray(ts.best_flat[i])) for i in range(K)]
+    results = [
+        ({k: np.asarray(v) for k, v in b.items()}, ts.histories[i], float(ts.best_val[i]))
+        for i, b in enumerate(best)
+    ]
+    return results, timing
+
+
+def _stacked(problems: list[TuneProblem], programs):
+    """``(stack, train, validate)``: the K problems' compiled programs, parameters and
+    flattening (:class:`Stack`) and their training and validation batches, stacked."""
+    first, K = problems[0], len(problems)
     loss_j, vg_j, pop_j = _compiled(first, stacked=K, programs=programs)
     train = _stack([p.batches["train"] for p in problems])
     val = _stack([p.batches["validate"] for p in problems])
@@ -177,11 +244,13 @@ def optimise(
     ravel_k = jax.vmap(lambda t: ravel_pytree(t)[0])
     unravel_k = jax.vmap(unravel)
     flat0 = ravel_k(theta0)  # (K, P)
-    stack = Stack(K, loss_j, vg_j, pop_j, theta0, flat0, unravel, ravel_k, unravel_k)
-    ckpt_path = out / f"checkpoint{tag}.npz" if out is not None else None
-    if out is not None:
-        mark_out_dir(out)
-    h = "".join(p.fingerprint for p in problems)
+    return Stack(K, loss_j, vg_j, pop_j, theta0, flat0, unravel, ravel_k, unravel_k), train, val
+
+
+def _compile_and_time(first: TuneProblem, method: AbstractMethod, stack, train, progress):
+    """``(aux, method state, timing)``: the loss (and, for a gradient method, its gradient)
+    compiled and timed on the training batch, and the method started."""
+    K = stack.K
     timing: dict[str, Any] = {"problems_batched": K}
 
     def clock(fn):
@@ -189,112 +258,73 @@ def optimise(
         out = []
         for _ in range(2):
             t0 = time.perf_counter()
-            jax.block_until_ready(fn(theta0, train))
+            jax.block_until_ready(fn(stack.theta0, train))
             out.append(time.perf_counter() - t0)
         return out
 
     progress(f"compiling the loss ({first.settings.n_steps} steps a scenario) ...")
-    timing["compile_forward_s"], timing["forward_s"] = clock(loss_j)
+    timing["compile_forward_s"], timing["forward_s"] = clock(stack.loss)
     aux, mstate = method.init(stack)
     if method.uses_gradient:
         mode = gradient_mode(first, K)
         progress(f"compiling its gradient ({mode} mode) ...")
-        timing["compile_gradient_s"], timing["gradient_s"] = clock(vg_j)
+        timing["compile_gradient_s"], timing["gradient_s"] = clock(stack.value_and_grad)
         timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
         timing["gradient_mode"] = mode
-        timing["n_params"] = int(flat0.shape[1])
+        timing["n_params"] = int(stack.flat0.shape[1])
+    return aux, mstate, timing
 
-    ts = TrainState.start(flat0)
-    if resume and ckpt_path is not None and ckpt_path.exists():
-        ts, arrays = _restore(ckpt_path, h)
-        mstate = method.load(aux, mstate, arrays, stack)
-        progress(f"resumed from step {ts.step}")
-    elif resume:
-        which = f"checkpoint{tag}.npz"
-        progress(f"no {which} in {out}: starting from step 1")
 
-    def save(ts: TrainState, mstate) -> None:
-        arrays = method.save(mstate, stack)
+def _report(progress, step, run, tag, labels, method, ts, loss, vloss, gnorm, step_s) -> None:
+    """The progress line of one step: its losses (and gradient norm), or with several problems
+    each active one's validation loss."""
+    took = f"  {step_s:.2f} s"
+    if len(labels) == 1:
+        progress(
+            f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
+            f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
+            + (f"  |grad| {gnorm[0]:.3g}" if method.uses_gradient else "")
+            + took
+        )
+    else:
+        progress(
+            f"step {step + 1}/{run.steps}  val "
+            + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(ts.active))
+            + took
+        )
+
+
+def _report_stops(progress, stopped, labels, patience: int) -> None:
+    """A line for each problem stopped early at this step."""
+    for k in stopped:
+        progress(
+            f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did "
+            f"not improve for {patience} steps"
+        )
+
+
+class _Checkpoint:
+    """The loop's checkpoint file: ``done`` the last finished step's ``(TrainState, method
+    state)``, ``saved`` the step on disk. :meth:`save` writes a step; :meth:`write_newer`
+    writes ``done`` where it is newer than the file, from any thread (an interrupt handler),
+    and returns the line to say, or None."""
+
+    def __init__(self, path, method, stack, fingerprint, ts, mstate):
+        self.path, self.method, self.stack, self.fingerprint = path, method, stack, fingerprint
+        self.done, self.saved = (ts, mstate), ts.step
+
+    def save(self, ts: TrainState, mstate) -> None:
+        arrays = self.method.save(mstate, self.stack)
         arrays["best_flat"] = ts.best_flat
-        write_npz(ckpt_path, arrays, ts.meta(h))
+        write_npz(self.path, arrays, ts.meta(self.fingerprint))
+        self.saved = ts.step
 
-    last = [hist[-1]["wall_s"] for hist in ts.histories if hist]
-    t_start = time.perf_counter() - (max(last) if last else 0.0)
-    done, saved = (ts, mstate), ts.step  # the last finished step; the one on disk
-
-    def keeper() -> str | None:
-        nonlocal saved
-        ts_d, mstate_d = done
-        if ckpt_path is None or ts_d.step <= saved:
+    def write_newer(self) -> str | None:
+        ts_d, mstate_d = self.done
+        if self.path is None or ts_d.step <= self.saved:
             return None
-        save(ts_d, mstate_d)
-        saved = ts_d.step
+        self.save(ts_d, mstate_d)
         return (
-            f"interrupted after step {ts_d.step}: checkpoint {ckpt_path.name} written; "
+            f"interrupted after step {ts_d.step}: checkpoint {self.path.name} written; "
             f"--resume continues from step {ts_d.step + 1}"
         )
-
-    if keep is not None:
-        keep(keeper)
-    try:
-        for step in range(ts.step, run.steps):
-            if not ts.active.any():
-                break
-            t_step, cpu_step = time.perf_counter(), time.process_time()
-            mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
-            loss = np.asarray(loss, float)
-            vloss = np.asarray(loss_j(cand, val), float)
-            now = time.perf_counter()
-            wall, step_s, cpu_s = now - t_start, now - t_step, time.process_time() - cpu_step
-            flat = np.asarray(ravel_k(cand))
-            ts, stopped = ts.record(
-                step + 1, loss, vloss, flat, gnorm, wall, run.patience, step_s, cpu_s
-            )
-            took = f"  {step_s:.2f} s"
-            if K == 1:
-                progress(
-                    f"{tag.strip('_') + ' ' if tag else ''}step {step + 1}/{run.steps}  "
-                    f"train {loss[0]:.6g}  val {vloss[0]:.6g}"
-                    + (f"  |grad| {gnorm[0]:.3g}" if method.uses_gradient else "")
-                    + took
-                )
-            else:
-                progress(
-                    f"step {step + 1}/{run.steps}  val "
-                    + "  ".join(f"{labels[k]} {vloss[k]:.4g}" for k in np.flatnonzero(ts.active))
-                    + took
-                )
-            for k in stopped:
-                progress(
-                    f"{labels[k] + ': ' if labels[k] else ''}early stop: validation loss did "
-                    f"not improve for {run.patience} steps"
-                )
-            ts = ts.stop(stopped)
-            done = (ts, mstate)  # one assignment: an interrupt sees this step whole or not at all
-            if ckpt_path is not None and (
-                (step + 1) % run.checkpoint_every == 0 or stopped or step + 1 == run.steps
-            ):
-                save(ts, mstate)
-                saved = ts.step
-            if on_step is not None:
-                on_step(step + 1)
-    except BaseException:
-        # Ctrl-C, or an exception from on_step: the steps finished since the last checkpoint are
-        # in memory; write them, then let the exception go on.
-        line = keeper()
-        if line:
-            progress(line)
-        raise
-    finally:
-        if keep is not None:
-            keep(None)
-    ts = done[0]
-    results = [
-        (
-            {k: np.asarray(v) for k, v in unravel(jnp.asarray(ts.best_flat[i])).items()},
-            ts.histories[i],
-            float(ts.best_val[i]),
-        )
-        for i in range(K)
-    ]
-    return results, timing
