@@ -5,7 +5,7 @@ python experiments/config_reference.py
 
 from pathlib import Path
 
-from ara_jax.config.schema import reference_markdown
+from ara_jax.config.reference import reference_markdown
 
 if __name__ == "__main__":
     out = Path(__file__).resolve().parents[1] / "docs" / "config.md"

@@ -134,7 +134,7 @@ def test_discrete_adjoint_is_reverse_mode_only_and_checks_its_name():
 def test_adjoint_strategies_and_their_names_are_the_same_programs():
     """The strategy objects and the names kept from version 0.1 give the same metrics, bit for
     bit; anything else is refused with the parameter's name."""
-    from ara_jax.sim.simulate import ADJOINTS
+    from ara_jax.sim.adjoints import ADJOINTS
 
     scen, settings = _batch(ADAPTIVE, [0.4, 1.1])
     for name, cls in ADJOINTS.items():

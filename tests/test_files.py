@@ -265,7 +265,8 @@ def test_config_reference_is_current():
     python experiments/config_reference.py when the schema changes."""
     from pathlib import Path
 
-    from ara_jax.config.schema import SCHEMA, reference_markdown
+    from ara_jax.config.reference import reference_markdown
+    from ara_jax.config.schema import SCHEMA
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "config.md").read_text()
     assert text == reference_markdown()

@@ -17,13 +17,13 @@ from ..sim.simulate import (
 )
 from .free import FREE_TABLES, key_readers
 from .gains import apply_gains, load_gains
+from .hardware import SENSOR_DEFAULTS
 from .presets import apply_preset
+from .raw import flatten
 from .schema import (
     DEFAULT_CONFIG,
     KIND_TABLES,
     SCHEMA,
-    SENSOR_DEFAULTS,
-    _flatten,
     apply_override,
     belongs,
     key_spec,
@@ -223,7 +223,7 @@ def overlay_overrides(paths: Sequence[str | Path]) -> list[tuple[str, Any]]:
     An overlay's key that is no config key is an error naming the file."""
     out, problems = [], []
     for path in paths:
-        for key, value in _flatten(load_toml(path, "--overlay")).items():
+        for key, value in flatten(load_toml(path, "--overlay")).items():
             if key not in SCHEMA:
                 problems.append(f"{path}: {key}: unknown key{suggest(key)}")
                 continue

@@ -11,15 +11,11 @@ from __future__ import annotations
 
 import copy
 import difflib
-import json
-import math
-import tomllib
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._declare import MISSING, NONNEG, Derived, Spec, resolve_declared, specs, subtables
+from .._declare import NONNEG, Spec, resolve_declared, specs, subtables
 from .._errors import ConfigError
 from ..control.adaptive_rbf import PAPER_CENTRES, RBF_ALIASES, RBF_INPUTS, RBFParams
 from ..control.flight import FLIGHT_KINDS
@@ -30,10 +26,17 @@ from ..model.base import BASE_KINDS
 from ..model.params import PLANT_CONFIG_KEYS, PlantParams
 from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
 from ..sim.free_flight import RotorParams, Wind
-from ..sim.hardware import MIN_LAG_STEPS, Actuator, Sensor
+from ..sim.hardware import Actuator, Sensor
 from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
+from .hardware import (
+    check_hardware,
+    plain_defaults,
+    resolve_hardware,
+)
 from .presets import PRESETS, apply_preset
+from .raw import belongs, flatten, load_toml, parse_override
+from .values import check_value, shown
 
 __all__ = [
     "belongs",
@@ -51,7 +54,6 @@ __all__ = [
     "key_unit",
     "suggest",
     "sim_settings",
-    "reference_markdown",
     "raw_kind",
     "kind_defaults",
     "KIND_TABLES",
@@ -86,23 +88,11 @@ def table_specs(table: str) -> dict[str, Spec]:
     return {**specs(TABLES[table]), **CONFIG_KEYS.get(table, {})}
 
 
-def _plain_defaults(fields: dict[str, Spec]) -> dict[str, Any]:
-    return {
-        k: copy.deepcopy(f.default)
-        for k, f in fields.items()
-        if f.default is not MISSING and not isinstance(f.default, Derived)
-    }
-
-
-ACTUATOR_KEYS = tuple(table_specs("actuator"))
-#: A [sensor] table's defaults: a perfect sensor, until a noise is given.
-SENSOR_DEFAULTS = _plain_defaults(table_specs("sensor"))
-
 #: The embedded defaults (the paper's section 7.2, docs/paper.md), read off the declarations: a
 #: table a dict of its keys' plain defaults (an optional table empty; a derived default, or a
 #: key without a value, is resolved by :func:`resolve`).
 DEFAULT_CONFIG: dict[str, Any] = {
-    t: {} if t in OPTIONAL_TABLES else _plain_defaults(table_specs(t)) for t in TABLES
+    t: {} if t in OPTIONAL_TABLES else plain_defaults(table_specs(t)) for t in TABLES
 }
 
 
@@ -164,9 +154,9 @@ def _mlp_specs() -> dict[str, Spec]:
 def kind_defaults(kind: str, table: str = "controller") -> dict[str, Any]:
     """A kind's table as the embedded defaults give it (TOML values; the derived defaults and
     the keys without a value left out)."""
-    out = _plain_defaults({k.split(".", 1)[1]: f for k, f in kind_specs(kind, table).items()})
+    out = plain_defaults({k.split(".", 1)[1]: f for k, f in kind_specs(kind, table).items()})
     if "rbf" in subtables(KIND_TABLES[table][kind]):
-        out["rbf"] = _plain_defaults({k.rsplit(".", 1)[1]: f for k, f in _rbf_specs().items()})
+        out["rbf"] = plain_defaults({k.rsplit(".", 1)[1]: f for k, f in _rbf_specs().items()})
     return out
 
 
@@ -223,121 +213,11 @@ def key_unit(key: str, kind: str | dict | None = None) -> str:
     return f.unit if f is not None else ""
 
 
-def _default_text(key: str, f: Spec | None = None) -> str:
-    """What an omitted key means, in words (docs/config.md)."""
-    f = SCHEMA.get(key) if f is None else f
-    table = key.split(".", 1)[0]
-    if key.startswith("controller.model."):
-        return "model_scale x the true plant without its payload"
-    if f is None:
-        return ""
-    if f.default_text:
-        return f.default_text
-    if isinstance(f.default, Derived):
-        return f.default.words
-    if f.default is MISSING:
-        return ""
-    text = json.dumps(f.default) if not isinstance(f.default, str) else repr(f.default)
-    return f"{text} (with a [{table}] table)" if table in OPTIONAL_TABLES else text
-
-
-def reference_markdown() -> str:
-    """docs/config.md: every config key with its type, default, unit and what it accepts (made
-    from SCHEMA and DEFAULT_CONFIG, so it cannot drift; a test compares the file with it)."""
-    lines = [
-        "# Configuration keys",
-        "",
-        "Every key of a scenario's TOML, its default when omitted (the paper's case 7.2), its",
-        "unit and what it accepts. Generated from `ara_jax/config/schema.py` by",
-        "`python experiments/config_reference.py`; `[sweep]` and `[tune]` are in the docstrings",
-        "of `ara_jax/config/sweep.py` and `ara_jax/config/tune.py`.",
-        "",
-        "| key | default | unit | accepts | sweepable |",
-        "|---|---|---|---|---|",
-    ]
-    for key, f, kinds in _reference_rows():
-        accepts = f.expected().replace("|", "\\|")
-        if f.doc:
-            accepts += f"; {f.doc}"
-        if kinds is not None:
-            accepts += f"; {kinds[0]} = " + ", ".join(repr(k) for k in kinds[1])
-        default = _default_text(key, f).replace("|", "\\|")
-        row = [f"`{key}`", default, f.unit or key_unit(key), accepts]
-        row.append("yes" if f.numeric else "no (structural)")
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _reference_rows():
-    """``(key, spec, kinds)`` for docs/config.md: every key once, but a kind table's key once
-    per distinct declaration, with the kinds that read it (None: not a kind's own key)."""
-    for key, f in SCHEMA.items():
-        table, _, name = key.partition(".")
-        reg = KIND_TABLES.get(table)
-        if reg is not None and "." not in name and name not in KIND_COMMON[table]:
-            groups: list[tuple[Spec, list[str]]] = []  # specs hold lists: grouped by equality
-            for kind in reg:
-                own = kind_specs(kind, table).get(key)
-                if own is None:
-                    continue
-                same = next((g for g in groups if g[0] == own), None)
-                if same is None:
-                    groups.append((own, [kind]))
-                else:
-                    same[1].append(kind)
-            yield from ((key, own, (f"{table}.{reg.key}", kinds)) for own, kinds in groups)
-        elif key.startswith(("controller.rbf.", "controller.model.", "controller.mlp.")):
-            sub = key.split(".")[1]
-            kinds = [k for k, cls in CONTROLLER_KINDS.items() if sub in subtables(cls)]
-            yield key, f, ("controller.kind", kinds)
-        else:
-            yield key, f, None
-
-
 #: Tables whose contents other modules validate (sweeps, tuning).
 EXTERNAL_TABLES = ("sweep", "tune")
 
 
 # --------------------------------------------------------------------------- raw handling
-def load_toml(path: str | Path, field: str = "config") -> dict:
-    """Read a TOML file; a syntax error is a ConfigError naming the file (an unreadable one
-    names ``field``, the option that gave it)."""
-    from ..io.files import read_bytes
-
-    path = Path(path)
-    data = read_bytes(path, field)
-    try:
-        return tomllib.loads(data.decode("utf-8"))
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not a text file ({e.reason})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from None
-
-
-def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """Parse ``key=value`` (value in TOML syntax; a bare word is a string)."""
-    if "=" not in text:
-        raise ConfigError(f"--set {text}: expected key=value")
-    key, value = text.split("=", 1)
-    key, value = key.strip(), value.strip()
-    try:
-        parsed = tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value
-    return key, parsed
-
-
 def apply_override(raw: dict, key: str, value: Any) -> dict:
     """Set ``key`` (dotted, optionally ``name[i]``) in a copy of the raw nested config."""
     raw = copy.deepcopy(raw)
@@ -382,112 +262,6 @@ def _default_value(key: str):
     return copy.deepcopy(node)
 
 
-def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def belongs(key: str, prefix: str) -> bool:
-    """Whether ``key`` is ``prefix`` or a key of its table (``controller.mlp.seed`` of
-    ``controller.mlp``)."""
-    return key == prefix or key.startswith(prefix + ".")
-
-
-def shown(v) -> str:
-    """A value as an error message shows it: a long list by its length (a learned basis's
-    weights run to thousands), anything else as its repr."""
-    return f"a list of {len(v)} values" if isinstance(v, list) and len(v) > 8 else repr(v)
-
-
-def _check_value(key: str, f: Spec, v: Any, problems: list[str]) -> Any:
-    """Check one value; return its normalised form (or None after recording a problem)."""
-
-    def bad(extra: str = ""):
-        problems.append(f"{key}: expected {f.expected()}, got {shown(v)}{extra}")
-        return None
-
-    in_range = f.in_range
-
-    if f.kind == "str":
-        if not isinstance(v, str) or v not in (f.choices or ()):
-            return bad()
-        return v
-    if f.kind == "bool":
-        return v if isinstance(v, bool) else bad()
-    if f.kind == "int":
-        if isinstance(v, bool) or not isinstance(v, int) or not in_range(v):
-            return bad()
-        return v
-    if f.kind == "float":
-        if not _is_number(v) or not in_range(float(v)):
-            return bad()
-        return float(v)
-    if f.kind == "ints":
-        ok = isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool)
-                                               for x in v)  # fmt: skip
-        if not ok or not all(in_range(x) for x in v):
-            return bad()
-        return tuple(v)
-    if f.kind == "weights":
-        if isinstance(v, np.ndarray) and v.ndim == 1 and v.size:
-            a = np.asarray(v, np.float64)
-        elif isinstance(v, list) and v and all(_is_number(x) for x in v):
-            a = np.asarray(v, np.float64)
-        else:
-            return bad()
-        return a if np.all(np.isfinite(a)) else bad()
-    if f.kind == "vec":
-        if _is_number(v):  # one number for every element
-            v = [v] * (f.n or 1)
-        if not isinstance(v, list) or len(v) != f.n or not all(_is_number(x) for x in v):
-            return bad()
-        if not all(in_range(float(x)) for x in v):
-            return bad()
-        return np.asarray(v, dtype=np.float64)
-    if f.kind in ("scalar_or_vec", "per_rotor"):
-        if _is_number(v):
-            return float(v) if in_range(float(v)) else bad()
-        if isinstance(v, list) and v and all(_is_number(x) for x in v):
-            if all(in_range(float(x)) for x in v):
-                return np.asarray(v, dtype=np.float64)
-        return bad()
-    if f.kind == "centres":
-        if isinstance(v, list) and v and all(_is_number(x) for x in v):
-            a = np.asarray(v, dtype=np.float64)
-        elif (
-            isinstance(v, list)
-            and v
-            and all(isinstance(r, list) and r and all(_is_number(x) for x in r) for r in v)
-            and len({len(r) for r in v}) == 1
-        ):
-            a = np.asarray(v, dtype=np.float64)
-        else:
-            return bad()
-        if not np.all(np.isfinite(a)):
-            return bad()
-        return a
-    if f.kind == "inertia":  # principal values (a diagonal) or the whole symmetric matrix
-        if isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v):
-            if not all(in_range(float(x)) for x in v):
-                return bad()
-            return np.asarray(v, dtype=np.float64)  # the model reads (3,) as the diagonal
-        rows = isinstance(v, list) and len(v) == 3
-        if rows and all(isinstance(r, list) and len(r) == 3 for r in v):
-            if all(_is_number(x) and math.isfinite(x) for r in v for x in r):
-                return np.asarray(v, dtype=np.float64)
-        return bad()
-    if f.kind == "points":
-        if not isinstance(v, list) or not v:
-            return bad()
-        for i, r in enumerate(v):  # the first bad point by its number, not the whole list
-            ok = isinstance(r, list) and len(r) == 3
-            if not ok or not all(_is_number(x) and math.isfinite(x) for x in r):
-                problems.append(f"{key}: point {i + 1} of {len(v)} is {shown(r)}; expected "
-                                "[x, y, z] of finite numbers, one point per rotor")  # fmt: skip
-                return None
-        return np.asarray(v, dtype=np.float64)
-    raise AssertionError(f.kind)
-
-
 def suggest(key: str, choices=None, prefix: str = "") -> str:
     """``"; did you mean X?"`` for the name closest to ``key`` among ``choices`` (default: the
     config's keys), written with ``prefix`` (``"tune."`` for the keys of a table), or ``""``.
@@ -521,7 +295,7 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
             hint = f"; did you mean {close[0]}?" if close else f"; the tables: {', '.join(tables)}"
             problems.append(f"{top}: unknown table{hint}")
             continue
-    flat = _flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
+    flat = flatten({k: v for k, v in raw.items() if k not in EXTERNAL_TABLES})
     kinds = {t: raw_kind(raw, t) for t in KIND_TABLES}
     for key, v in flat.items():
         if key.split(".")[0] not in DEFAULT_CONFIG:
@@ -533,7 +307,7 @@ def validate_raw(raw: dict) -> tuple[dict[str, Any], list[str]]:
             else:
                 problems.append(f"{key}: unknown key{suggest(key)}")
             continue
-        nv = _check_value(key, f, v, problems)
+        nv = check_value(key, f, v, problems)
         if nv is not None:
             values[key] = nv
     return values, problems
@@ -714,7 +488,7 @@ def resolve(raw: dict) -> dict[str, Any]:
     d = DEFAULT_CONFIG
     out: dict[str, Any] = {}
     out.update(_resolve_plant(values, "plant", problems, d["plant"]["model"]))
-    _resolve_hardware(raw, values, out)
+    resolve_hardware(raw, values, out)
     for table in ("disturbance", "reference", "initial", "sim"):
         for k, default in d[table].items():
             if isinstance(default, dict):
@@ -732,7 +506,7 @@ def resolve(raw: dict) -> dict[str, Any]:
     resolve_free(raw, values, out, problems, _resolve_kind)
     # Cross-field checks on the simulation settings.
     if not problems:
-        _check_hardware(out, problems)
+        check_hardware(out, problems)
     if not problems:
         from ..sim.simulate import SimSettings
 
@@ -743,56 +517,6 @@ def resolve(raw: dict) -> dict[str, Any]:
     if problems:
         raise ConfigError(problems)
     return out
-
-
-def _resolve_hardware(raw: dict, values: dict, out: dict) -> None:
-    """``[actuator]`` keys as given (None where absent: that part of the actuator is absent);
-    ``[sensor]`` with its defaults when the table is given, every key None otherwise."""
-    for k in ACTUATOR_KEYS:
-        out[f"actuator.{k}"] = values.get(f"actuator.{k}")
-    out["actuator.present"] = any(out[f"actuator.{k}"] is not None for k in ACTUATOR_KEYS)
-    present = isinstance(raw.get("sensor"), dict)
-    out["sensor.present"] = present
-    for k, default in SENSOR_DEFAULTS.items():
-        v = values.get(f"sensor.{k}", default) if present else None
-        if isinstance(v, list):
-            v = np.asarray(v, dtype=np.float64)
-        if k == "seed" and v is not None:
-            v = float(v)
-        out[f"sensor.{k}"] = v
-
-
-def _check_hardware(out: dict, problems: list[str]) -> None:
-    from ..sim.solvers import FIXED_STEP
-
-    sampled = out["controller.control_rate_hz"] > 0
-    fixed = out["sim.solver"] in FIXED_STEP
-    if out["sensor.present"] and not sampled:
-        problems.append(
-            "controller.control_rate_hz: a [sensor] reads the arm at the controller's sample "
-            "instants; expected a rate > 0"
-        )
-    if out["actuator.rate_max"] is not None and not sampled:
-        problems.append(
-            "controller.control_rate_hz: actuator.rate_max limits the command from one control "
-            "sample to the next; expected a rate > 0"
-        )
-    if (out["actuator.present"] or out["sensor.present"]) and not fixed:
-        problems.append(
-            f"sim.solver: an [actuator] or [sensor] runs on the fixed-step solvers "
-            f"({', '.join(FIXED_STEP)}), got {out['sim.solver']!r}"
-        )
-    tc = out["actuator.time_constant"]
-    if tc is not None:
-        floor = MIN_LAG_STEPS * float(out["sim.dt"])
-        if np.any(np.asarray(tc) < floor):
-            problems.append(
-                f"actuator.time_constant: expected at least {MIN_LAG_STEPS} steps of sim.dt "
-                f"({floor:g} s) for an accurate lag, got {np.asarray(tc).tolist()}; shorten "
-                "sim.dt or drop the lag"
-            )
-    if out["sensor.present"] and out["sensor.seed"] != int(out["sensor.seed"]):
-        problems.append(f"sensor.seed: expected a whole number, got {out['sensor.seed']}")
 
 
 def _resolve_precision(values: dict, out: dict, problems: list[str]) -> None:

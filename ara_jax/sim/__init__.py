@@ -4,6 +4,10 @@ from ..control.reference import SineReference as SineReference
 from ..model.base import HoverMotion as HoverMotion
 from ..model.disturbance import Disturbance as Disturbance
 from .adjoint import fixed_step_loop as fixed_step_loop
+from .adjoints import AbstractAdjoint as AbstractAdjoint
+from .adjoints import CheckpointAdjoint as CheckpointAdjoint
+from .adjoints import DiscreteAdjoint as DiscreteAdjoint
+from .adjoints import simulate_batch as simulate_batch
 from .closed_loop import LoopState as LoopState
 from .closed_loop import required_torque as required_torque
 from .closed_loop import vector_field as vector_field
@@ -18,16 +22,12 @@ from .scenario import Scenario as Scenario
 from .simulate import DIAGNOSTIC_NAMES as DIAGNOSTIC_NAMES
 from .simulate import METRIC_NAMES as METRIC_NAMES
 from .simulate import PRECISIONS as PRECISIONS
-from .simulate import AbstractAdjoint as AbstractAdjoint
-from .simulate import CheckpointAdjoint as CheckpointAdjoint
-from .simulate import DiscreteAdjoint as DiscreteAdjoint
 from .simulate import Metrics as Metrics
 from .simulate import SimOutput as SimOutput
 from .simulate import SimSettings as SimSettings
 from .simulate import Trajectory as Trajectory
 from .simulate import reference_peak_torque as reference_peak_torque
 from .simulate import simulate as simulate
-from .simulate import simulate_batch as simulate_batch
 from .simulate import simulate_diffeqsolve as simulate_diffeqsolve
 from .simulate import simulate_trajectory as simulate_trajectory
 from .solvers import Compensated as Compensated

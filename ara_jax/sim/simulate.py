@@ -15,22 +15,16 @@ does not.
 
 from __future__ import annotations
 
-import abc
-import dataclasses
 import math
 from typing import NamedTuple
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from .._declare import NONNEG, POS, Spec, setting
-from .._x64 import ensure_x64
 from ..control.base import AbstractController
 from ..model.dynamics import mcg
-from .adjoint import block_length, fixed_step_loop
 from .closed_loop import (
     ARM_STATES,
     QUAD_TAU,
@@ -55,7 +49,15 @@ from .metrics import (
     Samples,
     step_view,
 )
-from .solvers import ADAPTIVE, FIXED_STEP, Compensated, compensated_add, two_sum_add
+from .settings import (
+    PRECISIONS,
+    SIM_CONFIG_KEYS,
+    SimSettings,
+    precision_dtype,
+    rate_problem,
+    sample_steps,
+)
+from .solvers import Compensated, compensated_add, two_sum_add
 
 __all__ = [
     "SimSettings",
@@ -66,11 +68,6 @@ __all__ = [
     "SimOutput",
     "simulate",
     "simulate_trajectory",
-    "simulate_batch",
-    "ADJOINTS",
-    "AbstractAdjoint",
-    "CheckpointAdjoint",
-    "DiscreteAdjoint",
     "simulate_diffeqsolve",
     "reference_peak_torque",
     "METRIC_NAMES",
@@ -80,32 +77,6 @@ __all__ = [
     "precision_dtype",
     "SIM_CONFIG_KEYS",
 ]
-
-#: ``sim.precision``: the arithmetic of a run. ``"float32"`` plain single precision (fast; its
-#: state drifts by one rounding per step: an approximation, docs/precision.md); ``"compensated"``
-#: float32 arithmetic with the state and the metric integrals accumulated by compensated (two-sum)
-#: summation (the default: agrees with float64 to ~1e-4 relative); ``"float64"`` double precision.
-PRECISIONS = ("float32", "compensated", "float64")
-
-
-#: ``[sim]`` keys that are no field of :class:`SimSettings`: the old spelling of the precision.
-SIM_CONFIG_KEYS = {
-    "x64": Spec(
-        "bool", numeric=False, default_text="false (sim.precision decides)",
-        doc="alias: true is precision = 'float64'",
-    ),
-}  # fmt: skip
-
-
-def precision_dtype(precision: str):
-    """The dtype every array of a run at ``precision`` is built in: float64 for "float64" (JAX's
-    64-bit mode is turned on here if it is off: where a float64 run starts), else float32 (the
-    compensated solvers accumulate in float32 pairs)."""
-    if precision == "float64":
-        ensure_x64()
-        return jnp.float64
-    return jnp.float32
-
 
 DIAGNOSTIC_NAMES = (
     "lyapunov",
@@ -117,170 +88,6 @@ DIAGNOSTIC_NAMES = (
     "G_norm",
     "weight_norm",
 )
-
-
-@dataclasses.dataclass(frozen=True)
-class SimSettings:
-    """Static settings of a run (changing them recompiles).
-
-    ``t_final`` s, ``dt`` s (the step of fixed-step solvers, the first step of adaptive ones),
-    ``solver``: the solver strategy, a lean fixed-step class (:class:`~.solvers.LeanHeun`...,
-    constructed with ``dt``) or a diffrax adaptive solver class (``diffrax.Tsit5``...), or its
-    name in :data:`~.solvers.FIXED_STEP` / :data:`~.solvers.ADAPTIVE` (euler, heun, rk4;
-    tsit5, dopri5, dopri8), ``save_dt`` s (a multiple of dt
-    dividing t_final), ``settle_time`` s, ``control_rate_hz`` (0 continuous; else 1/(rate dt) a
-    whole number of steps), divergence bounds ``q_bound`` rad and ``dq_bound`` rad/s (a free base's
-    ``tilt_bound`` rad and ``position_bound`` m), the
-    adaptive solver's ``rtol``/``atol``, and ``precision`` (one of :data:`PRECISIONS`; the
-    scenario must be built in :attr:`dtype`).
-    """
-
-    t_final: float = setting("float", 10.0, unit="s", doc="the horizon", **POS)
-    dt: float = setting("float", 2e-4, unit="s", doc="the (first) step", **POS)
-    solver: str | type = setting("str", "heun", choices=(*FIXED_STEP, *ADAPTIVE))
-    save_dt: float = setting("float", 0.01, unit="s", doc="the saved samples' spacing", **POS)
-    settle_time: float = setting(
-        "float", 2.0, unit="s", doc="the *_settled metrics start here", **NONNEG
-    )
-    control_rate_hz: float = 0.0  # the [controller] table's key
-    flight_rate_hz: float = 0.0  # a free base's flight controller ([flight] rate_hz)
-    q_bound: float = setting("float", 50.0, unit="rad", doc="|q| past it: diverged", **POS)
-    dq_bound: float = setting("float", 1000.0, unit="rad/s", doc="|dq| past it: diverged", **POS)
-    tilt_bound: float = setting(
-        "float", 1.0, unit="rad", doc="a free base tilted past it: diverged", **POS
-    )
-    position_bound: float = setting(
-        "float", 10.0, unit="m", doc="a free base this far from its set point: diverged", **POS
-    )
-    rtol: float = setting("float", 1e-6, doc="adaptive solvers' relative tolerance", **POS)
-    atol: float = setting("float", 1e-8, doc="adaptive solvers' absolute tolerance", **POS)
-    max_steps: int = 1_000_000
-    precision: str = setting(
-        "str", "compensated", choices=PRECISIONS,
-        doc="float32 (plain, an approximation), compensated (float32 arithmetic with "
-        "compensated accumulation: the default) or float64",
-    )  # fmt: skip
-
-    def __post_init__(self):
-        if self.precision not in PRECISIONS:
-            raise ValueError(
-                f"sim.precision: expected one of {', '.join(map(repr, PRECISIONS))}, "
-                f"got {self.precision!r}"
-            )
-        if not (self.dt > 0 and math.isfinite(self.dt)):
-            raise ValueError(f"sim.dt: expected a finite value > 0, got {self.dt}")
-        if not (self.t_final > 0 and math.isfinite(self.t_final)):
-            raise ValueError(f"sim.t_final: expected a finite value > 0, got {self.t_final}")
-        if self.dt > self.t_final:
-            raise ValueError(f"sim.dt: expected dt <= t_final ({self.t_final}), got {self.dt}")
-        if self.solver_type is None:
-            raise ValueError(
-                f"sim.solver: expected one of {sorted(FIXED_STEP) + sorted(ADAPTIVE)}, "
-                f"got {self.solver!r}"
-            )
-        _whole(self.t_final / self.dt, "sim.dt", "a step that divides t_final")
-        _whole(self.save_dt / self.dt, "sim.save_dt", "a whole multiple of dt")
-        if self.n_steps % self.save_every:
-            raise ValueError("sim.save_dt: expected a save interval that divides t_final")
-        if not (0 <= self.settle_time < self.t_final):
-            raise ValueError(
-                f"sim.settle_time: expected 0 <= settle_time < t_final, got {self.settle_time}"
-            )
-        if self.control_rate_hz < 0:
-            raise ValueError(
-                f"controller.control_rate_hz: expected >= 0, got {self.control_rate_hz}"
-            )
-        for rate, key in (
-            (self.control_rate_hz, "controller.control_rate_hz"),
-            (self.flight_rate_hz, "flight.rate_hz"),
-        ):
-            problem = rate_problem(rate, self.dt, key)
-            if problem:
-                raise ValueError(problem)
-
-    @property
-    def n_steps(self) -> int:
-        return int(round(self.t_final / self.dt))
-
-    @property
-    def save_every(self) -> int:
-        return max(1, int(round(self.save_dt / self.dt)))
-
-    @property
-    def n_save(self) -> int:
-        return self.n_steps // self.save_every
-
-    @property
-    def settle_step(self) -> int:
-        return int(round(self.settle_time / self.dt))
-
-    @property
-    def hold_steps(self) -> int:
-        return sample_steps(self.control_rate_hz, self.dt)
-
-    @property
-    def flight_hold_steps(self) -> int | None:
-        """A free base's flight controller's steps per sample (None: continuous)."""
-        return sample_steps(self.flight_rate_hz, self.dt) or None
-
-    @property
-    def solver_type(self) -> type | None:
-        """The solver's class (None for an unknown name or class)."""
-        if isinstance(self.solver, str):
-            return FIXED_STEP.get(self.solver) or ADAPTIVE.get(self.solver)
-        known = (*FIXED_STEP.values(), *ADAPTIVE.values())
-        return self.solver if isinstance(self.solver, type) and self.solver in known else None
-
-    @property
-    def fixed_step(self) -> bool:
-        return self.solver_type in FIXED_STEP.values()
-
-    @property
-    def dtype(self):
-        """The dtype every array of the run is built in (:func:`precision_dtype`)."""
-        return precision_dtype(self.precision)
-
-    @property
-    def compensated(self) -> bool:
-        return self.precision == "compensated"
-
-    def check_dtype(self, dtype) -> None:
-        """Raise unless a scenario of ``dtype`` is what this precision runs (no silent casts)."""
-        if jnp.dtype(dtype) != jnp.dtype(self.dtype):
-            raise ValueError(
-                f"sim.precision: {self.precision!r} runs {jnp.dtype(self.dtype).name} scenarios, "
-                f"got one built in {jnp.dtype(dtype).name}"
-                + (
-                    " (a float64 scenario needs JAX's 64-bit mode on when it is built: "
-                    "jax.config.update('jax_enable_x64', True))"
-                    if self.precision == "float64"
-                    else ""
-                )
-            )
-
-
-def sample_steps(rate_hz: float, dt: float) -> int:
-    """Steps of ``dt`` (s) per sample of a controller sampled at ``rate_hz`` (0: continuous)."""
-    return 0 if rate_hz <= 0 else int(round(1.0 / (rate_hz * dt)))
-
-
-def rate_problem(rate_hz: float, dt: float, key: str) -> str | None:
-    """What is wrong with a sample rate (``key``'s, Hz; 0: continuous) at the step ``dt``: its
-    period must be a whole number of steps, at least one (None: nothing)."""
-    if rate_hz == 0:
-        return None
-    steps = 1.0 / (rate_hz * dt)
-    if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
-        return (
-            f"{key}: expected a rate whose period is a whole number of sim.dt steps "
-            f"({dt:g} s) and at most 1/sim.dt, got {rate_hz:g} Hz ({steps:.6g} steps)"
-        )
-    return None
-
-
-def _whole(x: float, key: str, what: str) -> None:
-    if abs(x - round(x)) > 1e-6 * max(1.0, abs(x)) or round(x) < 1:
-        raise ValueError(f"{key}: expected {what}, got a ratio of {x:.6g}")
 
 
 #: Per-joint metrics, each (2,), the fields named by :data:`~.metrics.METRIC_NAMES` (see
@@ -458,31 +265,12 @@ def _finish(settings: SimSettings, scenario: Scenario, carry) -> Metrics:
     return _finalize(settings, quad, metrics, accT.status)
 
 
-def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
-    """``step(n, carry, scenario) -> carry``: one solver step of one trajectory and the
-    metrics' accumulators, on the flat carry ``(y, lo, acc)`` of :func:`_loop_start`. Pure;
-    closes over static values only (so it can go through
-    :func:`~ara_jax.sim.adjoint.fixed_step_loop`).
-
-    The solver's increment ``dy`` is added to the state by compensated summation at
-    ``precision = "compensated"`` (``lo`` the compensation), plainly otherwise. The torque and
-    |e| over the step come from ``dy`` itself (the quadratures' increments divided by dt), never
-    from the difference of two large running integrals, which in float32 loses digits.
-    """
-    solver = settings.solver_type(dt=settings.dt)
+def _sampled_control(layout: FlatLayout, dt, hold: int, comp: bool, add):
+    """``control_update(n, t0, y, lo, acc, scen) -> (y, lo, acc)``: the sampled controller's
+    part of step ``n`` of :func:`_make_step` (every ``hold`` steps of ``dt``; ``add`` the
+    state's (compensated, where ``comp``) sum)."""
     n_ctrl = layout.n_ctrl
-    term = diffrax.ODETerm(scalar_field)
-    dt = jnp.asarray(settings.dt, dtype)
-    hold = settings.hold_steps
-    sampled = hold > 0
-    settle_step = settings.settle_step
-    comp = settings.compensated
     where = jnp.where
-    zero = jnp.zeros((), dtype)  # not a Python 0.0: jnp.where would make it a float64 constant
-
-    def add(x, x_lo, dx):
-        """``x + dx``: compensated ``(x', lo')``, or plain ``(x + dx, x_lo)``."""
-        return two_sum_add(x, x_lo, dx) if comp else (x + dx, x_lo)
 
     def control_update(n, t0, y, lo, acc, scen):
         """Sampled control: at a sample instant, the sensor's reading, the new limited command
@@ -513,6 +301,58 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
         tau_hold = tuple(where(now, a, b) for a, b in zip(tau, acc.hold))
         return y, lo, acc._replace(hold=tau_hold)
 
+    return control_update
+
+
+def _divergence_check(settings: SimSettings, layout: FlatLayout, dtype):
+    """``diverges(y1) -> (bad, finite)`` of :func:`_make_step`: the new flat state out of
+    ``settings``' bounds or non-finite."""
+
+    def diverges(y1):
+        """``(bad, finite)`` of the new state: out of the bounds or non-finite (q, dq and the
+        torque integral: a blow-up of the controller state shows in the torque)."""
+        quad1 = y1[layout.quad]
+        watch = (*y1[:ARM_STATES], quad1[QUAD_TAU], quad1[QUAD_TAU + 1])
+        finite = jnp.all(jnp.isfinite(jnp.stack(watch)))
+        out = jnp.maximum(jnp.abs(y1[0]), jnp.abs(y1[1])) > settings.q_bound
+        out = out | (jnp.maximum(jnp.abs(y1[2]), jnp.abs(y1[3])) > settings.dq_bound)
+        bad = ~finite | out
+        # Computed once and shared: every state's select below reads the flag, and XLA had
+        # copied the whole check (y1 of q and dq, |.|, the bounds) into each of them (~170
+        # times a step). A square root is an op XLA does not duplicate (sqrt of 0 or 1 is
+        # exact); ara_jax._materialize's division is rewritten away for this value.
+        return jnp.sqrt(bad.astype(dtype)) > 0, finite
+
+    return diverges
+
+
+def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
+    """``step(n, carry, scenario) -> carry``: one solver step of one trajectory and the
+    metrics' accumulators, on the flat carry ``(y, lo, acc)`` of :func:`_loop_start`. Pure;
+    closes over static values only (so it can go through
+    :func:`~ara_jax.sim.adjoint.fixed_step_loop`).
+
+    The solver's increment ``dy`` is added to the state by compensated summation at
+    ``precision = "compensated"`` (``lo`` the compensation), plainly otherwise. The torque and
+    |e| over the step come from ``dy`` itself (the quadratures' increments divided by dt), never
+    from the difference of two large running integrals, which in float32 loses digits.
+    """
+    solver = settings.solver_type(dt=settings.dt)
+    term = diffrax.ODETerm(scalar_field)
+    dt = jnp.asarray(settings.dt, dtype)
+    hold = settings.hold_steps
+    sampled = hold > 0
+    settle_step = settings.settle_step
+    comp = settings.compensated
+    where = jnp.where
+    zero = jnp.zeros((), dtype)  # not a Python 0.0: jnp.where would make it a float64 constant
+
+    def add(x, x_lo, dx):
+        """``x + dx``: compensated ``(x', lo')``, or plain ``(x + dx, x_lo)``."""
+        return two_sum_add(x, x_lo, dx) if comp else (x + dx, x_lo)
+
+    control_update = _sampled_control(layout, dt, hold, comp, add)
+
     def integrate(t0, t1, y, lo, args):
         """One solver step of the flat state: ``(y1, lo1, dy)``."""
         dy = solver.increment(term, t0, t1, y, args)
@@ -529,20 +369,7 @@ def _make_step(settings: SimSettings, layout: FlatLayout, dtype):
         )  # fmt: skip
         return tuple(m.step(acc, view) for m, acc in zip(METRICS, metrics))
 
-    def diverges(y1):
-        """``(bad, finite)`` of the new state: out of the bounds or non-finite (q, dq and the
-        torque integral: a blow-up of the controller state shows in the torque)."""
-        quad1 = y1[layout.quad]
-        watch = (*y1[:ARM_STATES], quad1[QUAD_TAU], quad1[QUAD_TAU + 1])
-        finite = jnp.all(jnp.isfinite(jnp.stack(watch)))
-        out = jnp.maximum(jnp.abs(y1[0]), jnp.abs(y1[1])) > settings.q_bound
-        out = out | (jnp.maximum(jnp.abs(y1[2]), jnp.abs(y1[3])) > settings.dq_bound)
-        bad = ~finite | out
-        # Computed once and shared: every state's select below reads the flag, and XLA had
-        # copied the whole check (y1 of q and dq, |.|, the bounds) into each of them (~170
-        # times a step). A square root is an op XLA does not duplicate (sqrt of 0 or 1 is
-        # exact); ara_jax._materialize's division is rewritten away for this value.
-        return jnp.sqrt(bad.astype(dtype)) > 0, finite
+    diverges = _divergence_check(settings, layout, dtype)
 
     def one_step(n, carry, scen):
         """One solver step and the metrics' accumulators; pure in (n, carry, scen)."""
@@ -655,66 +482,6 @@ def reference_peak_torque(scenario: Scenario, settings: SimSettings, step: float
     ts = jnp.linspace(0.0, settings.t_final, n + 1, dtype=jnp.result_type(scenario.q0))
     tau = jax.vmap(lambda t: required_torque(scenario, t))(ts)
     return jnp.max(jnp.abs(tau), axis=0)
-
-
-class AbstractAdjoint(eqx.Module):
-    """How reverse-mode gradients go through the fixed-step loop of :func:`simulate_batch`
-    (values are the same whichever is used), as diffrax passes ``adjoint=...`` objects."""
-
-    @abc.abstractmethod
-    def batch_metrics(self, scenarios: Scenario, settings: SimSettings) -> Metrics:
-        """Metrics of a batch (every leaf of ``scenarios`` with a leading axis B)."""
-
-
-class CheckpointAdjoint(AbstractAdjoint):
-    """``vmap`` of :func:`simulate_trajectory`: JAX's transpose of the loop, one state kept per
-    save interval; forward mode (``jax.jvp``) works too. Also used for adaptive solvers."""
-
-    def batch_metrics(self, scenarios, settings):
-        return jax.vmap(lambda s: simulate_trajectory(s, settings, False).metrics)(scenarios)
-
-
-class DiscreteAdjoint(AbstractAdjoint):
-    """The discrete adjoint of :mod:`ara_jax.sim.adjoint`, run on the whole batch at once
-    (the step is ``vmap`` of the one-trajectory step): about ``2 sqrt(steps)`` states of memory;
-    reverse mode only. The tuner's reverse-mode gradients use it. An adaptive solver falls back
-    to :class:`CheckpointAdjoint`."""
-
-    def batch_metrics(self, scenarios, settings):
-        if not settings.fixed_step:
-            return CheckpointAdjoint().batch_metrics(scenarios, settings)
-        carry0, prepared = jax.vmap(lambda s: _loop_start(s, settings))(scenarios)
-        y0 = carry0[0]
-        step = _make_step(settings, FlatLayout.of(y0, scenarios), y0[0].dtype)
-        step_b = jax.vmap(step, in_axes=(None, 0, 0))
-        n = settings.n_steps
-        carryT = fixed_step_loop(step_b, carry0, prepared, n, block_length(n))
-        return jax.vmap(lambda s, c: _finish(settings, s, c))(scenarios, carryT)
-
-
-#: The spellings ``simulate_batch`` also takes for its strategies (names kept from version 0.1).
-ADJOINTS = {"checkpoint": CheckpointAdjoint, "discrete": DiscreteAdjoint}
-
-
-def simulate_batch(
-    scenarios: Scenario,
-    settings: SimSettings,
-    adjoint: AbstractAdjoint | str | None = None,
-) -> Metrics:
-    """Metrics of a batch of scenarios: every leaf of ``scenarios`` has a leading axis B.
-
-    ``adjoint``: an :class:`AbstractAdjoint` (:class:`CheckpointAdjoint`, the default, or
-    :class:`DiscreteAdjoint`), or its name in :data:`ADJOINTS`.
-    """
-    if adjoint is None:
-        adjoint = CheckpointAdjoint()
-    if isinstance(adjoint, str):
-        if adjoint not in ADJOINTS:
-            raise ValueError(f"adjoint: expected one of {tuple(ADJOINTS)}, got {adjoint!r}")
-        adjoint = ADJOINTS[adjoint]()
-    if not isinstance(adjoint, AbstractAdjoint):
-        raise TypeError(f"adjoint: expected an AbstractAdjoint, got {type(adjoint).__name__}")
-    return adjoint.batch_metrics(scenarios, settings)
 
 
 def _simulate_adaptive(scenario: Scenario, settings: SimSettings) -> SimOutput:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from ..sim.simulate import AbstractAdjoint, DiscreteAdjoint
+from ..sim.adjoints import AbstractAdjoint, DiscreteAdjoint
 
 __all__ = [
     "forward_value_and_grad",

@@ -14,11 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..sim.adjoints import AbstractAdjoint, simulate_batch
 from ..sim.free_flight import free_outcome
 from ..sim.free_metrics import ee_error
 from ..sim.loops import AbstractLoop, loop_of
 from ..sim.params import ScenarioParams, build, build_free
-from ..sim.simulate import AbstractAdjoint, SimSettings, simulate_batch
+from ..sim.simulate import SimSettings
 from .gradients import AbstractGradient, AutoGradient
 from .params import AbstractParam, apply_params
 
