@@ -244,3 +244,63 @@ def test_no_module_asks_whether_the_body_flies():
 def test_the_word_check_can_fail(tmp_path):
     (tmp_path / "a.py").write_text("x = 1\nif base.flies:\n    pass\n")
     assert _word_lines(tmp_path, "flies") == [("a.py", 2)]
+
+
+#: The longest function the package allows: one that fits on a screen. The argument parser's
+#: table (app/main.py::build_parser) is data, one entry a command, and is exempt.
+MAX_FUNCTION_LINES = 100
+MAX_MODULE_LINES = 600
+EXEMPT_FUNCTIONS = {("app/main.py", "build_parser")}
+
+
+def _sizes(root: Path):
+    """``(modules over the limit, functions over the limit)``: ``(file, lines)`` and ``(file,
+    function, lines)`` of the package's modules."""
+    big_modules, big_functions = [], []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        text = path.read_text()
+        n = len(text.splitlines())
+        if n > MAX_MODULE_LINES:
+            big_modules.append((rel, n))
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES and (rel, node.name) not in EXEMPT_FUNCTIONS:
+                    big_functions.append((rel, node.name, lines))
+    return big_modules, big_functions
+
+
+@pytest.mark.check
+def test_modules_and_functions_fit_their_limits():
+    """No module of the package over 600 lines, no function over 100 (one idea a file, a
+    function on a screen)."""
+    assert _sizes(Path(graph_mod.ROOT)) == ([], [])
+
+
+@pytest.mark.check
+def test_the_size_check_can_fail(tmp_path):
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_FUNCTION_LINES))
+    (tmp_path / "a.py").write_text(f"def long():\n{body}\n" + "\n" * MAX_MODULE_LINES)
+    modules, functions = _sizes(tmp_path)
+    assert modules == [("a.py", MAX_MODULE_LINES + MAX_FUNCTION_LINES + 1)]
+    assert functions == [("a.py", "long", MAX_FUNCTION_LINES + 1)]
+
+
+@pytest.mark.check
+def test_the_code_and_docs_speak_of_themselves_not_of_issue_numbers():
+    """No ``#NN`` or "issue NN" in the package's text or the documentation: the code and the
+    docs say what things are, not in which order they were asked for."""
+    import re
+
+    pattern = re.compile(r"\bissue #?\d+|(?<![\w&/])#\d{2,}\b")
+    repo = Path(graph_mod.ROOT).parent
+    paths = [*Path(graph_mod.ROOT).rglob("*.py"), *(repo / "docs").glob("*.md"),
+             repo / "README.md"]  # fmt: skip
+    found = [
+        (p.relative_to(repo).as_posix(), i)
+        for p in paths
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert found == []

@@ -99,11 +99,10 @@ BAD = [
     ),
     ("rotors", "thrust_max = [50.0, 50.0]", "rotors.thrust_max: expected one number or 8"),
     ("rotors", "thrust_max = 20.0", "rotors.thrust_max: hovering level with the arm at"),
-    ("sim", "solver = 'heun'", "sim.solver: a free base runs the manifold"),
+    ("sim", "solver = 'tsit5'", "sim.solver: a free base runs a manifold Runge-Kutta step"),
     ("actuator", "rate_max = [1e4, 1e4]", "controller.control_rate_hz: actuator.rate_max limits"),
     ("sensor", "q_noise_std = [1e-4, 1e-4]", "controller.control_rate_hz: a [sensor] reads"),
     ("flight", "rate_hz = 300.0", "flight.rate_hz: expected a rate whose period is a whole"),
-    ("sim", "precision = 'compensated'", "sim.precision: a free base runs in 'float64'"),
 ]
 
 

@@ -171,3 +171,73 @@ def test_vectorised_sincos_is_within_two_roundings_in_float64():
         assert err.max() <= 2.0, err.max()
     ds, dc = jax.jvp(sincos_vectorised, (jnp.asarray(0.7),), (jnp.asarray(1.0),))[1]
     assert abs(float(ds) - np.cos(0.7)) < 1e-15 and abs(float(dc) + np.sin(0.7)) < 1e-15
+
+
+def _spinning_run(solver, h, T=0.4, compensated=False, dtype=jnp.float64):
+    """The 2-link robot of the tests above tumbling under held thrusts and torques (body rates
+    near 1 rad/s, so the attitude's group matters), ``T`` s at step ``h`` with ``solver``: the
+    final state (concatenated, float64)."""
+    from ara_jax.sim.solvers import ManifoldRK
+
+    r = robot(2, seed=9, payload=0.6)
+    u = jnp.asarray([0.3, -0.2, 0.1, 0.0, 0.0, 95.0, 2.0, -1.0], dtype)
+    x0 = fl.FreeState(
+        *(jnp.asarray(a, dtype) for a in ([0, 0, 1], [1, 0, 0, 0], [0.2, 0, 0], [0.9, 0.6, -0.7],
+                                          [0.4, -0.6], [0.5, 0.2]))
+    )  # fmt: skip
+    r = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype) if eqx.is_inexact_array(a) else a, r)
+    assert isinstance(solver, ManifoldRK)
+
+    def run(x0):
+        sf = fs.unpack(r)
+        field = lambda y, z, c: (fs.accelerations(sf, y, _tuple(u)), ())  # noqa: E731
+        hh = jnp.asarray(h, dtype)
+        if compensated:
+            lo0 = solver.zero_lo(fs.unpack_state(x0), ())
+
+            def step(c, _):
+                x, lo = c
+                x, _, lo = solver.compensated_step(field, x, (), hh, lo)
+                return (x, lo), None
+
+            xs = jax.lax.scan(step, (fs.unpack_state(x0), lo0), None, length=round(T / h))[0][0]
+        else:
+            step = lambda x, _: (solver.step(field, x, (), hh)[0], None)  # noqa: E731
+            xs = jax.lax.scan(step, fs.unpack_state(x0), None, length=round(T / h))[0]
+        return jnp.concatenate(fs.pack_state(xs, x0))
+
+    return np.asarray(jax.jit(run)(x0), np.float64)
+
+
+@pytest.mark.parametrize("name", ["euler", "heun", "rk4"])
+def test_each_manifold_step_converges_at_its_order(name):
+    """Each manifold Runge-Kutta step of ``sim.solver`` (sim/solvers.py::MANIFOLD) on a tumbling
+    robot: halving the step divides its error against a fine RK4 reference by 2^order (the
+    measured order within 0.35 of the declared one), and the quaternion stays unit."""
+    from ara_jax.sim.solvers import MANIFOLD
+
+    solver = MANIFOLD[name]
+    ref = _spinning_run(MANIFOLD["rk4"], 1e-3 / 16)
+    h = {"euler": 1e-3, "heun": 4e-3, "rk4": 2e-2}[name]  # steps whose error sits far above
+    errs = [np.abs(_spinning_run(solver, hh) - ref).max() for hh in (h, h / 2)]  # rounding
+    measured = np.log2(errs[0] / errs[1])
+    assert abs(measured - solver.order) < 0.35, (name, errs, measured)
+    final = _spinning_run(solver, h / 2)
+    assert abs(np.linalg.norm(final[3:7]) - 1.0) < 1e-12
+
+
+def test_the_compensated_manifold_step_keeps_float32_near_float64():
+    """20,000 RK4 steps of 1e-4 s of the tumbling robot in float32 against float64: with the
+    vector states accumulated by two-sum (``sim.precision = "compensated"`` on a free base) the
+    body rates and the joints stay 20x closer to float64's than plain float32's (measured
+    about 100x: 6.8e-6 against 6.6e-4 rad/s, 8e-7 against 1e-4 rad, 3e-6 against 9.7e-4
+    rad/s). The attitude is composed, not summed, and keeps float32's rounding; the position
+    and velocity follow it (the thrust turns with the body) and gain nothing here."""
+    from ara_jax.sim.solvers import MANIFOLD
+
+    rk4, h, T = MANIFOLD["rk4"], 1e-4, 2.0
+    ref = _spinning_run(rk4, h, T)
+    plain = np.abs(_spinning_run(rk4, h, T, dtype=jnp.float32) - ref)
+    comp = np.abs(_spinning_run(rk4, h, T, compensated=True, dtype=jnp.float32) - ref)
+    for name, part in (("w", slice(10, 13)), ("q", slice(13, 15)), ("dq", slice(15, 17))):
+        assert comp[part].max() * 20 < plain[part].max(), (name, comp[part], plain[part])

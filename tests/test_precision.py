@@ -296,3 +296,59 @@ def test_large_chunk_equals_small_chunk(base):
     whole = f(num, base).metrics.rms_error
     parts = [f(num[i : i + 1000], base).metrics.rms_error for i in range(0, 40000, 1000)]
     np.testing.assert_allclose(whole, np.concatenate(parts), rtol=1e-4)
+
+
+# --------------------------------------------------------------------------- the whole robot
+_FREE = {"plant.model": "physical", "plant.mount": [0.0, 0.0, -0.15], "plant.payload_mass": 1.0,
+         "controller.kind": "adaptive_rbf", "base.motion": "free", "flight.kind": "geometric",
+         "flight.position": [0.0, 0.0, 2.0], "disturbance.sign": "tanh",
+         "disturbance.sign_width": 0.01, "wind.force": [5.0, 0.0, 0.0],
+         "rotors.time_constant": 0.02, "sim.save_dt": 0.01}  # fmt: skip
+
+
+def _free_run(precision: str, t_final: float):
+    from helpers import nested
+
+    from ara_jax.config.build import build_free_scenario
+    from ara_jax.sim.free_flight import free_outcome
+
+    cfg = resolve(nested({**_FREE, "sim.precision": precision, "sim.t_final": t_final,
+                          "sim.settle_time": min(1.0, t_final / 2)}))  # fmt: skip
+    settings = sim_settings(cfg)
+    sc = build_free_scenario(cfg, config_dtype(cfg))
+    return cfg, settings, sc, jax.jit(lambda s: free_outcome(s, settings))
+
+
+def test_a_free_base_takes_the_compensated_precision_in_float32():
+    """``sim.precision = "compensated"`` means on a free base what it means on a prescribed one:
+    float32 arithmetic with the state accumulated by two-sum. Its compiled program holds no
+    float64 value (the lowered one has Python scalars' float64 constants, ``jnp.clip(x, 0.0,
+    ...)`` and the like, each converted to float32 where it is used and folded by XLA)."""
+    import re
+
+    cfg, settings, sc, run = _free_run("compensated", 0.02)
+    assert settings.compensated and settings.dtype == F32 and not cfg["sim.x64"]
+    hlo = run.lower(sc).compile().as_text()
+    assert [line for line in hlo.splitlines() if re.search(r"\bf64\[", line)] == []
+    assert re.search(r"\bf32\[", hlo)  # the check reads the types as the text writes them
+
+
+@pytest.mark.extended
+def test_the_free_base_compensated_run_agrees_with_float64():
+    """The whole robot's closed loop for 3 s (case 7.2 on the adaptive RBF arm, geometric flight,
+    wind, rotor lags): compensated float32 against float64, its joint angles and body position
+    at least 5x closer than plain float32's (measured: 1.0e-5 against 2.4e-4 rad, 1.3e-6 against
+    4.2e-5 m), and its headline metric the same to 1e-5 relative."""
+    runs = {p: _free_run(p, 3.0) for p in ("float64", "float32", "compensated")}
+    out = {p: r[3](r[2]) for p, r in runs.items()}
+    ref = out["float64"][1].state
+
+    def err(p, field):
+        got = np.asarray(getattr(out[p][1].state, field), np.float64)
+        return np.abs(got - np.asarray(getattr(ref, field))).max()
+
+    for field in ("q", "p"):
+        assert err("compensated", field) * 5 < err("float32", field), field
+    m64 = float(out["float64"][0]["ee_error_rms_settled"])
+    np.testing.assert_allclose(float(out["compensated"][0]["ee_error_rms_settled"]), m64,
+                               rtol=1e-5)  # fmt: skip

@@ -22,6 +22,7 @@ from ..model.base import BASE_KINDS
 from ..sim.hardware import MIN_LAG_STEPS
 from ..sim.loops import LOOPS, AbstractLoop
 from ..sim.simulate import rate_problem
+from ..sim.solvers import MANIFOLD
 
 __all__ = [
     "FREE_TABLES",
@@ -61,7 +62,8 @@ def config_loop(cfg: dict) -> AbstractLoop:
 FREE_TABLES = tuple(dict.fromkeys(t for cls in BASE_KINDS.values() for t in cls.tables))
 #: The initial-state keys some base kind reads beyond the arm's (``AbstractBaseParams.initial``).
 FREE_INITIAL = tuple(dict.fromkeys(k for cls in BASE_KINDS.values() for k in cls.initial))
-#: The solver a free base runs: the Runge-Kutta-Munthe-Kaas RK4 on the attitude's manifold.
+#: The solver a free base runs unless ``sim.solver`` says otherwise: the Runge-Kutta-Munthe-Kaas
+#: RK4 on the attitude's manifold (``sim/solvers.py::MANIFOLD`` has Euler and Heun too).
 FREE_SOLVER = "rk4"
 
 
@@ -140,22 +142,19 @@ def resolve_free(
     }
     for name, default in given.items():
         out[f"initial.{name}"] = values.get(f"initial.{name}", default)
-    # The free loop's own settings.
+    # The free loop's own settings: a manifold Runge-Kutta step (RK4 unless asked), float64
+    # unless asked (compensated: float32 with two-sum accumulation, as on a prescribed base).
     solver = values.get("sim.solver", FREE_SOLVER)
-    if solver != FREE_SOLVER:
+    if solver not in MANIFOLD:
         problems.append(
-            f"sim.solver: a free base runs the manifold Runge-Kutta step; expected "
-            f"{FREE_SOLVER!r}, got {solver!r}"
+            f"sim.solver: a free base runs a manifold Runge-Kutta step (the attitude on its "
+            f"group); expected one of {', '.join(repr(k) for k in MANIFOLD)}, got {solver!r}"
         )
-    out["sim.solver"] = FREE_SOLVER
+        solver = FREE_SOLVER
+    out["sim.solver"] = solver
     precision = values.get("sim.precision", "float64")
     if values.get("sim.x64"):
         precision = "float64"
-    if precision == "compensated":
-        problems.append(
-            "sim.precision: a free base runs in 'float64' (the default) or 'float32'; the "
-            "compensated sums are the prescribed loop's, got 'compensated'"
-        )
     out["sim.precision"] = precision
     out["sim.x64"] = precision == "float64"
     _check_rate(out, problems)

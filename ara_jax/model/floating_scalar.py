@@ -41,6 +41,11 @@ __all__ = [
     "quat_integrate",
     "dexp_inv",
     "rk4_step",
+    "rkmk_increments",
+    "rkmk_apply",
+    "RK4_TABLEAU",
+    "HEUN_TABLEAU",
+    "EULER_TABLEAU",
 ]
 
 _RB0 = tuple(tuple(float(x) for x in row) for row in R_B0)
@@ -372,9 +377,14 @@ def dexp_inv(theta, w):
     return s.vadd(s.vadd(w, s.vscale(0.5, tw)), s.vscale(1.0 / 12.0, s.cross(theta, tw)))
 
 
-_RK4_A = (0.5, 0.5, 1.0, 0.0)
-_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
-_RK4_C = (0.0, 0.5, 0.5, 1.0)
+#: Explicit Runge-Kutta tableaux whose every stage reads only the one before (the form the
+#: manifold step's single stage loop takes), each ``(A, B, C)``: ``A[i]`` the next stage's offset
+#: from the step's start along stage i's slope (a fraction of h; the last unused), ``B[i]`` stage
+#: i's weight, ``C[i]`` its time (a fraction of h). Orders 4, 2 and 1.
+RK4_TABLEAU = ((0.5, 0.5, 1.0, 0.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0),
+               (0.0, 0.5, 0.5, 1.0))  # fmt: skip
+HEUN_TABLEAU = ((1.0, 0.0), (0.5, 0.5), (0.0, 1.0))
+EULER_TABLEAU = ((0.0,), (1.0,), (0.0,))
 
 
 def _axpy(y, a, d):
@@ -385,17 +395,34 @@ def _axpy(y, a, d):
     return s.add(y, s.mul(a, d))
 
 
-def rk4_step(field, x0: ScalarState, aux0: tuple, h, lie: bool = True):
-    """One step of the manifold Runge-Kutta method (:func:`.floating.rk4_step`) on scalars.
+class _Stages(NamedTuple):
+    """The stage loop's carry: the next stage's state ``x`` and auxiliaries ``z``, its attitude
+    offset ``theta`` in the algebra, and the weighted sums so far of the rates ``(v, dtheta,
+    dq)``, the accelerations ``(dv, dw, ddq)`` and the auxiliaries' rates."""
+
+    x: ScalarState
+    z: tuple
+    theta: tuple
+    d_rates: tuple
+    d_accs: tuple
+    d_aux: tuple
+
+
+def rkmk_increments(field, x0: ScalarState, aux0: tuple, h, tableau=RK4_TABLEAU, lie=True):
+    """The stages of one step of the manifold Runge-Kutta (Munthe-Kaas) method of ``tableau``
+    (:data:`RK4_TABLEAU`, :data:`HEUN_TABLEAU`, :data:`EULER_TABLEAU`) on scalars, and what
+    they add over the step: ``((dp, dtheta, dq), (dv, dw, ddq), daux)``, ``dtheta`` the
+    attitude's increment in the Lie algebra (rad, body axes) and the rest vector increments.
 
     ``field(x, aux, c) -> ((dv, dw, ddq), daux)`` at the stage's state, ``c`` its time since
-    the step's start (a fraction of ``h``: 0, h/2, h/2, h); ``aux`` a tuple (nested) of scalars
-    in a vector space that move with the robot. The four stages run as one loop (``lax.scan``),
-    so the program holds the field once. Returns ``(x1, aux1)``."""
+    the step's start (a fraction of ``h``: for RK4 0, h/2, h/2, h); ``aux`` a tuple (nested) of
+    scalars in a vector space that move with the robot. The stages run as one loop
+    (``lax.scan``), so the program holds the field once. ``lie``: the slope of the attitude's
+    coordinates through ``dexp^-1`` (the Munthe-Kaas correction; False: the body rate itself)."""
     dtype = jnp.result_type(x0.v[0])
-    coef = tuple(jnp.asarray(c, dtype) * h for c in (_RK4_A, _RK4_B, _RK4_C))
+    coef = tuple(jnp.asarray(c, dtype) * h for c in tableau)
 
-    def stage(carry, co):
+    def stage(carry: _Stages, co):
         x, z, theta, d_rates, d_accs, d_aux = carry
         a, b, c = co
         (dv, dw, ddq), dz = field(x, z, c)
@@ -412,13 +439,19 @@ def rk4_step(field, x0: ScalarState, aux0: tuple, h, lie: bool = True):
             q=_axpy(x0.q, a, x.dq),
             dq=_axpy(x0.dq, a, ddq),
         )
-        return (x, _axpy(aux0, a, dz), theta, d_rates, d_accs, d_aux), None
+        return _Stages(x, _axpy(aux0, a, dz), theta, d_rates, d_accs, d_aux), None
 
     zeros = lambda t: jax.tree_util.tree_map(lambda v: jnp.zeros((), dtype), t)  # noqa: E731
     d0 = zeros((x0.v, x0.w, x0.dq))
-    init = (x0, aux0, zeros(x0.w), d0, d0, zeros(aux0))
+    init = _Stages(x0, aux0, zeros(x0.w), d0, d0, zeros(aux0))
     out, _ = jax.lax.scan(stage, init, coef)
-    (dp, dth, dqq), (dv, dw, ddq), dz = out[3], out[4], out[5]
+    return out.d_rates, out.d_accs, out.d_aux
+
+
+def rkmk_apply(x0: ScalarState, aux0: tuple, increments):
+    """``(x1, aux1)``: the state after a step's :func:`rkmk_increments` (the attitude composed
+    with the exponential of its increment, the rest added)."""
+    (dp, dth, dqq), (dv, dw, ddq), dz = increments
     x1 = ScalarState(
         p=s.vadd(x0.p, dp),
         quat=quat_integrate(x0.quat, dth),
@@ -428,3 +461,9 @@ def rk4_step(field, x0: ScalarState, aux0: tuple, h, lie: bool = True):
         dq=s.vadd(x0.dq, ddq),
     )
     return x1, _axpy(aux0, 1.0, dz)
+
+
+def rk4_step(field, x0: ScalarState, aux0: tuple, h, lie: bool = True):
+    """One step of the manifold RK4 (:func:`.floating.rk4_step`) on scalars: ``(x1, aux1)``
+    (:func:`rkmk_increments` of :data:`RK4_TABLEAU`, then :func:`rkmk_apply`)."""
+    return rkmk_apply(x0, aux0, rkmk_increments(field, x0, aux0, h, RK4_TABLEAU, lie))

@@ -39,6 +39,7 @@ from ..model.trig import sincos_vectorised
 from .free_metrics import free_metrics, joint_metrics
 from .hardware import Actuator, Sensor
 from .simulate import batched_as, diagnostics
+from .solvers import MANIFOLD, ManifoldRK, manifold_of
 
 __all__ = [
     "Wind",
@@ -389,9 +390,39 @@ def _arm_sample(sc: FreeFlightScenario, t, x: FreeState, aux: Aux, n, prev, hold
     return aux._replace(ctrl=ctrl), (jnp.where(now, u, prev), sens)
 
 
+def _start(sc: FreeFlightScenario, dt: float, arm_hold_steps: int | None):
+    """``(aux0, arm0)``: what moves with the robot at the start (:class:`Aux`) and the arm's
+    sampled controller's carry (its previous command and the sensor's memory; () when it runs
+    continuously). The rotors start at what the controller asks (a robot already flying), the
+    arm's motor lag at zero torque, as the prescribed loop's does."""
+    dtype = jnp.result_type(sc.x0.v)
+    k = sc.rotors.positions.shape[0]
+    lag0 = () if sc.time_constant is None else jnp.zeros(k, dtype)
+    arm_lag = sc.actuator is not None and sc.actuator.time_constant is not None
+    flight0 = tuple(jnp.asarray(a, dtype) for a in sc.flight.init(sc.x0))
+    aux0 = Aux(sc.arm.init(dtype), lag0, jnp.zeros(2, dtype) if arm_lag else (), flight0)
+    arm_sampled = arm_hold_steps is not None
+    t0 = jnp.zeros((), dtype)
+    n0 = jnp.zeros((), jnp.int32)
+    if sc.sensor is not None and not arm_sampled:
+        raise ValueError("a sensor reads the arm at its controller's samples: give arm_hold_steps")
+    z2 = (jnp.zeros((), dtype), jnp.zeros((), dtype))
+    arm0 = (jnp.zeros(2, dtype), (z2, z2) if sc.sensor is not None else ()) if arm_sampled else ()
+    if sc.time_constant is not None:
+        # The rotors' first thrust with the arm's first command as the loop will give it.
+        start = aux0._replace(thrust=jnp.zeros(k, dtype))
+        first_cmd = None
+        if arm_sampled:
+            start, (first_cmd, _) = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
+        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_cmd).cmd
+        aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
+    return aux0, arm0
+
+
 def simulate_free(
     sc: FreeFlightScenario, dt: float, steps: int, save_every: int, hold_steps=None,
-    arm_hold_steps: int | None = None,
+    arm_hold_steps: int | None = None, solver: ManifoldRK = MANIFOLD["rk4"],
+    compensated: bool = False,
 ):  # fmt: skip
     """Run ``steps`` steps of ``dt`` (s), saving every ``save_every`` steps (the start too):
     a :class:`FreeTrajectory` of ``steps // save_every + 1`` samples.
@@ -401,31 +432,19 @@ def simulate_free(
     of every ``hold_steps``-th step, from the state there, and its command held in between
     (zero-order hold, ``flight.rate_hz = 1 / (hold_steps dt)``). ``arm_hold_steps`` the same
     for the arm's controller (``controller.control_rate_hz``; :func:`_arm_sample`), its first
-    sample's previous command zero (the slew limit's start, as on a prescribed base)."""
+    sample's previous command zero (the slew limit's start, as on a prescribed base).
+
+    ``solver``: the manifold Runge-Kutta step (:data:`~.solvers.MANIFOLD`: Euler, Heun, RK4);
+    ``compensated``: its vector states accumulated by two-sum (``sim.precision =
+    "compensated"``, a float32 scenario), and the time read off the step count (one rounding,
+    as the prescribed loop's) instead of summed step by step."""
     dtype = jnp.result_type(sc.x0.v)
     k = sc.rotors.positions.shape[0]
-    lag0 = () if sc.time_constant is None else jnp.zeros(k, dtype)
-    # The arm's motor lag starts at zero torque, as the prescribed loop's does.
-    arm_lag = sc.actuator is not None and sc.actuator.time_constant is not None
-    flight0 = tuple(jnp.asarray(a, dtype) for a in sc.flight.init(sc.x0))
-    aux0 = Aux(sc.arm.init(dtype), lag0, jnp.zeros(2, dtype) if arm_lag else (), flight0)
     sampled = hold_steps is not None
     arm_sampled = arm_hold_steps is not None
     t0 = jnp.zeros((), dtype)
     n0 = jnp.zeros((), jnp.int32)
-    if sc.sensor is not None and not arm_sampled:
-        raise ValueError("a sensor reads the arm at its controller's samples: give arm_hold_steps")
-    z2 = (jnp.zeros((), dtype), jnp.zeros((), dtype))
-    arm0 = (jnp.zeros(2, dtype), (z2, z2) if sc.sensor is not None else ()) if arm_sampled else ()
-    if sc.time_constant is not None:
-        # The rotors start at what the controller asks (a robot already flying), with the
-        # arm's first command as the loop will give it.
-        start = aux0._replace(thrust=jnp.zeros(k, dtype))
-        first_cmd = None
-        if arm_sampled:
-            start, (first_cmd, _) = _arm_sample(sc, t0, sc.x0, start, n0, arm0, arm_hold_steps, dt)
-        cmd0 = _inputs(sc, t0, sc.x0, start, arm_held=first_cmd).cmd
-        aux0 = aux0._replace(thrust=jnp.clip(cmd0, 0.0, sc.thrust_max))
+    aux0, arm0 = _start(sc, dt, arm_hold_steps)
 
     def commands(t, x, aux, n, held, arm_held):
         """The commands in force over the step from here: a sampled controller's renewed at its
@@ -459,7 +478,7 @@ def simulate_free(
     def one(carry, _):
         # The state and the moving auxiliaries on scalars; a sampled controller's renewal reads
         # them as arrays (once a step, at its sample instant).
-        t, xs, zs, n, held, arm_held = carry
+        t, xs, zs, n, held, arm_held, lo = carry
         if sampled or arm_sampled:
             x, aux = fs.pack_state(xs, sc.x0), _aux_arrays(zs, aux0)
             aux, held, arm_held, h, arm = commands(t, x, aux, n, held, arm_held)
@@ -469,20 +488,26 @@ def simulate_free(
         else:
             h = arm = None
         field = lambda y, z, c: free_field_scalar(sc, sf, t + c, y, z, h, arm)  # noqa: E731
-        xs, zs = fs.rk4_step(field, xs, zs, h_dt)
-        return (t + dt, xs, zs, n + 1, held, arm_held), None
+        if compensated:
+            xs, zs, lo = solver.compensated_step(field, xs, zs, h_dt, lo)
+            t_next = (n + 1).astype(dtype) * h_dt
+        else:
+            xs, zs = solver.step(field, xs, zs, h_dt)
+            t_next = t + dt
+        return (t_next, xs, zs, n + 1, held, arm_held, lo), None
 
     def block(carry, _):
-        t, x, aux, n, held, arm_held = carry
-        inner = (t, fs.unpack_state(x), _aux_scalars(aux), n, held, arm_held)
-        t, xs, zs, n, held, arm_held = jax.lax.scan(one, inner, None, length=save_every)[0]
+        t, x, aux, n, held, arm_held, lo = carry
+        inner = (t, fs.unpack_state(x), _aux_scalars(aux), n, held, arm_held, lo)
+        t, xs, zs, n, held, arm_held, lo = jax.lax.scan(one, inner, None, length=save_every)[0]
         carry = (t, fs.pack_state(xs, sc.x0), _aux_arrays(zs, aux0), n, held, arm_held)
-        return carry, sample(*carry)
+        return (*carry, lo), sample(*carry)
 
     held0 = jnp.zeros(k, dtype) if sampled else ()
     first = sample(t0, sc.x0, aux0, n0, held0, arm0)
     x0, aux0, held0, arm0 = batched_as((sc.x0, aux0, held0, arm0), sc.x0.v)
-    carry0 = (t0, x0, aux0, n0, held0, arm0)
+    lo0 = solver.zero_lo(fs.unpack_state(x0), _aux_scalars(aux0)) if compensated else ()
+    carry0 = (t0, x0, aux0, n0, held0, arm0, lo0)
     _, rest = jax.lax.scan(block, carry0, None, length=steps // save_every)
     out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
     return FreeTrajectory(*out)
@@ -564,7 +589,9 @@ def free_outcome(sc: FreeFlightScenario, settings):
     and :func:`joint_metrics` of the saved samples, the trajectory a :class:`FreeTrajectory`."""
     hold = settings.flight_hold_steps
     arm_hold = settings.hold_steps or None  # the arm's sampled controller (a static size)
-    tr = simulate_free(sc, settings.dt, settings.n_steps, settings.save_every, hold, arm_hold)
+    solver = manifold_of(settings.solver)
+    tr = simulate_free(sc, settings.dt, settings.n_steps, settings.save_every, hold, arm_hold,
+                       solver, settings.compensated)  # fmt: skip
     m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
     m.update(joint_metrics(tr, sc, settings.settle_time))
     return m, tr

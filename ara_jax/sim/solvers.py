@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from diffrax import AbstractTerm, LocalLinearInterpolation
 
+from ..model import floating_scalar as fs
+
 __all__ = [
     "AbstractLeanSolver",
     "LeanEuler",
@@ -38,6 +40,9 @@ __all__ = [
     "compensated_add",
     "FIXED_STEP",
     "ADAPTIVE",
+    "ManifoldRK",
+    "MANIFOLD",
+    "manifold_of",
 ]
 
 
@@ -210,3 +215,71 @@ def compensated_add(y, lo, dy):
 
 FIXED_STEP = {"euler": LeanEuler, "heun": LeanHeun, "rk4": LeanRK4}
 ADAPTIVE = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8}
+
+
+class ManifoldRK(eqx.Module):
+    """An explicit Runge-Kutta-Munthe-Kaas step of the whole robot's state on scalars
+    (docs/free_flight.md §7): the body's attitude on its Lie group, a unit quaternion advanced
+    by the exponential of an increment in the algebra (each stage's slope through ``dexp^-1``),
+    every other state (position, velocities, joints, the auxiliaries: rotor lags, controller
+    states) in its vector space; the tableau's stages run as one loop
+    (:func:`~ara_jax.model.floating_scalar.rkmk_increments`). On a vector space it is the
+    classical method of the same ``name`` (:data:`FIXED_STEP`), of the same ``order``.
+
+    :meth:`step` adds the increments plainly; :meth:`compensated_step` adds every vector
+    state's by two-sum, carrying the low parts that rounding dropped (``sim.precision =
+    "compensated"``, as :class:`Compensated` does on the prescribed base); the attitude is
+    composed with a rotation and renormalised at every step, so it carries none."""
+
+    name: str = eqx.field(static=True)
+    tableau: tuple = eqx.field(static=True)
+    order: int = eqx.field(static=True)
+
+    def step(self, field, x0, aux0: tuple, h):
+        """``(x1, aux1)``: one step of ``h`` from ``(x0, aux0)`` (a
+        :class:`~ara_jax.model.floating_scalar.ScalarState` and a tuple of scalars) under
+        ``field(x, aux, c) -> ((dv, dw, ddq), daux)``."""
+        return fs.rkmk_apply(x0, aux0, fs.rkmk_increments(field, x0, aux0, h, self.tableau))
+
+    def compensated_step(self, field, x0, aux0: tuple, h, lo):
+        """``(x1, aux1, lo1)``: the same step with the vector states accumulated by two-sum;
+        ``lo = (lo_x, lo_aux)``, ``lo_x`` the low parts of ``(p, v, w, q, dq)`` (each a tuple of
+        scalars) and ``lo_aux`` of the auxiliaries (start both at zero: :meth:`zero_lo`)."""
+        (dp, dth, dqq), (dv, dw, ddq), dz = fs.rkmk_increments(field, x0, aux0, h, self.tableau)
+        lo_x, lo_aux = lo
+        vec, lo_x = compensated_add(
+            (x0.p, x0.v, x0.w, x0.q, x0.dq), lo_x, (dp, dv, dw, dqq, ddq)
+        )  # fmt: skip
+        aux1, lo_aux = compensated_add(aux0, lo_aux, dz)
+        p, v, w, q, dq = vec
+        x1 = fs.ScalarState(p=p, quat=fs.quat_integrate(x0.quat, dth), v=v, w=w, q=q, dq=dq)
+        return x1, aux1, (lo_x, lo_aux)
+
+    @staticmethod
+    def zero_lo(x0, aux0: tuple):
+        """The low parts of a compensated run's start: zeros of the vector states' structure
+        (made from the state itself, so that they are batched as it is)."""
+        zero = lambda a: a - a  # noqa: E731 - a 0 of the state's dtype and batching
+        vec = (x0.p, x0.v, x0.w, x0.q, x0.dq)
+        return jtu.tree_map(zero, vec), jtu.tree_map(zero, aux0)
+
+
+#: The whole robot's steps by ``sim.solver`` name: the manifold methods of the fixed-step solvers.
+MANIFOLD = {
+    "euler": ManifoldRK("euler", fs.EULER_TABLEAU, 1),
+    "heun": ManifoldRK("heun", fs.HEUN_TABLEAU, 2),
+    "rk4": ManifoldRK("rk4", fs.RK4_TABLEAU, 4),
+}
+
+
+def manifold_of(solver) -> ManifoldRK:
+    """The whole robot's step for a ``sim.solver`` (a fixed-step solver's name or class)."""
+    if not isinstance(solver, str):
+        solver = next((k for k, cls in FIXED_STEP.items() if cls is solver), solver)
+    try:
+        return MANIFOLD[solver]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"sim.solver: the whole robot runs a manifold Runge-Kutta step; expected one of "
+            f"{sorted(MANIFOLD)}, got {solver!r}"
+        ) from None
