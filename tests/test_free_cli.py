@@ -103,6 +103,9 @@ BAD = [
     ("actuator", "rate_max = [1e4, 1e4]", "controller.control_rate_hz: actuator.rate_max limits"),
     ("sensor", "q_noise_std = [1e-4, 1e-4]", "controller.control_rate_hz: a [sensor] reads"),
     ("flight", "rate_hz = 300.0", "flight.rate_hz: expected a rate whose period is a whole"),
+    ("payload_step", "time = 1.0", "payload_step.mass: a payload step needs both time and mass"),
+    ("payload_step", "time = 20.0\nmass = 1.0", "payload_step.time: expected a time within"),
+    ("payload_step", "time = 1.0\nmass = 40.0", "payload_step.mass: hovering with a 40 kg"),
 ]
 
 

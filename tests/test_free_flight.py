@@ -692,3 +692,52 @@ def test_sensor_on_the_free_base_reads_the_arm_at_its_samples():
     noisy_gap = float(jnp.max(jnp.abs(a.state.q - clean.state.q)))
     clean_gap = float(jnp.max(jnp.abs(clean.state.q - true.state.q)))
     assert 0 < noisy_gap < 5e-3 and 0 < clean_gap < 5e-3, (noisy_gap, clean_gap)
+
+
+@pytest.mark.extended
+def test_a_payload_step_changes_the_plant_at_its_time_and_not_before():
+    """``[payload_step]``: 0.5 kg at the tip becomes 2.0 kg at t = 0.5 s, open-loop flight (the
+    rotors' thrust held; the arm's PD holding it). Against the same run without the step:
+    identical before the step (1e-12). And Newton's law for the whole robot's centre of mass,
+    its vertical acceleration (second differences of the saved heights, 1 ms apart) equal to
+    the rotors' vertical thrust over the mass less g: with 18.5 kg before the step and 20 kg
+    after it, to 1e-4 m/s^2 (measured 4e-6 and 8e-6), where the mass before the step would
+    be 0.6 m/s^2 off after it."""
+    from ara_jax.sim.free_flight import free_outcome
+    from ara_jax.sim.simulate import SimSettings
+
+    flat = {"plant.model": "physical", "plant.mount": [0.0, 0.0, -0.15],
+            "plant.payload_mass": 0.5, "controller.kind": "pd",
+            "disturbance.coulomb": [0.0, 0.0], "base.motion": "free", "flight.kind": "open_loop",
+            "sim.precision": "float64"}  # fmt: skip
+    settings = SimSettings(t_final=0.6, dt=1e-3, save_dt=1e-3, settle_time=0.1, precision="float64")
+    run = jax.jit(lambda s: free_outcome(s, settings)[1])
+    plain = build_free_scenario(resolve(nested(flat)), jnp.float64)
+    stepped = build_free_scenario(
+        resolve(nested({**flat, "payload_step.time": 0.5, "payload_step.mass": 2.0,
+                        "sim.t_final": 1.0, "sim.settle_time": 0.1})), jnp.float64,
+    )  # fmt: skip
+    assert not stepped.shared_model and plain.shared_model
+    a, b = run(plain), run(stepped)
+    t = np.asarray(b.t)
+    before = t < 0.5 - 1e-9
+    for f in ("p", "quat", "q"):
+        x, y = np.asarray(getattr(a.state, f)), np.asarray(getattr(b.state, f))
+        np.testing.assert_allclose(y[before], x[before], atol=1e-12, err_msg=f)
+
+    R = jax.vmap(quat_to_rotation)(b.state.quat)
+    lift = np.asarray(b.thrust).sum(axis=1) * np.asarray(R)[:, 2, 2]  # N, vertical
+    g = float(stepped.robot.g)
+
+    def com_accel(payload):
+        robot = eqx.tree_at(lambda r: r.chain.payload_mass, stepped.robot, jnp.asarray(payload))
+        at = lambda p, R, q: fl.centre_of_mass(robot, p, R, q)[0]  # noqa: E731
+        z = np.asarray(jax.vmap(at)(b.state.p, R, b.state.q))[:, 2]
+        return (z[2:] - 2.0 * z[1:-1] + z[:-2]) / 1e-6, float(fl.total_mass(robot))
+
+    for payload, span in ((0.5, slice(10, 495)), (2.0, slice(505, 598))):
+        acc, mass = com_accel(payload)
+        got, newton = acc[span.start - 1 : span.stop - 1], lift[span] / mass - g
+        np.testing.assert_allclose(got, newton, atol=1e-4, err_msg=f"{payload} kg")
+    light = lift[505:598] / (float(fl.total_mass(plain.robot))) - g
+    assert np.abs(com_accel(2.0)[0][504:597] - light).min() > 0.3

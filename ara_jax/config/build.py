@@ -19,7 +19,7 @@ from .._declare import subtables
 from .._x64 import ensure_x64
 from ..control.mlp import MLPParams
 from ..control.reference import SineReference
-from ..sim.free_flight import RotorParams, Wind
+from ..sim.free_flight import PayloadStep, RotorParams, Wind
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import (
     BASE_KINDS,
@@ -97,6 +97,7 @@ def params_from_config(cfg: dict[str, Any]) -> ScenarioParams:
 _BASE_TABLES = {
     "rotors": lambda cfg: RotorParams,
     "wind": lambda cfg: Wind,
+    "payload_step": lambda cfg: PayloadStep,
     "flight": lambda cfg: FLIGHT_KINDS[cfg["flight.kind"]],
 }
 

@@ -111,7 +111,7 @@ def resolve_free(
     """Add a free base's tables to the resolved ``out`` (``base.motion = "free"``) and check
     them; for another base, refuse a ``[flight]`` table. ``resolve_kind(table, values, out,
     problems)`` resolves a kind table (the schema's)."""
-    from ..sim.free_flight import RotorParams, Wind
+    from ..sim.free_flight import PayloadStep, RotorParams, Wind
 
     motion = out["base.motion"]
     flight = _said(readers("flight"))
@@ -130,6 +130,7 @@ def resolve_free(
         return
     _table(values, out, "rotors", RotorParams)
     _table(values, out, "wind", Wind)
+    _table(values, out, "payload_step", PayloadStep)
     resolve_kind("flight", values, out, problems)
     # The body starts at the flight controller's set point, if its kind has one.
     position = out.get("flight.position", np.zeros(3))
@@ -159,6 +160,38 @@ def resolve_free(
     out["sim.x64"] = precision == "float64"
     _check_rate(out, problems)
     _check_rotors(out, problems)
+    _check_payload_step(out, problems)
+
+
+def _check_payload_step(out: dict, problems: list[str]) -> None:
+    """A payload step gives both its keys, happens within the run, and leaves a robot the rotors
+    can still hold level (the static hover figure with the new payload)."""
+    time, mass = out.get("payload_step.time"), out.get("payload_step.mass")
+    if (time is None) != (mass is None):
+        given, missing = ("time", "mass") if mass is None else ("mass", "time")
+        problems.append(
+            f"payload_step.{missing}: a payload step needs both time and mass; "
+            f"payload_step.{given} is given alone"
+        )
+        return
+    if time is None:
+        return
+    if not time < float(out["sim.t_final"]):
+        problems.append(
+            f"payload_step.time: expected a time within the run (< sim.t_final = "
+            f"{float(out['sim.t_final']):g} s), got {float(time):g}"
+        )
+    if problems:
+        return
+    need = hover_thrust({**out, "plant.payload_mass": float(mass)})
+    k = need.shape[0]
+    t_max = np.broadcast_to(np.asarray(out["rotors.thrust_max"], np.float64), (k,))
+    if np.any(need > t_max) or np.any(need < 0.0):
+        problems.append(
+            f"payload_step.mass: hovering with a {float(mass):g} kg payload needs "
+            f"{need.min():.1f} to {need.max():.1f} N per rotor, outside [0, {t_max.max():g}] N: "
+            "the rotors cannot hold the robot after the step"
+        )
 
 
 def _check_rate(out: dict, problems: list[str]) -> None:

@@ -25,7 +25,7 @@ from ..control.reference import SineReference
 from ..model.base import BASE_KINDS
 from ..model.params import PLANT_CONFIG_KEYS, PlantParams
 from ..model.plants import LC_RULE, LUMPED_P_RULE, TABLE2, lc_ok, lumped_p_ok
-from ..sim.free_flight import RotorParams, Wind
+from ..sim.free_flight import PayloadStep, RotorParams, Wind
 from ..sim.hardware import Actuator, Sensor
 from ..sim.params import DisturbanceParams, InitialParams
 from ..sim.simulate import SIM_CONFIG_KEYS, SimSettings
@@ -75,6 +75,7 @@ TABLES = {
     "sim": SimSettings,
     "rotors": RotorParams,
     "wind": Wind,
+    "payload_step": PayloadStep,
 }
 CONFIG_KEYS = {"plant": PLANT_CONFIG_KEYS, "sim": SIM_CONFIG_KEYS}
 #: Tables that are absent unless given (the paper's ideal actuators and sensors): their keys'

@@ -194,7 +194,7 @@ class FreeBaseParams(AbstractBaseParams):
 
     kind = "free"
     loop = "coupled"
-    tables = ("rotors", "wind", "flight")
+    tables = ("rotors", "wind", "flight", "payload_step")
     initial = ("base_position", "base_euler", "base_velocity", "base_rates")
     scalar_step = True
     mass: Float[Array, ""] = param(

@@ -16,10 +16,8 @@ from typing import Any, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
-from .._declare import NONNEG, POS, param
 from ..control.base import AbstractController, flatten_scalars, unflatten_scalars
 from ..control.flight import Allocation
 from ..control.reference import SineReference
@@ -37,6 +35,7 @@ from ..model.floating import (
 from ..model.plants import PhysicalArm
 from ..model.trig import sincos_vectorised
 from .free_metrics import free_metrics, joint_metrics
+from .free_tables import PayloadStep, RotorParams, Wind
 from .hardware import Actuator, Sensor
 from .simulate import batched_as, diagnostics
 from .solvers import MANIFOLD, ManifoldRK, manifold_of
@@ -44,6 +43,7 @@ from .solvers import MANIFOLD, ManifoldRK, manifold_of
 __all__ = [
     "Wind",
     "RotorParams",
+    "PayloadStep",
     "FreeFlightScenario",
     "FreeTrajectory",
     "free_flyer",
@@ -56,63 +56,6 @@ __all__ = [
     "reference_peaks",
     "free_outcome",
 ]
-
-
-class Wind(eqx.Module):
-    """``[wind]``: a force on the body's centre of mass, earth frame: ``force + gust_amplitude
-    sin(2 pi gust_frequency_hz t)`` (each (3,), N, N, Hz)."""
-
-    force: Float[Array, 3] = param(
-        "vec", 3, unit="N", default=[0.0, 0.0, 0.0], doc="steady force on the body, earth frame"
-    )
-    gust_amplitude: Float[Array, 3] = param(
-        "vec", 3, unit="N", default=[0.0, 0.0, 0.0], doc="the gust's amplitude per earth axis"
-    )
-    gust_frequency_hz: Float[Array, 3] = param(
-        "vec", 3, unit="Hz", default=[0.0, 0.0, 0.0], doc="the gust's frequency", **NONNEG
-    )
-
-    def __call__(self, t):
-        return self.force + self.gust_amplitude * jnp.sin(2.0 * jnp.pi * self.gust_frequency_hz * t)
-
-
-def _octo(radius: float) -> list[list[float]]:
-    ang = np.arange(8) * np.pi / 4 + np.pi / 8
-    return np.round(np.stack([radius * np.cos(ang), radius * np.sin(ang), 0 * ang], 1), 12).tolist()
-
-
-class RotorParams(eqx.Module):
-    """``[rotors]``: the layout (``positions`` (k, 3) m, body coordinates; ``spin`` (k,) +1 or
-    -1; ``yaw_coefficient`` m, docs/free_flight.md §6), each rotor's thrust limit and an
-    optional first-order lag of every thrust. The defaults are the ``heavy`` robot's eight
-    rotors 1.2 m out, 55 N each (docs/free_flight.md §9)."""
-
-    positions: Float[Array, "k 3"] = param(
-        "points", None, unit="m", default=_octo(1.2), doc="one [x, y, z] per rotor, body coords"
-    )
-    spin: Float[Array, " k"] = param(
-        "per_rotor", None, default_text="alternating: +1, -1, +1, ...",
-        doc="+1 or -1 per rotor (the sign of its yaw torque)",
-    )  # fmt: skip
-    yaw_coefficient: Float[Array, ""] = param(
-        "float", unit="m", default=0.016, doc="yaw torque per newton of thrust", **NONNEG
-    )
-    thrust_max: Float[Array, " k"] = param(
-        "per_rotor", None, unit="N", default=55.0, doc="thrust clipped to [0, thrust_max]", **POS
-    )
-    time_constant: Float[Array, ""] | None = param(
-        "float", optional=True, unit="s", default_text="none (no lag)",
-        doc="first-order lag of each thrust; at least 5 sim.dt", **POS,
-    )  # fmt: skip
-
-    def build(self, dtype):
-        """``(Rotors, thrust_max (k,), time_constant or None)`` in ``dtype``."""
-        a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-        pos = a(self.positions)
-        k = pos.shape[0]
-        rotors = Rotors(pos, jnp.broadcast_to(a(self.spin), (k,)), a(self.yaw_coefficient))
-        tc = None if self.time_constant is None else a(self.time_constant)
-        return rotors, jnp.broadcast_to(a(self.thrust_max), (k,)), tc
 
 
 def arm_chain(arm: PhysicalArm) -> Chain:
@@ -166,6 +109,9 @@ class FreeFlightScenario(eqx.Module):
     #: What the arm's sampled controller reads (:class:`~.hardware.Sensor`), or None: the true
     #: joint angles and rates.
     sensor: Sensor | None = None
+    #: The payload changing in flight (:class:`~.free_tables.PayloadStep`), or None. With a
+    #: step the flight controller keeps its own model (``shared_model`` False): the robot before.
+    payload_step: PayloadStep | None = None
 
 
 class Aux(NamedTuple):
@@ -419,6 +365,24 @@ def _start(sc: FreeFlightScenario, dt: float, arm_hold_steps: int | None):
     return aux0, arm0
 
 
+def _robot_at(sc: FreeFlightScenario):
+    """``sf_at(t)``: the robot's scalars (:func:`~ara_jax.model.floating_scalar.unpack`) at time
+    ``t``: the scenario's robot, or with a payload step the robot carrying ``payload_step.mass``
+    from ``payload_step.time`` on (each scalar that the payload moves selected by the time; the
+    chain's literal zeros stay literals)."""
+    sf = fs.unpack(sc.robot)
+    step = sc.payload_step
+    if step is None or not step.given:
+        return lambda t: sf
+    after = fs.unpack(eqx.tree_at(lambda r: r.chain.payload_mass, sc.robot, step.mass))
+
+    def pick(a, b, now):
+        literal = isinstance(a, float) and isinstance(b, float) and a == b
+        return a if a is b or literal else jnp.where(now, b, a)
+
+    return lambda t: jax.tree_util.tree_map(lambda a, b: pick(a, b, t >= step.time), sf, after)
+
+
 def simulate_free(
     sc: FreeFlightScenario, dt: float, steps: int, save_every: int, hold_steps=None,
     arm_hold_steps: int | None = None, solver: ManifoldRK = MANIFOLD["rk4"],
@@ -472,7 +436,7 @@ def simulate_free(
         view = _ArmView(sc.plant, sc.arm, sc.reference)
         return t, x, thrust, cmd, tau, diagnostics(view, t, _ArmState(x.q, x.dq, aux.ctrl))
 
-    sf = fs.unpack(sc.robot)
+    sf_at = _robot_at(sc)
     h_dt = jnp.asarray(dt, dtype)
 
     def one(carry, _):
@@ -487,7 +451,7 @@ def simulate_free(
             arm = None if arm is None else sm.unpack_vector(arm)
         else:
             h = arm = None
-        field = lambda y, z, c: free_field_scalar(sc, sf, t + c, y, z, h, arm)  # noqa: E731
+        field = lambda y, z, c: free_field_scalar(sc, sf_at(t + c), t + c, y, z, h, arm)  # noqa: E731
         if compensated:
             xs, zs, lo = solver.compensated_step(field, xs, zs, h_dt, lo)
             t_next = (n + 1).astype(dtype) * h_dt

@@ -38,7 +38,7 @@ from ..model.disturbance import Disturbance
 from ..model.floating import FreeState
 from ..model.params import PlantParams, build_plant
 from ..model.rotation import quat_from_euler
-from .free_flight import FreeFlightScenario, RotorParams, Wind, free_flyer
+from .free_flight import FreeFlightScenario, PayloadStep, RotorParams, Wind, free_flyer
 from .hardware import Actuator, Sensor
 from .scenario import Scenario
 
@@ -126,6 +126,7 @@ class ScenarioParams(eqx.Module):
     rotors: RotorParams | None = None
     wind: Wind | None = None
     flight: AbstractFlightParams | None = None
+    payload_step: PayloadStep | None = None
 
 
 class Accessor(NamedTuple):
@@ -223,6 +224,8 @@ def build_free(params: ScenarioParams, dtype=jnp.float64) -> FreeFlightScenario:
     arm = build(params, dtype)
     robot = free_flyer(arm.plant, params.base.build(dtype))
     rotors, thrust_max, lag = params.rotors.build(dtype)
+    step = params.payload_step
+    step = jax.tree_util.tree_map(a, step) if step is not None and step.given else None
     ini = params.initial
     x0 = FreeState(
         p=a(ini.base_position),
@@ -247,6 +250,8 @@ def build_free(params: ScenarioParams, dtype=jnp.float64) -> FreeFlightScenario:
         actuator=arm.actuator,
         tip_wrench=not _zero(params.disturbance.wrench),
         sensor=arm.sensor,
+        payload_step=step,
+        shared_model=step is None,
     )
 
 
