@@ -1,10 +1,13 @@
 """Contract tests over the registries beyond the controller kinds (tests/test_registries.py):
-the flight kinds, the signs, the solvers and the whole robot's metrics, one parametrised test
-each over its registry, so a kind added without a test of its own is still checked.
+the flight kinds, the base kinds, the signs, the solvers and the whole robot's metrics, one
+parametrised test each over its registry, so a kind added without a test of its own is still
+checked.
 
 - every flight kind builds from its declared defaults, runs jitted, ``vmap`` equals its single
   runs, a forward-mode derivative along its own gains is finite (the whole robot's loop has no
   adjoint), and its gains round-trip through tuned.json's ``flight`` block;
+- every base kind's [base] keys reach the tree the loop reads, and its loop jits, ``vmap``
+  equals its single runs, and a metric's derivative along the arm's gains is finite;
 - every sign is odd, within [-1, 1], the exact sign away from its width, jits and vmaps, and
   a smooth one has a finite, positive slope at 0;
 - every solver runs the arm jitted and lands near RK4 at a fine step;
@@ -23,14 +26,17 @@ import numpy as np
 import pytest
 from helpers import FREE_PD, make, nested
 
+from ara_jax._declare import specs
 from ara_jax.app.main import main
-from ara_jax.config.build import build_free_scenario
+from ara_jax.config.build import build_free_scenario, params_from_config
 from ara_jax.config.gains import flight_gains
 from ara_jax.config.load import load_config
 from ara_jax.config.schema import resolve, sim_settings
 from ara_jax.control.flight import FLIGHT_KINDS
 from ara_jax.control.sign import SIGN_KINDS, SMOOTH_SIGNS, make_sign
+from ara_jax.model.base import BASE_KINDS
 from ara_jax.sim.free_flight import free_outcome
+from ara_jax.sim.loops import loop_of
 from ara_jax.sim.metrics import FLIGHT_METRICS, METRIC_UNITS, FlightSamples
 from ara_jax.sim.simulate import simulate_trajectory
 from ara_jax.sim.solvers import ADAPTIVE, FIXED_STEP
@@ -221,3 +227,67 @@ def test_every_metric_of_the_whole_robot_reads_its_samples(metric):
     floats = {f: getattr(Sj, f) for f in ("e_base", "tilt", "e_ee", "thrust", "e_joint", "tau")}
     g = jax.grad(total)(floats)
     assert all(np.all(np.isfinite(np.asarray(v))) for v in g.values()), metric.name
+
+
+# --------------------------------------------------------------------------- base kinds
+BASES = sorted(BASE_KINDS.keys())
+
+
+def _base_tree(kind: str, **extra):
+    flat = {"base.motion": kind, "plant.model": "physical", "sim.precision": "float64",
+            "plant.mount": [0.0, 0.0, -0.15], "controller.kind": "pd",
+            "sim.t_final": 0.02, "sim.save_dt": 0.01, "sim.settle_time": 0.01, **extra}  # fmt: skip
+    cfg = resolve(nested(flat))
+    return cfg, params_from_config(cfg), sim_settings(cfg)
+
+
+@pytest.mark.check
+@pytest.mark.parametrize("kind", BASES)
+def test_every_base_kind_round_trips_through_its_config(kind):
+    """Each numeric key the kind declares in [base], given at 1.05x its default (or 0.01 where
+    the default is 0: a robot the rotors still hold), is that value in the parameter tree the
+    loop reads."""
+    declared = {k: f for k, f in specs(BASE_KINDS[kind]).items() if f.numeric}
+    given = {}
+    for name, f in declared.items():
+        d = np.asarray(f.default, float)
+        given[f"base.{name}"] = (np.where(d == 0, 0.01, 1.05 * d)).tolist()
+    _, tree, _ = _base_tree(kind, **given)
+    for key, v in given.items():
+        got = np.asarray(getattr(tree.base, key.split(".")[1]), float)
+        np.testing.assert_allclose(np.broadcast_to(got, np.shape(v)), v, err_msg=key)
+
+
+@pytest.mark.extended
+@pytest.mark.parametrize("kind", BASES)
+def test_every_base_kind_jits_vmaps_and_differentiates(kind):
+    """Each base kind's loop (:func:`~ara_jax.sim.loops.loop_of`): its outcome jits, ``vmap``
+    over two starts equals the single runs (1e-10), and the derivative of its first metric
+    along the arm's Kp is finite, by reverse mode where the loop declares it, else forward."""
+    _, tree, st = _base_tree(kind)
+    loop = loop_of(tree)
+
+    def entries(t):
+        out = loop.outcome(t, st, jnp.float64)
+        return out._asdict() if hasattr(out, "_asdict") else out  # the prescribed loop's Metrics
+
+    run = jax.jit(entries)
+    other = eqx.tree_at(lambda t: t.initial.q, tree, np.asarray(tree.initial.q) + 0.01)
+    one, two = run(tree), run(other)
+    both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), tree, other)
+    many = jax.jit(jax.vmap(entries))(both)
+    name = loop.metric_names[0]
+    for single, i in ((one, 0), (two, 1)):
+        np.testing.assert_allclose(np.asarray(many[name])[i], np.asarray(single[name]),
+                                   rtol=1e-10, atol=1e-14, err_msg=f"{kind} {name}")  # fmt: skip
+
+    def metric(kp):
+        t = eqx.tree_at(lambda t: t.controller.Kp, tree, kp)
+        return jnp.sum(jnp.asarray(entries(t)[name]))
+
+    kp = jnp.asarray(tree.controller.Kp, jnp.float64)
+    if loop.reverse_mode:
+        d = jax.jit(jax.grad(metric))(kp)
+    else:
+        d = jax.jit(lambda k: jax.jvp(metric, (k,), (jnp.ones_like(k),))[1])(kp)
+    assert np.all(np.isfinite(np.asarray(d))), kind

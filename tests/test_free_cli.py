@@ -322,3 +322,56 @@ def test_open_loop_arm_torque_is_the_configured_sine(tmp_path):
         2 * np.pi * np.asarray([2.0, 0.5]) * t[:, None]
     )
     np.testing.assert_allclose(tr["tau"], want, rtol=0, atol=1e-5)
+
+
+def _synthetic_free_trajectory(n=41, k=4):
+    """A free base's saved samples as trajectory.csv's arrays (what the figures read): the body
+    moving on a known curve, rotors 1 and 3 (and 2 and 4) giving the same thrust."""
+    t = np.linspace(0.0, 2.0, n)
+    p = np.stack([0.1 * np.sin(t), 0.05 * t, 2.0 - 0.02 * t**2], axis=1)
+    half = 0.05 * t
+    quat = np.stack([np.cos(half), np.sin(half), 0 * t, 0 * t], axis=1)  # a roll of t/10 rad
+    thrust = np.stack([40 + t, 42 - t, 40 + t, 42 - t], axis=1)[:, :k]
+    rot = np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0]])
+    arm = np.array([[0.0, 0, -0.15], [0.3, 0, -0.4], [0.6, 0, -0.5]])
+    return {
+        "t": t, "base_p": p, "base_quat": quat, "thrust": thrust, "thrust_max": np.full(k, 55.0),
+        "rotor_points": p[:, None] + rot[None], "arm_points": p[:, None] + arm[None],
+    }  # fmt: skip
+
+
+@pytest.mark.check
+def test_the_free_base_figures_draw_what_they_say():
+    """base.png's panels are the body's error from the set point per axis, its tilt and each
+    rotor's thrust (mirror pairs one line, named together) with the limit, each labelled;
+    side_view.png draws the end effector at each instant where the trajectory has it and says
+    the instant's time beside it. Checked on the figure's own data, not its file size."""
+    from ara_jax.app import figures as figs
+
+    tr = _synthetic_free_trajectory()
+    set_point = np.array([0.0, 0.0, 2.0])
+    fig = figs.plot_free_base(tr, set_point, "The body", settle_time=1.0)
+    pos, tilt, thrust = fig.axes[:3]
+    for line, i in zip(pos.get_lines()[:3], range(3)):
+        np.testing.assert_allclose(line.get_ydata(), tr["base_p"][:, i] - set_point[i])
+    assert [t.get_text() for t in pos.get_legend().get_texts()] == ["x", "y", "z"]
+    np.testing.assert_allclose(tilt.get_lines()[0].get_ydata(), tr["t"] / 10, atol=1e-12)
+    names = [t.get_text() for t in thrust.get_legend().get_texts()]
+    assert names == ["rotors 1 and 3", "rotors 2 and 4", "thrust limit"], names
+    limit = [ln for ln in thrust.get_lines() if ln.get_label() == "thrust limit"]
+    assert len(limit) == 1 and np.allclose(limit[0].get_ydata(), 55.0)
+    assert pos.get_ylabel() == "position error (m)" and thrust.get_ylabel() == "thrust (N)"
+    assert "settle time (1 s)" in [t.get_text() for t in tilt.get_legend().get_texts()]
+
+    fig = figs.plot_side_view(tr, "Side view", instants=5)
+    (ax,) = fig.axes
+    tips = [ln for ln in ax.get_lines() if ln.get_marker() == "s" and len(ln.get_xdata()) == 1]
+    picks = np.unique(np.linspace(0, len(tr["t"]) - 1, 5).round().astype(int))
+    assert len(tips) == len(picks)
+    for ln, i in zip(tips, picks):
+        assert (ln.get_xdata()[0], ln.get_ydata()[0]) == pytest.approx(
+            (tr["arm_points"][i, -1, 0], tr["arm_points"][i, -1, 2])
+        )
+    said = [a.get_text() for a in ax.texts]
+    assert said == [f"{tr['t'][i]:.2g} s" for i in picks], said
+    assert ax.get_xlabel() == "x (m, earth)" and ax.get_ylabel() == "z (m, earth)"

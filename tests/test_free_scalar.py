@@ -209,6 +209,7 @@ def _spinning_run(solver, h, T=0.4, compensated=False, dtype=jnp.float64):
     return np.asarray(jax.jit(run)(x0), np.float64)
 
 
+@pytest.mark.extended
 @pytest.mark.parametrize("name", ["euler", "heun", "rk4"])
 def test_each_manifold_step_converges_at_its_order(name):
     """Each manifold Runge-Kutta step of ``sim.solver`` (sim/solvers.py::MANIFOLD) on a tumbling
@@ -226,6 +227,7 @@ def test_each_manifold_step_converges_at_its_order(name):
     assert abs(np.linalg.norm(final[3:7]) - 1.0) < 1e-12
 
 
+@pytest.mark.extended
 def test_the_compensated_manifold_step_keeps_float32_near_float64():
     """20,000 RK4 steps of 1e-4 s of the tumbling robot in float32 against float64: with the
     vector states accumulated by two-sum (``sim.precision = "compensated"`` on a free base) the

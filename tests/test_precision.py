@@ -319,6 +319,7 @@ def _free_run(precision: str, t_final: float):
     return cfg, settings, sc, jax.jit(lambda s: free_outcome(s, settings))
 
 
+@pytest.mark.extended
 def test_a_free_base_takes_the_compensated_precision_in_float32():
     """``sim.precision = "compensated"`` means on a free base what it means on a prescribed one:
     float32 arithmetic with the state accumulated by two-sum. Its compiled program holds no

@@ -30,7 +30,7 @@ All functions act on one robot state (unbatched); batch with ``jax.vmap``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -517,6 +517,19 @@ _RK4_A = (0.5, 0.5, 1.0)
 _RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
 
+class _Stages(NamedTuple):
+    """The stage loop's carry: the next stage's state and auxiliaries, its attitude offset
+    ``theta`` (3,) rad, and the weighted sums so far of the rates ``(v, dtheta, dq)``, the
+    accelerations ``(dv, dw, ddq)`` and the auxiliaries' rates."""
+
+    x: FreeState
+    z: Any
+    theta: Array
+    d_rates: tuple
+    d_accs: tuple
+    d_aux: Any
+
+
 def rk4_step(accel, state: FreeState, h, lie: bool = True, aux=None):
     """One classical Runge-Kutta step of length ``h`` (s) on the robot's manifold.
 
@@ -563,13 +576,13 @@ def rk4_step(accel, state: FreeState, h, lie: bool = True, aux=None):
             q=x0.q + a * x.dq,
             dq=x0.dq + a * ddq,
         )
-        return (x, add(z0, a, dz), theta, d_rates, d_accs, d_aux), None
+        return _Stages(x, add(z0, a, dz), theta, d_rates, d_accs, d_aux), None
 
     zero = (jnp.zeros_like(x0.v), jnp.zeros_like(x0.w), jnp.zeros_like(x0.dq))
     zero_aux = jax.tree_util.tree_map(jnp.zeros_like, z0)
-    init = (x0, z0, jnp.zeros_like(x0.w), zero, zero, zero_aux)
+    init = _Stages(x0, z0, jnp.zeros_like(x0.w), zero, zero, zero_aux)
     out, _ = jax.lax.scan(stage, init, (a_next, b, c))
-    (dp, dth, dqq), (dv, dw, ddq), dz = out[3], out[4], out[5]
+    (dp, dth, dqq), (dv, dw, ddq), dz = out.d_rates, out.d_accs, out.d_aux
     x1 = FreeState(
         p=x0.p + dp,
         quat=quat_integrate(x0.quat, dth),
