@@ -18,7 +18,7 @@ from ..sim.adjoints import AbstractAdjoint, simulate_batch
 from ..sim.free_flight import free_outcome
 from ..sim.free_metrics import ee_error
 from ..sim.loops import AbstractLoop, loop_of
-from ..sim.params import ScenarioParams, build, build_free
+from ..sim.params import ScenarioParams
 from ..sim.simulate import SimSettings
 from .gradients import AbstractGradient, AutoGradient
 from .params import AbstractParam, apply_params
@@ -150,21 +150,22 @@ class TuneProblem:
         prescribed base, the batch run by :func:`simulate_batch` with ``adjoint``) or
         ``of_free`` of each built scenario (a free base); ``per_lane`` as for
         :meth:`losses_fn`."""
-        settings, dtype, params = self.settings, self.dtype, self.params
+        settings, dtype, params, loop = self.settings, self.dtype, self.params, self.loop
         axes = (0 if per_lane else None, 0)
 
-        def prescribed(theta, batch):
-            one = lambda th, t: build(apply_params(params, th, t), dtype)  # noqa: E731
+        def through_metrics(theta, batch):
+            one = lambda th, t: loop.build(apply_params(params, th, t), dtype)  # noqa: E731
             scenarios = jax.vmap(one, in_axes=axes)(theta, batch)
             return jax.vmap(of_metrics)(simulate_batch(scenarios, settings, adjoint))
 
-        def free(theta, batch):
-            one = lambda th, t: of_free(build_free(apply_params(params, th, t), dtype))  # noqa: E731
+        def through_samples(theta, batch):
+            one = lambda th, t: of_free(loop.build(apply_params(params, th, t), dtype))  # noqa: E731
             return jax.vmap(one, in_axes=axes)(theta, batch)
 
-        # The loss reads what its loop gives: a prescribed base's metrics, through the batched
-        # loop and its adjoint; a free base's saved samples, a scenario at a time.
-        return {"prescribed": prescribed, "coupled": free}[self.loop.name]
+        # The loss reads what its loop declares it gives (AbstractLoop.loss_reads_samples): the
+        # metrics the loop accumulates at every step, through the batched loop and its adjoint,
+        # or its saved samples, a scenario at a time.
+        return through_samples if loop.loss_reads_samples else through_metrics
 
     def parts_fn(self, adjoint: AbstractAdjoint | None = None, per_lane: bool = False):
         """``parts(theta, scenarios) -> (B, J)``: each scenario's loss split into its parts
