@@ -86,3 +86,13 @@ def assert_central_differences(
             fd = (loss(tp, batch) - loss(tm, batch)) / (2 * h)
             np.testing.assert_allclose(grad[k][idx], fd, rtol=rtol, atol=atol)
             assert not nonzero or abs(float(fd)) > 0, (k, idx)
+
+
+def scaled(v, f: float):
+    """Every float of a JSON value times ``f`` (integers, strings and flags as they are): a
+    tuned.json block with other values, for the round-trip tests."""
+    if isinstance(v, list):
+        return [scaled(x, f) for x in v]
+    if isinstance(v, dict):
+        return {k: scaled(x, f) for k, x in v.items()}
+    return v * f if isinstance(v, float) else v

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import FREE_PD, make, nested
+from helpers import FREE_PD, make, nested, scaled
 
 from ara_jax._declare import specs
 from ara_jax.app.main import main
@@ -87,14 +87,6 @@ def test_every_flight_kind_jits_vmaps_and_differentiates_forward(kind):
     assert np.isfinite(float(d)), kind
 
 
-def _scaled(v, f: float):
-    if isinstance(v, list):
-        return [_scaled(x, f) for x in v]
-    if isinstance(v, dict):
-        return {k: _scaled(x, f) for k, x in v.items()}
-    return v * f if isinstance(v, float) else v
-
-
 @pytest.mark.parametrize("kind", FLIGHTS)
 def test_every_flight_kind_round_trips_through_tuned_json(kind, tmp_path, capsys):
     """``export`` of a free base writes the kind's gains in a ``flight`` block (none for a kind
@@ -110,7 +102,7 @@ def test_every_flight_kind_round_trips_through_tuned_json(kind, tmp_path, capsys
         return
     assert doc["flight"]["kind"] == kind
     assert set(flight_gains(kind)) <= set(doc["flight"])
-    other = {**doc, "flight": _scaled(doc["flight"], 1.25)}
+    other = {**doc, "flight": scaled(doc["flight"], 1.25)}
     (tmp_path / "other.json").write_text(json.dumps(other))
     cfg = load_config(str(cfg_path), (), str(tmp_path / "other.json"))
     for g in flight_gains(kind):

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import make
+from helpers import make, scaled
 
 from ara_jax.app.main import main
 from ara_jax.config.load import load_config
@@ -56,15 +56,6 @@ def test_every_controller_kind_jits_vmaps_and_differentiates(kind):
         assert any(np.any(x != 0) for x in ctrl), kind
 
 
-def _scaled(v, f: float):
-    """Every float of a JSON value times ``f`` (integers, strings and flags as they are)."""
-    if isinstance(v, list):
-        return [_scaled(x, f) for x in v]
-    if isinstance(v, dict):
-        return {k: _scaled(x, f) for k, x in v.items()}
-    return v * f if isinstance(v, float) else v
-
-
 @pytest.mark.parametrize("kind", KINDS)
 def test_every_controller_kind_round_trips_through_tuned_json(kind, tmp_path, capsys):
     """``export`` writes every gain of the kind; a tuned.json with other values (each float
@@ -76,7 +67,7 @@ def test_every_controller_kind_round_trips_through_tuned_json(kind, tmp_path, ca
     assert main(["export", str(cfg_path), "--out", str(gains)]) == 0
     doc = json.loads(gains.read_text())
     assert doc["controller"]["kind"] == kind
-    other = {**doc, "controller": _scaled(doc["controller"], 1.25)}
+    other = {**doc, "controller": scaled(doc["controller"], 1.25)}
     (tmp_path / "other.json").write_text(json.dumps(other))
     cfg = load_config(str(cfg_path), (), str(tmp_path / "other.json"))
     # What --gains gives the config: every value of the file, but a sign's width only where the
