@@ -183,10 +183,8 @@ def _check_payload_step(out: dict, problems: list[str]) -> None:
         )
     if problems:
         return
-    need = hover_thrust({**out, "plant.payload_mass": float(mass)})
-    k = need.shape[0]
-    t_max = np.broadcast_to(np.asarray(out["rotors.thrust_max"], np.float64), (k,))
-    if np.any(need > t_max) or np.any(need < 0.0):
+    need, t_max = _unheld({**out, "plant.payload_mass": float(mass)})
+    if need is not None:
         problems.append(
             f"payload_step.mass: hovering with a {float(mass):g} kg payload needs "
             f"{need.min():.1f} to {need.max():.1f} N per rotor, outside [0, {t_max.max():g}] N: "
@@ -244,9 +242,8 @@ def _rotor_problems(out: dict, problems: list[str], clean: bool) -> None:
         )
     if problems or not clean:
         return
-    need = hover_thrust(out)
-    t_max = np.broadcast_to(np.asarray(out["rotors.thrust_max"], np.float64), (k,))
-    if np.any(need > t_max) or np.any(need < 0.0):
+    need, t_max = _unheld(out)
+    if need is not None:
         worst = int(np.argmax(need - t_max))
         problems.append(
             f"rotors.thrust_max: hovering level with the arm at initial.q needs "
@@ -254,6 +251,15 @@ def _rotor_problems(out: dict, problems: list[str], clean: bool) -> None:
             f"{need[worst]:.1f} N), outside [0, {t_max[worst]:g}] N: the rotors cannot hold "
             "the robot"
         )
+
+
+def _unheld(cfg: dict):
+    """``(need, thrust_max)`` (k,) N each where the rotors cannot hold the config's robot level
+    (:func:`hover_thrust` outside ``[0, rotors.thrust_max]`` for some rotor), else ``(None,
+    thrust_max)``."""
+    need = hover_thrust(cfg)
+    t_max = np.broadcast_to(np.asarray(cfg["rotors.thrust_max"], np.float64), need.shape)
+    return (need if np.any(need > t_max) or np.any(need < 0.0) else None), t_max
 
 
 @jax.jit

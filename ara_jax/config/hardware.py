@@ -52,7 +52,6 @@ def resolve_hardware(raw: dict, values: dict, out: dict) -> None:
 def check_hardware(out: dict, problems: list[str]) -> None:
     """The resolved config's [actuator] and [sensor] against the controller's rate, the solver
     and the step (one line a problem)."""
-
     sampled = out["controller.control_rate_hz"] > 0
     fixed = out["sim.solver"] in FIXED_STEP
     if out["sensor.present"] and not sampled:

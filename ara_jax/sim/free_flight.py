@@ -34,7 +34,7 @@ from ..model.floating import (
 )
 from ..model.plants import PhysicalArm
 from ..model.trig import sincos_vectorised
-from .free_metrics import free_metrics, joint_metrics
+from .free_metrics import flight_samples, free_metrics, joint_metrics
 from .free_tables import PayloadStep, RotorParams, Wind
 from .hardware import Actuator, Sensor
 from .simulate import batched_as, diagnostics
@@ -95,9 +95,6 @@ class FreeFlightScenario(eqx.Module):
     disturbance: Disturbance
     x0: FreeState
     time_constant: Float[Array, ""] | None = None
-    #: The flight controller's model is ``robot`` itself (it sees the true state): the
-    #: dynamics' terms at a stage are computed once for both.
-    shared_model: bool = eqx.field(static=True, default=True)
     #: The joints' torque limit (:class:`~.hardware.Actuator`, its ``tau_max``), or None.
     actuator: Actuator | None = None
     #: The arm as its fixed-base model (:class:`PhysicalArm`), for the saved diagnostics (the
@@ -112,6 +109,13 @@ class FreeFlightScenario(eqx.Module):
     #: The payload changing in flight (:class:`~.free_tables.PayloadStep`), or None. With a
     #: step the flight controller keeps its own model (``shared_model`` False): the robot before.
     payload_step: PayloadStep | None = None
+
+    @property
+    def shared_model(self) -> bool:
+        """Whether the flight controller's model is ``robot`` itself (it sees the true robot),
+        so that the dynamics' terms at a stage are computed once for both: unless the payload
+        steps (then the controller keeps its model of the robot before the step)."""
+        return self.payload_step is None or not self.payload_step.given
 
 
 class Aux(NamedTuple):
@@ -372,7 +376,7 @@ def _robot_at(sc: FreeFlightScenario):
     chain's literal zeros stay literals)."""
     sf = fs.unpack(sc.robot)
     step = sc.payload_step
-    if step is None or not step.given:
+    if sc.shared_model:  # no payload step
         return lambda t: sf
     after = fs.unpack(eqx.tree_at(lambda r: r.chain.payload_mass, sc.robot, step.mass))
 
@@ -556,6 +560,8 @@ def free_outcome(sc: FreeFlightScenario, settings):
     solver = manifold_of(settings.solver)
     tr = simulate_free(sc, settings.dt, settings.n_steps, settings.save_every, hold, arm_hold,
                        solver, settings.compensated)  # fmt: skip
-    m = free_metrics(tr, sc, settings.settle_time, settings.tilt_bound, settings.position_bound)
-    m.update(joint_metrics(tr, sc, settings.settle_time))
+    st = settings.settle_time
+    S = flight_samples(tr, sc, st)  # one view for both (the reference, the end effector)
+    m = free_metrics(tr, sc, st, settings.tilt_bound, settings.position_bound, samples=S)
+    m.update(joint_metrics(tr, sc, st, samples=S))
     return m, tr

@@ -251,7 +251,6 @@ def build_free(params: ScenarioParams, dtype=jnp.float64) -> FreeFlightScenario:
         tip_wrench=not _zero(params.disturbance.wrench),
         sensor=arm.sensor,
         payload_step=step,
-        shared_model=step is None,
     )
 
 
