@@ -57,7 +57,8 @@ def test_each_loop_gives_the_entries_it_declares(kind):
 @pytest.mark.parametrize("name", sorted(LOOPS))
 def test_each_loop_declares_a_sweep_group_width_the_plan_keeps(name):
     """A loop's ``group_lanes`` is what the sweep's plan cuts by: every piece a whole number of
-    groups wide, every scenario of a chunk in exactly one piece, each in lane i mod g."""
+    groups wide, every scenario of a chunk in exactly one piece, each in lane i mod g in every
+    chunk, and no group more than the widest piece needs (63 scenarios in one group)."""
     import numpy as np
 
     from ara_jax.batch.run import _lanes, _plan
@@ -70,11 +71,19 @@ def test_each_loop_declares_a_sweep_group_width_the_plan_keeps(name):
         covered = sorted(i for start, size, _ in plan.pieces for i in range(start, start + size))
         assert covered == list(range(plan.chunk)), (n, chunk, threads)
         rows = np.arange(plan.chunk, dtype=float)[:, None]
-        for start, size, _ in plan.pieces:
-            lanes = _lanes(rows, start, size, start, plan.width, g)
-            off = start % g
-            assert lanes.shape[0] == plan.width and off + size <= plan.width
-            np.testing.assert_array_equal(lanes[off : off + size, 0], rows[start : start + size, 0])
+        need = 0
+        for c in range(plan.n_chunks):
+            for start, size, _ in plan.pieces:
+                first = c * plan.chunk + start
+                lanes = _lanes(rows, start, size, first, plan.width, g)
+                off = first % g
+                assert lanes.shape[0] == plan.width and off + size <= plan.width
+                np.testing.assert_array_equal(
+                    lanes[off : off + size, 0], rows[start : start + size, 0]
+                )
+                need = max(need, off + size)
+        assert plan.width - g < need, (n, chunk, threads, plan.width)
+    assert _plan(min(63, g - 1), 512, None, 2, g).width == g
 
 
 @pytest.mark.check

@@ -236,11 +236,28 @@ def _plan(n: int, chunk_size: int, mesh_devices, threads: int | None, g_w: int) 
     if aligned:
         sub = -(-sub // g_w) * g_w
     n_work = -(-share // sub)
-    width = sub if aligned else (-(-(sub + g_w - 1) // g_w)) * g_w
     pieces = [
         (i * share + j * sub, min(sub, share - j * sub), d) for i, d in mine for j in range(n_work)
     ]
+    width = sub if aligned else _width(n_chunks, chunk, share, sub, n_work, n_dev, g_w)
     return _Plan(chunk, n_chunks, pieces, width, n_work, mine)
+
+
+def _width(n_chunks: int, chunk: int, share: int, sub: int, n_work: int, n_dev: int, g: int):
+    """The lanes, in whole groups of ``g``, that the widest piece needs where pieces start off a
+    group boundary: its first scenario's lane (the scenario's index mod ``g``) plus its size,
+    over every chunk's pieces on every device (one program for all). A sweep of 63 scenarios
+    in groups of 128 runs as one group of 128, not two (the bound ``sub + g - 1`` for any
+    start gave 256: twice the work for the small sweeps of the demo, the tuner's evaluations
+    and the envelope)."""
+    starts = range(0, n_dev * share, share)
+    need = max(
+        (c * chunk + i + j * sub) % g + min(sub, share - j * sub)
+        for c in range(min(n_chunks, g))  # (c * chunk) mod g repeats within g chunks
+        for i in starts
+        for j in range(n_work)
+    )
+    return -(-need // g) * g
 
 
 class ChunkStore:
