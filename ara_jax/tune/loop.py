@@ -248,8 +248,11 @@ def _stacked(problems: list[TuneProblem], programs):
 
 
 def _compile_and_time(first: TuneProblem, method: AbstractMethod, stack, train, progress):
-    """``(aux, method state, timing)``: the loss (and, for a gradient method, its gradient)
-    compiled and timed on the training batch, and the method started."""
+    """``(aux, method state, timing)``: the method started, and what its steps evaluate (the
+    loss, or CMA-ES's population: :meth:`AbstractMethod.evaluation`) compiled and timed on the
+    training batch; for a gradient method its gradient too, and the loss beside it for their
+    ratio. Only the programs the steps run are compiled (a CMA-ES run compiled the loss of a
+    single candidate for the timing alone: 17-32 s of the demo's tuning, cold)."""
     K = stack.K
     timing: dict[str, Any] = {"problems_batched": K}
 
@@ -258,17 +261,20 @@ def _compile_and_time(first: TuneProblem, method: AbstractMethod, stack, train, 
         out = []
         for _ in range(2):
             t0 = time.perf_counter()
-            jax.block_until_ready(fn(stack.theta0, train))
+            jax.block_until_ready(fn(train))
             out.append(time.perf_counter() - t0)
         return out
 
-    progress(f"compiling the loss ({first.settings.n_steps} steps a scenario) ...")
-    timing["compile_forward_s"], timing["forward_s"] = clock(stack.loss)
     aux, mstate = method.init(stack)
+    what, evaluate = method.evaluation(aux, mstate, stack)
+    progress(f"compiling {what} ({first.settings.n_steps} steps a scenario) ...")
+    timing["compile_forward_s"], timing["forward_s"] = clock(evaluate)
     if method.uses_gradient:
         mode = gradient_mode(first, K)
         progress(f"compiling its gradient ({mode} mode) ...")
-        timing["compile_gradient_s"], timing["gradient_s"] = clock(stack.value_and_grad)
+        timing["compile_gradient_s"], timing["gradient_s"] = clock(
+            lambda b: stack.value_and_grad(stack.theta0, b)
+        )
         timing["gradient_over_forward"] = timing["gradient_s"] / timing["forward_s"]
         timing["gradient_mode"] = mode
         timing["n_params"] = int(stack.flat0.shape[1])

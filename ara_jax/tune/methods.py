@@ -59,6 +59,13 @@ class AbstractMethod(eqx.Module):
         """``(state, train_loss (K,), grad_norm (K,), candidate theta)`` after one step on the
         stacked training sets ``train``; the candidate is what the validation set judges."""
 
+    def evaluation(self, aux, state, stack: Stack):
+        """``(description, fn)``: what :meth:`step` evaluates on the training set, as a function
+        of the batch alone at the start ``state``, in the shapes and dtypes a step gives it, so
+        that compiling and timing it before the loop compiles the program the steps run and no
+        other (:func:`~ara_jax.tune.loop.optimise`). By default the loss at ``theta0``."""
+        return "the loss", lambda train: stack.loss(stack.theta0, train)
+
     @abc.abstractmethod
     def save(self, state, stack: Stack) -> dict[str, np.ndarray]:
         """The state as named arrays (``flat``: the current parameters, (K, P))."""
@@ -138,6 +145,18 @@ class CMAESMethod(AbstractMethod):
         es_state, _ = tell(kt, pop, fit, es_state, es_params)
         loss = jnp.min(fit, axis=1)
         return (es_state, key), loss, np.full(stack.K, np.nan), stack.unravel_k(es_state.mean)
+
+    def evaluation(self, aux, state, stack):
+        """The population's losses, on the first generation :meth:`step` samples from
+        ``state`` (its shapes and dtypes, so that the steps reuse the program)."""
+        es_params, ask, _, unravel_pop = aux
+        es_state, key = state
+        _, ka, _ = jax.random.split(key, 3)
+        pop = unravel_pop(ask(ka, es_state, es_params)[0])
+        return (
+            f"the population's losses ({self.population} candidates)",
+            lambda train: stack.population(pop, train),
+        )
 
     def save(self, state, stack):
         es_state, key = state
