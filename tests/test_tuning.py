@@ -466,3 +466,42 @@ def test_a_scenario_of_a_seed_axis_resolves():
     assert one["sensor"]["seed"] == 11 and isinstance(one["sensor"]["seed"], int)
     cfg = resolve(one)  # a float 11.0 failed here: "expected an integer >= 0"
     assert cfg["sensor.seed"] == 11 and cfg["plant.payload_mass"] == 0.5
+
+
+def test_a_cmaes_run_compiles_what_its_steps_evaluate_and_no_other(tmp_path):
+    """Before its loop the tuner compiles and times what a step evaluates (a CMA-ES run: its
+    population's losses, in the shapes and dtypes step 1 gives them), and nothing a step does
+    not run: the single candidate's loss over the training set (17-32 s of the demo's tuning
+    run, cold, for a program no step ran)."""
+    pytest.importorskip("evosax")
+    import types
+
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    from ara_jax.tune.loop import _compile_and_time
+    from ara_jax.tune.methods import CMAESMethod, Stack
+
+    calls = []
+
+    def record(name):
+        def fn(theta, train):
+            leaves = jax.tree_util.tree_leaves(theta)
+            calls.append((name, tuple((x.shape, x.dtype, x.weak_type) for x in leaves)))
+            return jnp.sum(leaves[0] ** 2, axis=-1)  # (K, P) for the population
+
+        return fn
+
+    theta0 = {"a": jnp.zeros((1, 3), jnp.float32)}
+    unravel = ravel_pytree({"a": jnp.zeros(3, jnp.float32)})[1]
+    ravel_k = jax.vmap(lambda t: ravel_pytree(t)[0])
+    stack = Stack(1, record("loss"), record("value_and_grad"), record("population"), theta0,
+                  ravel_k(theta0), unravel, ravel_k, jax.vmap(unravel))  # fmt: skip
+    first = types.SimpleNamespace(settings=types.SimpleNamespace(n_steps=10))
+    method = CMAESMethod(population=4, sigma=0.3, seed=0)
+    aux, state, timing = _compile_and_time(first, method, stack, None, lambda s: None)
+    assert [c[0] for c in calls] == ["population", "population"]  # compiled + run, then run
+    assert timing["compile_forward_s"] > 0 and timing["forward_s"] > 0
+    method.step(aux, state, stack, None)
+    assert calls[-1] == calls[0]  # step 1: the same shapes, dtypes and weak types
+    assert calls[0][1][0][0] == (1, 4, 3)
