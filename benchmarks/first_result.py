@@ -26,6 +26,7 @@ COMMANDS = {
     "simulate (case 7.2, 10 s)": ["simulate"],
     "sweep (64 payloads, 10 s each)": ["sweep", str(ROOT / "experiments/tour/payloads.toml")],
     "demo": ["demo"],
+    "demo --serial (one process)": ["demo", "--serial"],
 }
 
 
@@ -43,12 +44,13 @@ def timed(args: list[str], cache: Path, out: Path) -> float:
 
 def measure(args: list[str], repeat: int, work: Path) -> dict[str, list[float]]:
     cold, warm = [], []
+    slug = "-".join(a.strip("-") for a in args if not a.endswith(".toml"))
     for i in range(repeat):
-        cache = work / f"cold-{args[0]}-{i}"
-        cold.append(timed(args, cache, work / f"out-{args[0]}-c{i}"))
-    cache = work / f"cold-{args[0]}-0"  # the first cold run filled it
+        cache = work / f"cold-{slug}-{i}"
+        cold.append(timed(args, cache, work / f"out-{slug}-c{i}"))
+    cache = work / f"cold-{slug}-0"  # the first cold run filled it
     for i in range(repeat):
-        warm.append(timed(args, cache, work / f"out-{args[0]}-w{i}"))
+        warm.append(timed(args, cache, work / f"out-{slug}-w{i}"))
     return {"cold": cold, "warm": warm}
 
 
@@ -58,6 +60,10 @@ def main(argv=None) -> int:
     p.add_argument("--demo-repeat", type=int, default=1)
     p.add_argument("--skip-demo", action="store_true")
     a = p.parse_args(argv)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from machine import cpu_model
+
+    print(f"CPU: {cpu_model()}, {os.cpu_count()} CPUs")
     print(f"{'command':34s} {'cache':5s} {'median s':>9s} {'min':>7s} {'max':>7s}  runs")
     with tempfile.TemporaryDirectory() as tmp:
         for name, args in COMMANDS.items():

@@ -142,7 +142,7 @@ def cmd_demo(args) -> int:
     from .demo import demo
 
     out = prepare_out_dir(args.out, force=args.force)
-    demo(out, find_configs_dir(None), progress=_progress)
+    demo(out, find_configs_dir(None), progress=_progress, parallel=not args.serial)
     return 0
 
 
@@ -329,6 +329,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = command("demo", "the main job on the embedded defaults (make demo)")
     _out_argument(s, "out", "output folder (reproduction, payload sweep, tuning, tuned.json)")
+    s.add_argument(
+        "--serial",
+        action="store_true",
+        help="run the three sections one after the other in this process (default: the second "
+        "and third each in a process of its own beside the first, their lines shown in order)",
+    )
     s.set_defaults(func=cmd_demo)
 
     s = command("sweep", "run a batched sweep over scenarios")
