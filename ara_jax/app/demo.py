@@ -175,13 +175,13 @@ def _child(section, out: str, configs: str, queue) -> None:
     try:
         from .._x64 import ensure_x64
         from ._cache import configure_cache
-        from .main import _show_notice
+        from ._notice import show_notice
 
         configure_cache(os.environ)
         ensure_x64()
         with warnings.catch_warnings():
             warnings.simplefilter("always", AraNotice)
-            warnings.showwarning = _show_notice
+            warnings.showwarning = show_notice
             section(Path(out), Path(configs), lambda s: queue.put(("line", s)))
         queue.put(("done", None))
     except KeyboardInterrupt:  # the parent may be gone: do not wait for it to read

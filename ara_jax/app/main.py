@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .._errors import AraError, AraNotice
 from ._interrupt import EXIT_INTERRUPTED, MESSAGE, Interrupts
+from ._notice import show_notice
 
 __all__ = ["entry", "main", "build_parser", "EXIT_BAD_INPUT"]
 
@@ -473,16 +474,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _show_notice(message, category, filename, lineno, file=None, line=None):
-    if issubclass(category, AraNotice):
-        print(f"ara-jax: notice: {message}", file=sys.stderr, flush=True)
-    else:
-        _default_showwarning(message, category, filename, lineno, file, line)
-
-
-_default_showwarning = warnings.showwarning
-
-
 def main(argv=None, interrupts=None) -> int:
     """The command with arguments ``argv``; returns its exit status. ``interrupts``: the
     process's :class:`~ara_jax.app._interrupt.Interrupts` where :func:`entry` installed one."""
@@ -502,7 +493,7 @@ def main(argv=None, interrupts=None) -> int:
             args.set = [*overlay_overrides(args.overlay), *(args.set or [])]
         with warnings.catch_warnings():
             warnings.simplefilter("always", AraNotice)
-            warnings.showwarning = _show_notice
+            warnings.showwarning = show_notice
             return int(args.func(args) or 0)
     except AraError as e:
         problems = getattr(e, "problems", None) or [str(e)]
