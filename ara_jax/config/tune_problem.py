@@ -131,10 +131,14 @@ def tuned_params(spec: TuneSpec, cfg: dict) -> tuple[AbstractParam, ...]:
 
 
 def scenario_set(cfg: dict, sspec: SweepSpec, table: str, dtype) -> ScenarioParams:
-    """A scenario set (``[tune.train]``...) as one batched tree, each leaf (B, ...) in ``dtype``."""
+    """A scenario set (``[tune.train]``...) as one batched tree, each leaf (B, ...) a NumPy array
+    in ``dtype`` (the host arrays the tuner cuts into pieces). Built by one jitted program: made
+    op by op under ``vmap``, each of its few dozen operations was a program of its own for XLA
+    to compile (30-50 ms each on a first run)."""
     base, axes = sweep_base(cfg, sspec), sweep_axes(cfg, sspec, table)
-    batch = jax.vmap(lambda row: apply_axes(base, axes, row))(jnp.asarray(sspec.values()))
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), batch)
+    build = jax.jit(jax.vmap(lambda row: apply_axes(base, axes, row)))
+    batch = build(np.asarray(sspec.values()))
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), batch)
 
 
 class TuneSetup(NamedTuple):
