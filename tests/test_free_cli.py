@@ -375,3 +375,36 @@ def test_the_free_base_figures_draw_what_they_say():
     said = [a.get_text() for a in ax.texts]
     assert said == [f"{tr['t'][i]:.2g} s" for i in picks], said
     assert ax.get_xlabel() == "x (m, earth)" and ax.get_ylabel() == "z (m, earth)"
+
+
+def test_the_animated_side_view_moves_with_the_robot():
+    """The GIF has a frame per picked sample at the asked rate, and each frame draws the robot
+    where it is: a robot sliding 1 m along x has its end effector (the red square) 1 m further
+    right in the last frame than in the first, at the axes' scale."""
+    import io
+
+    from PIL import Image, ImageSequence
+
+    from ara_jax.app.figures import animate_side_view
+
+    n = 41
+    s = np.linspace(0.0, 1.0, n)[:, None]  # the slide, m
+    rotors = np.array([[-0.5, 0, 0.0], [0.5, 0, 0.0]])
+    arm = np.array([[0.0, 0, -0.1], [0.4, 0, -0.1], [0.8, 0, -0.1]])
+    shift = lambda pts: pts[None] + np.pad(s, ((0, 0), (0, 2)))[:, None, :]  # noqa: E731
+    traj = {"t": np.linspace(0, 2, n), "rotor_points": shift(rotors), "arm_points": shift(arm),
+            "base_p": np.pad(s, ((0, 0), (0, 2)))}  # fmt: skip
+    gif = Image.open(io.BytesIO(animate_side_view(traj, fps=10, frames=20)))
+    frames = [np.asarray(f.convert("RGB"), int) for f in ImageSequence.Iterator(gif)]
+    assert len(frames) == 20 and gif.info["duration"] == 100
+
+    def near(frame, rgb, tol=30):
+        return np.abs(frame - rgb).sum(axis=2) < tol
+
+    red, body = (214, 39, 40), (64, 64, 64)  # C3 (the end effector's square), "0.25" (the body)
+    grey = near(frames[0], body)
+    row = grey[np.argmax(grey.sum(axis=1))]  # the body's line is horizontal: the fullest row
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], row.astype(int), [0]])))
+    per_m = np.max(edges[1::2] - edges[::2]) / 1.0  # its longest run: the rotors' 1 m span
+    x_red = [np.nonzero(near(f, red))[1].mean() for f in (frames[0], frames[-1])]
+    assert x_red[1] - x_red[0] == pytest.approx(1.0 * per_m, rel=0.05)  # 1 m to the right

@@ -203,18 +203,40 @@ def plot_free_base(traj, set_point, title="The body", settle_time=None):
     return fig
 
 
-def _draw_robot(a, traj, i, alpha=1.0, label=None):
-    """The robot at sample ``i`` in the x-z plane: the rotors' span, the arm, the payload."""
+#: The robot's four polylines in the side view: body (the rotors' span through its origin),
+#: mount (origin to joint 1), arm (joints and links), end effector; ``(format, style)`` each.
+_ROBOT_STYLE = (
+    ("-", dict(lw=3, color="0.25", solid_capstyle="round")),
+    ("-", dict(lw=1.5, color="0.4")),
+    ("o-", dict(lw=2, ms=3, color="C0")),
+    ("s", dict(ms=6, color="C3")),
+)
+
+
+def _robot_lines(traj, i):
+    """The robot at sample ``i`` in the x-z plane: ``(x, z)`` of each of :data:`_ROBOT_STYLE`'s
+    polylines."""
     rot = traj["rotor_points"][i]
     arm = traj["arm_points"][i]
     p = traj["base_p"][i]
     lo, hi = np.argmin(rot[:, 0]), np.argmax(rot[:, 0])
-    body = a.plot([rot[lo, 0], p[0], rot[hi, 0]], [rot[lo, 2], p[2], rot[hi, 2]], "-", lw=3,
-                  color="0.25", alpha=alpha, solid_capstyle="round", label=label)  # fmt: skip
-    a.plot([p[0], arm[0, 0]], [p[2], arm[0, 2]], "-", lw=1.5, color="0.4", alpha=alpha)
-    a.plot(arm[:, 0], arm[:, 2], "o-", lw=2, ms=3, color="C0", alpha=alpha)
-    a.plot(arm[-1, 0], arm[-1, 2], "s", ms=6, color="C3", alpha=alpha)
-    return body
+    return (
+        ([rot[lo, 0], p[0], rot[hi, 0]], [rot[lo, 2], p[2], rot[hi, 2]]),
+        ([p[0], arm[0, 0]], [p[2], arm[0, 2]]),
+        (arm[:, 0], arm[:, 2]),
+        ([arm[-1, 0]], [arm[-1, 2]]),
+    )
+
+
+def _draw_robot(a, traj, i, alpha=1.0, label=None):
+    """The robot at sample ``i`` in the x-z plane: the rotors' span, the arm, the payload."""
+    drawn = [
+        a.plot(x, z, fmt, alpha=alpha, **style)[0]
+        for (x, z), (fmt, style) in zip(_robot_lines(traj, i), _ROBOT_STYLE)
+    ]
+    if label is not None:
+        drawn[0].set_label(label)
+    return drawn[:1]
 
 
 def _side_limits(traj):
@@ -265,31 +287,43 @@ def _side_legend(a, instants: int) -> None:
 
 def animate_side_view(traj, title="Side view", fps: int = 20, frames: int = 100) -> bytes:
     """The side view as a GIF (its bytes): at most ``frames`` frames spread over the run,
-    ``fps`` per second (Pillow, matplotlib's own dependency)."""
-    import tempfile
-    from pathlib import Path
+    ``fps`` per second (Pillow, matplotlib's own dependency).
 
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    The axes, their ticks, labels and grid are drawn once; each frame restores that picture and
+    draws the robot's four lines and the title over it (matplotlib's blitting). Drawn whole
+    for every frame, twice (FuncAnimation's draw, then the writer's savefig, after clearing the
+    axes), the GIF of a 3 s run took 55 s of a 85 s ``simulate --animate``."""
+    import io
+
+    from PIL import Image
 
     fig, a = plt.subplots(figsize=(6, 4.5))
     n = len(traj["t"])
     picks = np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int))
     xl, zl = _side_limits(traj)
-
-    def draw(i):
-        a.clear()
-        _draw_robot(a, traj, i)
-        a.set_xlim(*xl)
-        a.set_ylim(*zl)
-        a.set_aspect("equal")
-        a.set_xlabel("x (m, earth)")
-        a.set_ylabel("z (m, earth)")
-        a.set_title(f"{title}  t = {traj['t'][i]:.2f} s")
-        a.grid(alpha=0.3)
-
-    anim = FuncAnimation(fig, draw, frames=picks)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "side_view.gif"
-        anim.save(str(path), writer=PillowWriter(fps=fps))
-        plt.close(fig)
-        return path.read_bytes()
+    a.set_xlim(*xl)
+    a.set_ylim(*zl)
+    a.set_aspect("equal")
+    a.set_xlabel("x (m, earth)")
+    a.set_ylabel("z (m, earth)")
+    a.grid(alpha=0.3)
+    lines = [a.plot([], [], fmt, animated=True, **style)[0] for fmt, style in _ROBOT_STYLE]
+    head = a.set_title(f"{title}  t = {traj['t'][picks[-1]]:.2f} s", animated=True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for i in picks:
+        canvas.restore_region(background)
+        for line, (x, z) in zip(lines, _robot_lines(traj, i)):
+            line.set_data(x, z)
+            a.draw_artist(line)
+        head.set_text(f"{title}  t = {traj['t'][i]:.2f} s")
+        a.draw_artist(head)
+        w, h = canvas.get_width_height()
+        images.append(Image.frombuffer("RGBA", (w, h), bytes(canvas.buffer_rgba()), "raw"))
+    plt.close(fig)
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:],
+                   duration=int(1000 / fps), loop=0)  # fmt: skip
+    return buf.getvalue()
