@@ -3,6 +3,7 @@
 import dataclasses
 import hashlib
 import json
+import os
 import shutil
 import tomllib
 
@@ -505,3 +506,34 @@ def test_a_cmaes_run_compiles_what_its_steps_evaluate_and_no_other(tmp_path):
     method.step(aux, state, stack, None)
     assert calls[-1] == calls[0]  # step 1: the same shapes, dtypes and weak types
     assert calls[0][1][0][0] == (1, 4, 3)
+
+
+def test_cmaes_samples_the_same_whatever_the_process_did_before():
+    """evosax makes its distribution in JAX's default float type, so a script that had not
+    turned 64-bit mode on sampled another population than the command (step 1's losses 10%
+    apart on the demo's run): CMA-ES's start turns it on. Fresh processes, the mode off and on
+    from their start: the same dtypes and the same first generation, bit for bit."""
+    pytest.importorskip("evosax")
+    import subprocess
+    import sys
+
+    code = """
+import jax, jax.numpy as jnp, numpy as np
+from jax.flatten_util import ravel_pytree
+from ara_jax.tune.methods import CMAESMethod, Stack
+theta0 = {"a": jnp.zeros((1, 3), jnp.float32)}
+unravel = ravel_pytree({"a": jnp.zeros(3, jnp.float32)})[1]
+ravel_k = jax.vmap(lambda t: ravel_pytree(t)[0])
+stack = Stack(1, None, None, None, theta0, ravel_k(theta0), unravel, ravel_k, jax.vmap(unravel))
+(es_params, ask, _, _), (es_state, key) = CMAESMethod(population=4).init(stack)
+pop, _ = ask(key, es_state, es_params)
+print(es_state.mean.dtype, pop.dtype, np.asarray(pop).tobytes().hex())
+"""
+    runs = []
+    for x64 in ("0", "1"):
+        env = {**os.environ, "JAX_ENABLE_X64": x64}
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             env=env)  # fmt: skip
+        assert out.returncode == 0, out.stderr[-2000:]
+        runs.append(out.stdout.split())
+    assert runs[0] == runs[1] and runs[0][1] == "float64"

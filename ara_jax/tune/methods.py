@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._x64 import ensure_x64
 from .pieces import _lift
 
 __all__ = [
@@ -127,6 +128,10 @@ class CMAESMethod(AbstractMethod):
     def init(self, stack):
         from evosax.algorithms import CMA_ES
 
+        # evosax makes its distribution's arrays in JAX's default float type: float64 here
+        # whatever the process did before (the command turns 64-bit mode on at its start; a
+        # script that had not sampled another population, step 1's losses 10% apart).
+        ensure_x64()
         es = CMA_ES(population_size=self.population, solution=stack.flat0[0])
         es_params = es.default_params.replace(std_init=self.sigma)
         key = jax.random.key(self.seed)
