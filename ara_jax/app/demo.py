@@ -54,8 +54,8 @@ def demo(
     back in order, a section's after the one before it has ended. An error in one (a bad
     config's lines) is raised here as it was there.
 
-    Measured on the 2-core machine, cold (an empty compilation cache): 71 s in parallel, 118 s
-    one section after the other; warm 36 s (docs/development.md)."""
+    Measured on the 2-core machine (``benchmarks/first_result.py``, docs/development.md): cold
+    (an empty compilation cache) 55 s side by side, 73 s one after the other; warm 29 and 33 s."""
     out = mark_out_dir(out)
     (heading, first), rest = sections[0], sections[1:]
     children = [_start(fn, out, configs) for _, fn in rest] if parallel else []
