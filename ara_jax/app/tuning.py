@@ -15,7 +15,7 @@ import numpy as np
 
 from .._version import __version__
 from ..batch.envelope import compare, feasible_grid
-from ..batch.run import cpu_threads
+from ..batch.run import cpu_threads, on_threads
 from ..config.build import params_from_config
 from ..config.gains import gains_from_params
 from ..config.schema import key_unit, resolve, sim_settings
@@ -67,20 +67,6 @@ def evaluate(cfg: dict, sspec: SweepSpec, params=None, threads: int | None = Non
         "rms_torque_mean": mean(m["rms_torque"]),
         "torque_variation_mean": mean(m["torque_variation"]),
     }
-
-
-def concurrently(fns: list, threads: int | None = None) -> list:
-    """``[f() for f in fns]``, on up to ``threads`` host threads at once (default one per CPU
-    this process may use), in order. For the evaluations' small sweeps: each runs its batch on
-    one core (a batch of a few scenarios is one piece), so two at once take about the time of
-    one; each sweep's results are the same bits whatever runs beside it."""
-    n = min(len(fns), threads or cpu_threads())
-    if n <= 1:
-        return [f() for f in fns]
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(n, thread_name_prefix="ara-jax-evaluate") as pool:
-        return [f.result() for f in [pool.submit(f) for f in fns]]
 
 
 def _p95(x, axis=0):
@@ -147,10 +133,10 @@ def envelope_block(raw: dict, spec: TuneSpec, cfg_t: dict, tree, threads=None) -
         sweep_base(cfg_b, env), sweep_axes(cfg_b, env, table), env.values(), sim_settings(cfg_b)
     )
     each = -(-(threads or cpu_threads()) // 2)  # the two sweeps at once, the threads shared
-    runs = dict(zip(("baseline", "tuned"), concurrently([
+    runs = dict(zip(("baseline", "tuned"), on_threads([
         lambda: sweep_config(cfg_b, env, None, progress=False, threads=each),
         lambda: sweep_config(cfg_t, env, None, progress=False, params=tree, threads=each),
-    ], threads)))  # fmt: skip
+    ], threads, "ara-jax-evaluate")))  # fmt: skip
     ok = feas.feasible.copy()
     for r in runs.values():
         ok &= np.asarray([st == "ok" for st in r.status])
@@ -260,8 +246,9 @@ def tune_config(
     sets = ("train", "validate") + (("holdout",) if spec.holdout is not None else ())
     progress(f"evaluating before and after on the {', '.join(sets)} sets ...")
     runs = [(cfg_before, s, None) for s in sets] + [(cfg_t, s, tree) for s in sets]
-    done = concurrently([lambda c=c, s=s, t=t: evaluate(c, getattr(spec, s), t, 1)
-                         for c, s, t in runs], threads)  # fmt: skip
+    # Two at a time: each is a batch of a few scenarios, one piece on one core (on_threads).
+    done = on_threads([lambda c=c, s=s, t=t: evaluate(c, getattr(spec, s), t, 1)
+                       for c, s, t in runs], threads, "ara-jax-evaluate")  # fmt: skip
     metrics = {
         "before": dict(zip(sets, done[: len(sets)])),
         "after": dict(zip(sets, done[len(sets) :])),

@@ -31,6 +31,7 @@ from ..sim.params import ScenarioParams, apply_axes, cast
 from ..sim.simulate import SimSettings
 
 __all__ = [
+    "on_threads",
     "SweepResult",
     "run_batch",
     "make_chunk_runner",
@@ -182,6 +183,19 @@ def cpu_threads() -> int:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         return os.cpu_count() or 1
+
+
+def on_threads(fns: list, threads: int | None = None, name: str = "ara-jax") -> list:
+    """``[f() for f in fns]``, on up to ``threads`` host threads at once (default one per CPU
+    this process may use, :func:`cpu_threads`), in order. XLA's CPU runtime runs one program
+    call on one core and lets go of Python's lock meanwhile: calls on threads fill the cores."""
+    n = min(len(fns), threads or cpu_threads())
+    if n <= 1:
+        return [f() for f in fns]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(n, thread_name_prefix=name) as pool:
+        return [f.result() for f in [pool.submit(f) for f in fns]]
 
 
 def _workers(threads: int | None, n_local: int, share: int, g: int) -> int:

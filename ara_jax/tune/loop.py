@@ -236,9 +236,8 @@ def _stacked(problems: list[TuneProblem], programs):
     flattening (:class:`Stack`) and their training and validation batches, stacked."""
     first, K = problems[0], len(problems)
     loss_j, vg_j, pop_j = _compiled(first, stacked=K, programs=programs)
-    host = lambda trees: jax.tree_util.tree_map(lambda *x: np.stack(x), *trees)  # noqa: E731
-    train = host([p.batches["train"] for p in problems])
-    val = host([p.batches["validate"] for p in problems])
+    train = _stack([p.batches["train"] for p in problems])
+    val = _stack([p.batches["validate"] for p in problems])
     theta0s = [{k: jnp.asarray(v, first.dtype) for k, v in p.theta0.items()} for p in problems]
     theta0 = _stack(theta0s)
     unravel = ravel_pytree(theta0s[0])[1]

@@ -23,7 +23,14 @@ __all__ = [
 
 
 def _stack(trees):
-    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+    """The trees' leaves stacked on a new leading axis: NumPy's stack where every leaf is a
+    NumPy array (the scenario sets, host arrays the tuner cuts into pieces: no program to
+    compile), JAX's otherwise."""
+
+    def stack(*x):
+        return np.stack(x) if all(isinstance(a, np.ndarray) for a in x) else jnp.stack(x)
+
+    return jax.tree_util.tree_map(stack, *trees)
 
 
 # --------------------------------------------------------------------------- the methods
@@ -141,11 +148,18 @@ class CMAESMethod(AbstractMethod):
         tell = _lift(es.tell, (None, 0, 0, 0, None), stack.K)
         return (es_params, ask, tell, jax.vmap(stack.unravel_k)), (es_state, key)
 
-    def step(self, aux, state, stack, train):
-        es_params, ask, tell, unravel_pop = aux
+    def _generation(self, aux, state):
+        """``(key, tell's key, candidates (K, population, P), the state after ask)``: the
+        generation :meth:`step` samples from ``state``."""
+        es_params, ask = aux[0], aux[1]
         es_state, key = state
         key, ka, kt = jax.random.split(key, 3)
         pop, es_state = ask(ka, es_state, es_params)
+        return key, kt, pop, es_state
+
+    def step(self, aux, state, stack, train):
+        es_params, _, tell, unravel_pop = aux
+        key, kt, pop, es_state = self._generation(aux, state)
         fit = stack.population(unravel_pop(pop), train)  # (K, population)
         es_state, _ = tell(kt, pop, fit, es_state, es_params)
         loss = jnp.min(fit, axis=1)
@@ -154,10 +168,7 @@ class CMAESMethod(AbstractMethod):
     def evaluation(self, aux, state, stack):
         """The population's losses, on the first generation :meth:`step` samples from
         ``state`` (its shapes and dtypes, so that the steps reuse the program)."""
-        es_params, ask, _, unravel_pop = aux
-        es_state, key = state
-        _, ka, _ = jax.random.split(key, 3)
-        pop = unravel_pop(ask(ka, es_state, es_params)[0])
+        pop = aux[3](self._generation(aux, state)[2])  # aux[3]: unravel the population
         return (
             f"the population's losses ({self.population} candidates)",
             lambda train: stack.population(pop, train),

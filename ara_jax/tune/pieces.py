@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..batch.run import cpu_threads, on_threads
 from .problem import MIN_LANES, TuneProblem, aggregate
 
 __all__ = [
@@ -38,8 +39,6 @@ class Programs:
     so a batch evaluated whole keeps one core busy however many the machine has."""
 
     def __init__(self, threads: int | None = None):
-        from ..batch.run import cpu_threads
-
         self.entries: dict = {}
         self.threads = cpu_threads() if threads is None else int(threads)
         if self.threads < 1:
@@ -53,12 +52,8 @@ class Programs:
         """``[fn(*a) for a in args]``, finished, on up to ``threads`` host threads; in order."""
         if self.threads == 1 or len(args) == 1:
             return jax.block_until_ready([fn(*a) for a in args])
-        from concurrent.futures import ThreadPoolExecutor
-
-        n = min(self.threads, len(args))
-        with ThreadPoolExecutor(n, thread_name_prefix="ara-jax-tune") as pool:
-            futures = [pool.submit(lambda a: jax.block_until_ready(fn(*a)), a) for a in args]
-            return [f.result() for f in futures]
+        calls = [lambda a=a: jax.block_until_ready(fn(*a)) for a in args]
+        return on_threads(calls, self.threads, "ara-jax-tune")
 
 
 def _piece(batch, axis: int, lo: int, per: int, n: int):
