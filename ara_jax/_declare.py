@@ -14,6 +14,7 @@ the configuration's, in TOML terms, not a dataclass default.
 
 from __future__ import annotations
 
+import collections.abc
 import copy
 import dataclasses
 import math
@@ -144,8 +145,11 @@ def param(kind: str = "vec", n: int | None = 2, *, optional: bool = False, **spe
 
 
 def choice(choices, default: str, **spec) -> Any:
-    """A structural string of a parameter module (a static field: it changes the program)."""
-    s = Spec(kind="str", choices=tuple(choices), numeric=False, default=default, **spec)
+    """A structural string of a parameter module (a static field: it changes the program).
+    ``choices``: the names, or a :class:`KindRegistry`, whose names are read when asked (a kind
+    registered later is a choice too)."""
+    names = Names(choices) if isinstance(choices, KindRegistry) else tuple(choices)
+    s = Spec(kind="str", choices=names, numeric=False, default=default, **spec)
     return eqx.field(static=True, default=default, kw_only=True, metadata={"spec": s})
 
 
@@ -188,6 +192,26 @@ class KindRegistry(dict):
     def reads(self, kind: str, name: str) -> bool:
         """Whether kind ``kind`` has the field (or table) ``name``."""
         return name in specs(self[kind]) or name in subtables(self[kind])
+
+
+class Names(collections.abc.Sequence):
+    """The names of a :class:`KindRegistry` as a sequence, as they are when read: a choice over
+    a registry offers every kind registered by then."""
+
+    def __init__(self, registry: KindRegistry):
+        self._registry = registry
+
+    def __getitem__(self, i):
+        return tuple(self._registry)[i]
+
+    def __len__(self) -> int:
+        return len(self._registry)
+
+    def __contains__(self, name) -> bool:
+        return name in self._registry
+
+    def __repr__(self) -> str:
+        return repr(tuple(self._registry))
 
 
 def specs(cls) -> dict[str, Spec]:

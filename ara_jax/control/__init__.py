@@ -1,6 +1,7 @@
-"""Control: the sign and anti-windup strategies, the Gaussian RBF basis, and the controllers
-(robust sliding mode, adaptive RBF, baselines) behind one interface. Each controller kind is one
-module with its parameters; importing it here registers it (``kinds.CONTROLLER_KINDS``). The
+"""Control: the sign and anti-windup strategies, the networks' bases (``basis.BASIS_KINDS``:
+the paper's Gaussians, the learned MLP), and the controllers (robust sliding mode, adaptive RBF,
+baselines) behind one interface. Each controller kind is one module with its parameters;
+importing it here registers it (``kinds.CONTROLLER_KINDS``). The
 flight controllers of a free base are kinds too (``flight.FLIGHT_KINDS``): the geometric and the
 open-loop ones in ``flight.py``, the cascaded one (PX4's structure) in its own module."""
 
@@ -14,6 +15,8 @@ from .baselines import ComputedTorqueController as ComputedTorqueController
 from .baselines import ComputedTorqueParams as ComputedTorqueParams
 from .baselines import PDGravityController as PDGravityController
 from .baselines import PDParams as PDParams
+from .basis import BASIS_KINDS as BASIS_KINDS
+from .basis import AbstractBasis as AbstractBasis
 from .basis import GaussianBasis as GaussianBasis
 from .cascaded import CascadedFlight as CascadedFlight
 from .cascaded import CascadedFlightParams as CascadedFlightParams
@@ -44,6 +47,8 @@ __all__ = [
     "ComputedTorqueParams",
     "PDGravityController",
     "PDParams",
+    "AbstractBasis",
+    "BASIS_KINDS",
     "GaussianBasis",
     "CONTROLLER_KINDS",
     "AbstractControllerParams",

@@ -29,7 +29,7 @@ from .base import (
     flatten_scalars,
     sliding_scalars,
 )
-from .basis import RBF_INPUTS, RBF_NETS, GaussianBasis
+from .basis import BASIS_KINDS, RBF_INPUTS, RBF_NETS, AbstractBasis
 from .kinds import (
     AbstractControllerParams,
     anti_windup_field,
@@ -40,7 +40,7 @@ from .kinds import (
     sign_field,
     sign_width_field,
 )
-from .mlp import MLPBasis, MLPParams, mlp_basis, net_slices
+from .mlp import MLPParams
 from .robust import sliding_gains
 from .sign import AbstractSign
 
@@ -74,9 +74,9 @@ class AdaptiveRBFController(AbstractController):
     gamma_M: Float[Array, 2]
     gamma_C: Float[Array, 2]
     gamma_G: Float[Array, 2]
-    basis_M: GaussianBasis | MLPBasis
-    basis_C: GaussianBasis | MLPBasis
-    basis_G: GaussianBasis | MLPBasis
+    basis_M: AbstractBasis
+    basis_C: AbstractBasis
+    basis_G: AbstractBasis
     sign: AbstractSign
     leakage: Float[Array, ""] | None = None
     anti_windup: AbstractAntiWindup = NoAntiWindup()
@@ -208,8 +208,9 @@ class RBFParams(eqx.Module):
     that set every network at once (the configuration expands them)."""
 
     basis: str = choice(
-        ("gaussian", "mlp"), "gaussian",
-        doc="the networks' basis: the paper's Gaussians, or a learned MLP ([controller.mlp])",
+        BASIS_KINDS, BASIS_KINDS.default,
+        doc="the networks' basis (control/basis.py: BASIS_KINDS): the paper's Gaussians, a "
+        "learned MLP ([controller.mlp]), or a kind registered there",
     )  # fmt: skip
     centres_M: Float[Array, "2 n"] = _centres("M")
     width_M: Float[Array, " n"] = _width("M")
@@ -252,17 +253,6 @@ RBF_ALIASES = {
 }
 
 
-def _basis(rbf: RBFParams, net: str, dtype) -> GaussianBasis:
-    c = jnp.asarray(getattr(rbf, f"centres_{net}"), dtype)
-    n = c.shape[-1]
-    w = jnp.broadcast_to(jnp.asarray(getattr(rbf, f"width_{net}"), dtype), (n,))
-    if rbf.nodes is None:
-        mask = jnp.ones((n,), dtype)
-    else:
-        mask = (jnp.arange(n) < rbf.nodes).astype(dtype)
-    return GaussianBasis(centres=c, widths=w, mask=mask)
-
-
 @register
 class AdaptiveRBFParams(AbstractControllerParams):
     """``controller.kind = "adaptive_rbf"`` (the paper's, the default): the sliding-mode gains,
@@ -300,13 +290,5 @@ class AdaptiveRBFParams(AbstractControllerParams):
         )
 
     def _bases(self, dtype) -> dict:
-        r = self.rbf
-        if r.basis == "gaussian":
-            return {f"basis_{net}": _basis(r, net, dtype) for net in RBF_NETS}
-        if self.mlp is None:
-            raise ValueError("controller.rbf.basis = 'mlp' needs a [controller.mlp] table")
-        where = net_slices(RBF_INPUTS, self.mlp.hidden, self.mlp.nodes)
-        return {
-            f"basis_{net}": mlp_basis(self.mlp, n_in, where[net][0], dtype)
-            for net, n_in in RBF_INPUTS.items()
-        }
+        nets = BASIS_KINDS[self.rbf.basis].networks(self.rbf, self.mlp, dtype)
+        return {f"basis_{net}": nets[net] for net in RBF_NETS}

@@ -27,7 +27,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._declare import POS, Derived, choice, param, structure
-from .basis import RBF_INPUTS
+from .basis import BASIS_KINDS, RBF_INPUTS, AbstractBasis
 
 __all__ = [
     "ACTIVATIONS",
@@ -71,12 +71,16 @@ class Dense(eqx.Module):
         return FUNCTIONS[self.fn](self.W @ h + self.b)
 
 
-class MLPBasis(eqx.Module):
+@BASIS_KINDS.register
+class MLPBasis(AbstractBasis):
     """A basis made of layers applied in turn to the input (inputs,); the last one's outputs are
     the features (nodes,). Any layer with ``__call__(h)`` may stand in the chain (a Gaussian RBF
     layer too: that is how the tests check that the controller's path through this class is the
-    Gaussian controller's, bit for bit)."""
+    Gaussian controller's, bit for bit). ``controller.rbf.basis = "mlp"``: its structure and
+    weights are the ``[controller.mlp]`` table's."""
 
+    kind = "mlp"
+    doc = "a learned MLP per network ([controller.mlp])"
     layers: tuple
     n_in: int = eqx.field(static=True)
     n_out: int = eqx.field(static=True)
@@ -100,6 +104,14 @@ class MLPBasis(eqx.Module):
         """``xi(x)`` as a list of scalars for a tuple of input scalars (the controller's form)."""
         y = self(jnp.stack(x))
         return [y[n] for n in range(self.n_out)]
+
+    @classmethod
+    def networks(cls, rbf, mlp, dtype) -> dict[str, AbstractBasis]:
+        """Each network's MLP, its weights read from ``mlp.weights`` (:func:`net_slices`)."""
+        if mlp is None:
+            raise ValueError("controller.rbf.basis = 'mlp' needs a [controller.mlp] table")
+        where = net_slices(RBF_INPUTS, mlp.hidden, mlp.nodes)
+        return {net: mlp_basis(mlp, n_in, where[net][0], dtype) for net, n_in in RBF_INPUTS.items()}
 
 
 def layout(inputs: int, hidden: tuple[int, ...], nodes: int) -> list[tuple[int, int]]:
