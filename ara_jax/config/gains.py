@@ -13,6 +13,7 @@ Schema ``ara-jax/tuned-gains``, version 1::
                 "M": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]},
                 "C": {"centres": [[nodes] x 4], "widths": [nodes], "gamma": [2]},
                 "G": {"centres": [[nodes] x 2], "widths": [nodes], "gamma": [2]}}
+        # another centred basis (control/basis.py: BASIS_KINDS) adds its name: "basis": "imq";
         # a learned basis (controller.rbf.basis = "mlp") instead: no centres, widths or nodes
         # "rbf": {"basis": "mlp", "M": {"gamma": [2]}, "C": {...}, "G": {...}},
         # "mlp": {"hidden": [16, 16], "nodes": 7, "activation": "tanh", "output": "sigmoid",
@@ -54,6 +55,7 @@ import numpy as np
 from .._declare import specs, subtables
 from .._errors import ConfigError
 from ..control.antiwindup import ANTI_WINDUP_KINDS
+from ..control.basis import BASIS_KINDS
 from ..control.mlp import ACTIVATIONS, OUTPUTS, n_weights
 from ..control.sign import SIGN_KINDS, SMOOTH_SIGNS
 from ..sim.params import CONTROLLER_KINDS, FLIGHT_KINDS, RBF_INPUTS
@@ -104,6 +106,11 @@ def _optional(kind: str) -> set[str]:
     own = specs(CONTROLLER_KINDS[kind])
     keys = ("anti_windup", "anti_windup_gain", "sign", "sign_width")
     return {k for k in keys if k in own} | set(ALL_GAINS)
+
+
+def _centred(basis: str) -> bool:
+    """Whether the basis ``basis`` (a registered name) reads centres, widths and nodes."""
+    return BASIS_KINDS[basis].centred
 
 
 def _has_rbf(kind) -> bool:
@@ -164,6 +171,8 @@ def gains_from_params(
         nmax = min(np.shape(getattr(r, f"centres_{n}"))[1] for n in NETS)
         n = int(round(float(r.nodes))) if r.nodes is not None else nmax
         rbf: dict[str, Any] = {"nodes": n}
+        if r.basis != BASIS_KINDS.default:  # another centred basis: its name (the paper's none)
+            rbf["basis"] = r.basis
         for net in NETS:
             cen = np.asarray(getattr(r, f"centres_{net}"), float)
             # One width per configured node (a number broadcasts); the active ones are exported.
@@ -286,14 +295,18 @@ def validate_gains(doc: Any, source: str = "gains") -> dict:
             and sw > 0
         ):
             p.append(f"{source}.controller.sign_width: expected a finite number > 0, got {sw!r}")
-        learned = _has_rbf(kind) and isinstance(c.get("rbf"), dict) and "basis" in c["rbf"]
+        basis = c["rbf"].get("basis") if isinstance(c.get("rbf"), dict) else None
+        if basis is not None and basis not in BASIS_KINDS:
+            p.append(f"{source}.controller.rbf.basis: expected one of {list(BASIS_KINDS)}, got "
+                     f"{basis!r}")  # fmt: skip
+        learned = _has_rbf(kind) and basis in BASIS_KINDS and not _centred(basis)
         if learned:
             _learned(source, c, p)
         elif "mlp" in c:
             p.append(f"{source}.controller.mlp: only controller.rbf.basis = 'mlp' has one")
         if _has_rbf(kind) and "rbf" in c and not learned:
             rbf = c["rbf"]
-            if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p, {"leakage"}):
+            if _fields(f"{source}.controller.rbf", rbf, {"nodes", *NETS}, p, {"leakage", "basis"}):
                 if "leakage" in rbf:
                     _number(f"{source}.controller.rbf.leakage", rbf["leakage"], p, open_=False)
                 n = rbf.get("nodes")
@@ -431,8 +444,9 @@ def _learned(source: str, c: dict, p: list) -> None:
     rbf = c["rbf"]
     where = f"{source}.controller.rbf"
     if rbf.get("basis") != "mlp":
-        p.append(f"{where}.basis: expected 'mlp' (the Gaussian basis writes no basis), got "
-                 f"{rbf.get('basis')!r}")  # fmt: skip
+        p.append(f"{where}.basis: expected 'mlp' (the learned basis, the one written with a table "
+                 f"of its own), got {rbf.get('basis')!r}")  # fmt: skip
+        return
     if _fields(where, rbf, {"basis", *NETS}, p, {"leakage"}):
         if "leakage" in rbf:
             _number(f"{where}.leakage", rbf["leakage"], p, open_=False)
@@ -502,7 +516,7 @@ def apply_gains(raw: dict, doc: dict) -> dict:
         ctrl["mlp"] = {k: c["mlp"][k] for k in ("hidden", "nodes", "activation", "output")}
         ctrl["mlp"]["weights"] = list(c["mlp"]["weights"])
     elif _has_rbf(kind):
-        rbf = {}
+        rbf = {"basis": c["rbf"]["basis"]} if "basis" in c["rbf"] else {}
         for net in NETS:
             rbf[f"centres_{net}"] = [list(r) for r in c["rbf"][net]["centres"]]
             rbf[f"width_{net}"] = list(c["rbf"][net]["widths"])
