@@ -83,6 +83,7 @@ nav:
       - How to add a controller kind: howto_controller.md
       - How to add a metric: howto_metric.md
       - How to add a base kind: howto_base.md
+      - How to add a basis: howto_basis.md
   - Sweeps:
       - sweeps.md
       - Benchmarks: benchmarks.md

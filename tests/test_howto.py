@@ -174,3 +174,54 @@ def test_a_base_kind_added_as_the_page_says_runs(tmp_path):
     )
     res = run(["validate", "neg.toml"], tmp_path)
     assert res.returncode == 2 and "base.radius" in res.stderr, res.stderr
+
+
+def test_the_basis_page_has_its_parts():
+    files, cmds = page_files(ROOT / "docs" / "howto_basis.md")
+    assert set(files) == {"ara_jax/control/imq.py", "ara_jax/control/__init__.py +", "imq.toml"}
+    assert [c[0] for c in cmds] == ["validate", "simulate", "simulate", "export", "export-c"]
+
+
+@pytest.mark.extended
+@pytest.mark.long
+def test_a_basis_added_as_the_page_says_runs(tmp_path):
+    install_and_run(ROOT / "docs" / "howto_basis.md", tmp_path)
+    out = tmp_path / "out"
+    settled = {
+        b: np.asarray(json.loads((out / b / "metrics.json").read_text())["rms_error_settled"])
+        for b in ("imq", "gaussian")
+    }
+    # Narrow nodes: the heavier tails track better than the Gaussians on both joints (measured
+    # 0.82x and 0.76x), the kind the run used being the new one.
+    assert np.all(settled["imq"] < 0.9 * settled["gaussian"]), settled
+    # Wide nodes: both profiles are 1 - d2 / (2 b^2) to second order, and the runs agree (the
+    # features' difference is below float32's resolution at b = 1000).
+    for b in ("imq", "gaussian"):
+        res = run(["simulate", "imq.toml", "--set", f'controller.rbf.basis="{b}"', "--set",
+                   "controller.rbf.width=1000.0", "--out", f"out/wide_{b}"], tmp_path)  # fmt: skip
+        assert res.returncode == 0, res.stderr[-3000:]
+    wide = [json.loads((out / f"wide_{b}" / "metrics.json").read_text())["rms_error_settled"]
+            for b in ("imq", "gaussian")]  # fmt: skip
+    np.testing.assert_allclose(wide[0], wide[1], rtol=1e-5)
+    # tuned.json names the basis, and the C written from it (the page's export-c) is the
+    # basis's: its square roots, and step by step the JAX controller's (tests/test_export_c.py).
+    doc = json.loads((out / "imq.json").read_text())
+    assert doc["controller"]["rbf"]["basis"] == "imq"
+    c = (out / "c" / "ara_controller.c").read_text()
+    assert c.count("sqrtf(") == 21 and "expf(" not in c
+    if shutil.which("gcc") is not None:
+        script = (
+            "import sys; from pathlib import Path; sys.path.append(sys.argv[1]);"
+            "from test_export_c import step_check; from ara_jax.config import load_config;"
+            "step_check(load_config(None, (), 'out/imq.json'), Path('cstep'), 2000); print('ok')"
+        )
+        (tmp_path / "cstep").mkdir()
+        env = {"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
+        env.update({k: v for k, v in os.environ.items() if k.startswith(("JAX_", "XLA_", "XDG_"))})
+        res = subprocess.run([sys.executable, "-c", script, str(ROOT / "tests")], cwd=tmp_path,
+                             env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+        assert res.returncode == 0 and "ok" in res.stdout, res.stderr[-3000:]
+    # The kind is the configuration's choice: a misspelt one is named with the kinds there are.
+    (tmp_path / "bad.toml").write_text('[controller.rbf]\nbasis = "imqq"\n')
+    res = run(["validate", "bad.toml"], tmp_path)
+    assert res.returncode == 2 and "'imq', got 'imqq'" in res.stderr, res.stderr
