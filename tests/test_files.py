@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from ara_jax.app.main import main
-from ara_jax.io.files import MARKER, atomic_write_text, prepare_out_dir
+from ara_jax.io.files import MARKER, OutputError, atomic_write_text, prepare_out_dir
 
 # One pytest-xdist worker runs this group: its tests share compiled programs in-process.
 pytestmark = pytest.mark.xdist_group("cli")
@@ -157,6 +157,31 @@ def test_prepare_out_dir_accepts_folders_of_earlier_versions(tmp_path):
     (old / "manifest.json").write_text("{}")
     (old / "results.csv").write_text("x\n")
     assert prepare_out_dir(old) == old and (old / MARKER).exists()
+
+
+@pytest.mark.check
+def test_a_folder_marked_by_another_process_meanwhile_is_ours(tmp_path, monkeypatch):
+    """The processes of a multi-process sweep prepare one --out at once: a process that looked
+    for the marker just before another made it, and then at the folder, must not take the
+    marker for a stranger's file (it did: test_sweeps' two-process run failed with "holds
+    files that ara-jax did not write", one run in the CI's extended tier)."""
+    import pathlib
+
+    out = tmp_path / "mp"
+    out.mkdir()
+    (out / MARKER).touch()  # made by the other process
+    real_exists = pathlib.Path.exists
+
+    def exists(self, *a, **k):  # this process looked before the other made it
+        return False if self.name == MARKER else real_exists(self, *a, **k)
+
+    monkeypatch.setattr(pathlib.Path, "exists", exists)
+    assert prepare_out_dir(out) == out
+    monkeypatch.undo()
+    (out / "notes.txt").write_text("mine")  # a stranger's file is still refused
+    (out / MARKER).unlink()
+    with pytest.raises(OutputError, match="did not write"):
+        prepare_out_dir(out)
 
 
 @pytest.mark.check

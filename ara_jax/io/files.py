@@ -82,9 +82,17 @@ def read_bytes(path: str | Path, field: str) -> bytes:
 
 
 def _is_ours(folder: Path) -> bool:
-    if (folder / MARKER).exists() or not any(folder.iterdir()):
+    """Whether ``folder`` is ara-jax's output folder (empty, marked, or holding a record of an
+    earlier version), decided on one listing of it: the processes of a multi-process sweep
+    prepare one folder at once, and a check of the marker followed by a second look at the
+    folder saw, between the two, the marker another process had just made, as a stranger's
+    file."""
+    names = {p.name for p in folder.iterdir()}
+    if not names or MARKER in names:
         return True
-    return any((folder / r).is_file() for r in _RECORDS) or any(folder.glob("checkpoint*.npz"))
+    return any(r in names and (folder / r).is_file() for r in _RECORDS) or any(
+        n.startswith("checkpoint") and n.endswith(".npz") for n in names
+    )
 
 
 def mark_out_dir(path: str | Path) -> Path:
