@@ -107,6 +107,20 @@ def tune_and_hold_out(
     return {n: held_out(out / f"heldout_{n}" / "results.csv", raw) for n in names}
 
 
+def report(label: str, table: dict) -> dict:
+    """Print a row for each gains of ``table`` (:func:`held_out`'s figures by name), labelled
+    ``label``, with its ratios to the gains tuned on the truth; returns the figures with them."""
+    ref = table["true"]
+    rows = {}
+    for name, d in table.items():
+        e, L = d["rms_error_settled"], d["objective"]
+        over = [a / b for a, b in zip(e, ref["rms_error_settled"])] + [L / ref["objective"]]
+        rows[name] = {**d, "over_true": over}
+        print(f"{label:>4s} {name:14s} {e[0]:13.5g} {e[1]:13.5g} {L:11.5g}  "
+              f"{over[0]:.3f} / {over[1]:.3f} / {over[2]:.4f}")  # fmt: skip
+    return rows
+
+
 def main(argv=None):
     import tomllib
 
@@ -142,29 +156,16 @@ def main(argv=None):
         tables[seed] = tune_and_hold_out(
             where, cfg, raw, overlays, args.steps, seed, run_them=not args.report
         )
-    doc = {}
     print(f"{'seed':>4s} {'gains tuned on':14s} {'joint 1 (rad)':>13s} {'joint 2 (rad)':>13s} "
           f"{'objective':>11s}  over the truth's (joint 1 / joint 2 / objective)")  # fmt: skip
-    for seed, table in tables.items():
-        ref = table["true"]
-        for name, d in table.items():
-            e, L = d["rms_error_settled"], d["objective"]
-            over = [a / b for a, b in zip(e, ref["rms_error_settled"])] + [L / ref["objective"]]
-            doc.setdefault(str(seed), {})[name] = {**d, "over_true": over}
-            print(f"{str(seed):>4s} {name:14s} {e[0]:13.5g} {e[1]:13.5g} {L:11.5g}  "
-                  f"{over[0]:.3f} / {over[1]:.3f} / {over[2]:.4f}")  # fmt: skip
+    doc = {str(seed): report(str(seed), table) for seed, table in tables.items()}
     if len(tables) > 1:
         names = list(next(iter(tables.values())))
         mean = {n: {"rms_error_settled": [sum(t[n]["rms_error_settled"][j] for t in
                     tables.values()) / len(tables) for j in (0, 1)],
                     "objective": sum(t[n]["objective"] for t in tables.values()) / len(tables)}
                 for n in names}  # fmt: skip
-        doc["mean"] = mean
-        for name, d in mean.items():
-            e, L, ref = d["rms_error_settled"], d["objective"], mean["true"]
-            over = [a / b for a, b in zip(e, ref["rms_error_settled"])] + [L / ref["objective"]]
-            print(f"{'mean':>4s} {name:14s} {e[0]:13.5g} {e[1]:13.5g} {L:11.5g}  "
-                  f"{over[0]:.3f} / {over[1]:.3f} / {over[2]:.4f}")  # fmt: skip
+        doc["mean"] = report("mean", mean)
     (out / "identify_tune.json").write_text(json.dumps(doc, indent=1))
 
 
