@@ -537,3 +537,45 @@ print(es_state.mean.dtype, pop.dtype, np.asarray(pop).tobytes().hex())
         assert out.returncode == 0, out.stderr[-2000:]
         runs.append(out.stdout.split())
     assert runs[0] == runs[1] and runs[0][1] == "float64"
+
+
+@pytest.mark.parametrize("n_val", [3, 8, 13])
+def test_cmaes_validates_with_the_population_program(n_val):
+    """CMA-ES's validation loss of its candidate comes from the population's program (the
+    candidate in every slot, the validation sets cut as the training sets are): equal to the
+    loss's program on the candidate, for validation sets smaller than, as large as and larger
+    than the training sets, with K = 2 problems stacked; and one compiled piece program serves
+    both (the loss of a single candidate was a second program, 4-5 s of the demo's tuning)."""
+    import jax
+
+    from ara_jax.tune.methods import CMAESMethod, Stack
+    from ara_jax.tune.pieces import Programs, _lift, _piecewise
+
+    K, P, n_train = 2, 4, 8
+
+    def losses(theta, batch):  # (b,): a scenario's loss, as a problem's losses_fn gives
+        return jnp.sum((batch["x"] - theta["a"][None, :]) ** 2, axis=1) * batch["w"]
+
+    agg = jnp.mean
+    raw = {"losses": losses, "population": jax.vmap(losses, in_axes=(0, None)), "agg": agg,
+           "agg_population": jax.vmap(agg)}  # fmt: skip
+    one_arg = ("agg", "agg_population")
+    jit = {n: _lift(f, (0,) if n in one_arg else (0, 0), K) for n, f in raw.items()}
+    jit["scenario_vg"] = jit["agg_vg"] = None
+    loss, vg, population = _piecewise(jit, (8, 8, 16), True, Programs(2))
+    rng = np.random.default_rng(0)
+
+    def batch(n):
+        return {"x": rng.normal(size=(K, n, 3)), "w": rng.uniform(1, 2, size=(K, n))}
+
+    train, val = batch(n_train), batch(n_val)
+    theta0 = {"a": jnp.asarray(rng.normal(size=(K, 3)))}
+    stack = Stack(K, loss, vg, population, theta0, None, None, None, None)
+    pop = {"a": jnp.asarray(rng.normal(size=(K, P, 3)))}
+    population(pop, train)  # a step's evaluation
+    compiled = jit["population"]._cache_size()
+    method = CMAESMethod(population=P)
+    got = method.validation(None, stack, theta0, val, train)
+    assert got.shape == (K,)
+    np.testing.assert_allclose(got, loss(theta0, val), rtol=1e-13)
+    assert jit["population"]._cache_size() == compiled == 1

@@ -195,7 +195,7 @@ def optimise(
             t_step, cpu_step = time.perf_counter(), time.process_time()
             mstate, loss, gnorm, cand = method.step(aux, mstate, stack, train)
             loss = np.asarray(loss, float)
-            vloss = np.asarray(stack.loss(cand, val), float)
+            vloss = np.asarray(method.validation(aux, stack, cand, val, train), float)
             now = time.perf_counter()
             wall, step_s, cpu_s = now - t_start, now - t_step, time.process_time() - cpu_step
             flat = np.asarray(stack.ravel_k(cand))

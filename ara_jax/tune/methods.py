@@ -74,6 +74,13 @@ class AbstractMethod(eqx.Module):
         other (:func:`~ara_jax.tune.loop.optimise`). By default the loss at ``theta0``."""
         return "the loss", lambda train: stack.loss(stack.theta0, train)
 
+    def validation(self, aux, stack: Stack, candidate, val, train):
+        """``(K,)``: the validation loss of the ``candidate`` :meth:`step` gave (``theta``,
+        leaves ``(K, ...)``) on the stacked validation sets ``val``. By default the loss's
+        program; ``train``, the training sets, for a method that evaluates it with the
+        program its steps run."""
+        return stack.loss(candidate, val)
+
     @abc.abstractmethod
     def save(self, state, stack: Stack) -> dict[str, np.ndarray]:
         """The state as named arrays (``flat``: the current parameters, (K, P))."""
@@ -173,6 +180,20 @@ class CMAESMethod(AbstractMethod):
             f"the population's losses ({self.population} candidates)",
             lambda train: stack.population(pop, train),
         )
+
+    def validation(self, aux, stack, candidate, val, train):
+        """The candidate (the distribution's mean) in every slot of a population, evaluated by
+        the population's program on the validation sets cut as the training sets are: the
+        program the steps compiled, not one more (the loss of a single candidate: 4-5 s of a
+        cold demo's tuning on the 2-core machine, docs/development.md). Each slot's loss is the
+        candidate's; the first is returned. Costs a population's lanes a validation
+        scenario, a few tenths of a training step on small validation sets."""
+        pop = jax.tree_util.tree_map(
+            lambda x: jnp.broadcast_to(x[:, None], (x.shape[0], self.population, *x.shape[1:])),
+            candidate,
+        )
+        n_train = jax.tree_util.tree_leaves(train)[0].shape[1]
+        return stack.population(pop, val, cut_as=n_train)[:, 0]
 
     def save(self, state, stack):
         es_state, key = state

@@ -77,7 +77,9 @@ def _compiled(problem: TuneProblem, stacked: int | None = None, programs: Progra
 
     ``stacked = K``: the three take a leading axis over K problems (the parameters and scenario
     sets of K node counts, evaluated as one batch); the population loss then maps
-    ``(K, P, ...)`` parameters to ``(K, P)`` losses.
+    ``(K, P, ...)`` parameters to ``(K, P)`` losses. The population loss's ``cut_as = n``
+    cuts the batch into the pieces a batch of ``n`` scenarios is cut into (the last padded):
+    another set of scenarios evaluated by the program the training set's pieces compiled.
     """
     programs = programs if programs is not None else Programs()
     mode = problem.gradient.resolve(problem, stacked or 1)
@@ -131,11 +133,13 @@ def _piecewise(jit: dict, cut: tuple[int, int, int], stacked: bool, programs: Pr
     min_lanes_gradient)``, ``stacked`` whether arguments lead with a K axis."""
     ax = 1 if stacked else 0  # the scenario axis of the batch's leaves and of per-scenario outputs
 
-    def run(prog, theta, batch, out_ax, min_lanes=cut[1]):
+    def run(prog, theta, batch, out_ax, min_lanes=cut[1], cut_as=None):
         batch = jax.tree_util.tree_map(np.asarray, batch)
         n = jax.tree_util.tree_leaves(batch)[0].shape[ax]
         lead = jax.tree_util.tree_leaves(theta)[0].shape[:out_ax]  # K and P where they are
-        per, m = split(n, cut[0], int(np.prod(lead, dtype=int)), min_lanes)
+        # Pieces of the size a batch of cut_as scenarios (default: this one) is cut into.
+        per = split(cut_as or n, cut[0], int(np.prod(lead, dtype=int)), min_lanes)[0]
+        m = -(-n // per)
         outs = programs.map(prog, [(theta, _piece(batch, ax, i * per, per, n)) for i in range(m)])
         cat = lambda *x: np.concatenate([np.asarray(a) for a in x], axis=out_ax)  # noqa: E731
         whole = jax.tree_util.tree_map(cat, *outs)
@@ -147,8 +151,8 @@ def _piecewise(jit: dict, cut: tuple[int, int, int], stacked: bool, programs: Pr
     def value_and_grad(theta, batch):
         return jit["agg_vg"](*run(jit["scenario_vg"], theta, batch, ax, cut[2]))
 
-    def population(thetas, batch):
-        return jit["agg_population"](run(jit["population"], thetas, batch, ax + 1))
+    def population(thetas, batch, cut_as=None):
+        return jit["agg_population"](run(jit["population"], thetas, batch, ax + 1, cut_as=cut_as))
 
     return loss, value_and_grad, population
 
