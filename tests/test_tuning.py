@@ -579,3 +579,46 @@ def test_cmaes_validates_with_the_population_program(n_val):
     assert got.shape == (K,)
     np.testing.assert_allclose(got, loss(theta0, val), rtol=1e-13)
     assert jit["population"]._cache_size() == compiled == 1
+
+
+def test_cmaes_state_starts_in_the_types_its_steps_give_it():
+    """CMA-ES's initial state has the dtypes and weak types of the state after a generation
+    (evosax starts the mean in the parameters' float32 and its scalars weakly typed, tell
+    returns float64): so the first generation's ask and tell compile the programs every later
+    generation runs, once each, and the state after two generations is what evosax's own start
+    gives, bit for bit."""
+    pytest.importorskip("evosax")
+    import jax
+    from evosax.algorithms import CMA_ES
+    from jax.flatten_util import ravel_pytree
+
+    from ara_jax.tune.methods import CMAESMethod, Stack
+
+    theta0 = {"a": jnp.linspace(0.1, 0.5, 6, dtype=jnp.float32)[None]}
+    unravel = ravel_pytree({"a": theta0["a"][0]})[1]
+    ravel_k = jax.vmap(lambda t: ravel_pytree(t)[0])
+    stack = Stack(1, None, None, None, theta0, ravel_k(theta0), unravel, ravel_k, jax.vmap(unravel))
+    method = CMAESMethod(population=4, sigma=0.3, seed=0)
+    (es_params, ask, tell, _), (es_state, key) = method.init(stack)
+
+    def kinds(s):
+        return [(x.dtype, x.weak_type, x.shape) for x in jax.tree_util.tree_leaves(s)]
+
+    def generations(state, key, n):
+        for _ in range(n):
+            key, ka, kt = jax.random.split(key, 3)
+            pop, state = ask(ka, state, es_params)
+            fit = jnp.sum((pop - 0.3) ** 2, axis=-1).astype(jnp.float32)
+            state, _ = tell(kt, pop, fit, state, es_params)
+        return state
+
+    after = generations(es_state, key, 1)
+    assert kinds(es_state) == kinds(after)
+    # evosax's own start (the state as init gives it), the same key and parameters
+    es = CMA_ES(population_size=4, solution=stack.flat0[0])
+    own = jax.vmap(es.init, in_axes=(None, 0, None))(
+        jax.random.split(jax.random.key(0))[1], stack.flat0, es_params
+    )
+    assert kinds(own) != kinds(after)  # what the cast is for
+    for a, b in zip(*(jax.tree_util.tree_leaves(generations(s, key, 2)) for s in (es_state, own))):
+        np.testing.assert_array_equal(a, b)

@@ -33,6 +33,13 @@ def _stack(trees):
     return jax.tree_util.tree_map(stack, *trees)
 
 
+def _strong_float64(x):
+    """A floating array as float64 that is not weakly typed; anything else as it is."""
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        return jax.lax.convert_element_type(x, jnp.float64)
+    return x
+
+
 # --------------------------------------------------------------------------- the methods
 class Stack(NamedTuple):
     """K problems of one structure as one batch, what a method works on: their compiled
@@ -151,6 +158,11 @@ class CMAESMethod(AbstractMethod):
         key = jax.random.key(self.seed)
         key, k0 = jax.random.split(key)
         es_state = jax.vmap(es.init, in_axes=(None, 0, None))(k0, stack.flat0, es_params)
+        # The state's floats in the types tell gives them (float64, not weak): the first
+        # generation's ask and tell then run the programs the later ones do (compiled twice
+        # each otherwise: the mean starts in the parameters' float32, the scalars weak). The
+        # values are the same, and so is every generation, bit for bit.
+        es_state = jax.tree_util.tree_map(_strong_float64, es_state)
         ask = _lift(es.ask, (None, 0, None), stack.K)
         tell = _lift(es.tell, (None, 0, 0, 0, None), stack.K)
         return (es_params, ask, tell, jax.vmap(stack.unravel_k)), (es_state, key)
