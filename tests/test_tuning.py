@@ -622,3 +622,23 @@ def test_cmaes_state_starts_in_the_types_its_steps_give_it():
     assert kinds(own) != kinds(after)  # what the cast is for
     for a, b in zip(*(jax.tree_util.tree_leaves(generations(s, key, 2)) for s in (es_state, own))):
         np.testing.assert_array_equal(a, b)
+
+
+def test_cmaes_default_params_are_evosax_own():
+    """The tuner computes evosax's default parameters as one program: every leaf's value and
+    dtype are those evosax's op-by-op property gives, its Python floats weakly typed float64
+    (what a jitted ask or tell receives for them), for populations of 4, 7 and 16."""
+    pytest.importorskip("evosax")
+    import jax
+    from evosax.algorithms import CMA_ES
+
+    from ara_jax.tune.methods import _default_params
+
+    for n in (4, 7, 16):
+        es = CMA_ES(population_size=n, solution=jnp.zeros(9, jnp.float32))
+        own, ours = es.default_params, _default_params(es)
+        assert jax.tree_util.tree_structure(own) == jax.tree_util.tree_structure(ours)
+        for a, b in zip(jax.tree_util.tree_leaves(own), jax.tree_util.tree_leaves(ours)):
+            a_arr = jnp.asarray(a)
+            assert b.dtype == a_arr.dtype and b.weak_type == (a_arr.weak_type or type(a) is float)
+            np.testing.assert_array_equal(np.asarray(b), np.asarray(a))

@@ -40,6 +40,15 @@ def _strong_float64(x):
     return x
 
 
+def _default_params(es):
+    """evosax's default parameters of ``es``, computed as one program: evosax builds them op by
+    op, each operation a program for XLA to compile on a first run (41 for CMA-ES, 1.6 s of the
+    demo's tuning alone on the 2-core machine; one program here, 0.2 s). The values and dtypes
+    are evosax's; its Python floats come back as weakly typed float64 arrays, what a jitted
+    ask or tell makes of them as arguments anyway."""
+    return jax.jit(lambda: es.default_params)()
+
+
 # --------------------------------------------------------------------------- the methods
 class Stack(NamedTuple):
     """K problems of one structure as one batch, what a method works on: their compiled
@@ -154,7 +163,7 @@ class CMAESMethod(AbstractMethod):
         # script that had not sampled another population, step 1's losses 10% apart).
         ensure_x64()
         es = CMA_ES(population_size=self.population, solution=stack.flat0[0])
-        es_params = es.default_params.replace(std_init=self.sigma)
+        es_params = _default_params(es).replace(std_init=self.sigma)
         key = jax.random.key(self.seed)
         key, k0 = jax.random.split(key)
         es_state = jax.vmap(es.init, in_axes=(None, 0, None))(k0, stack.flat0, es_params)
