@@ -553,7 +553,10 @@ def test_cmaes_validates_with_the_population_program(n_val):
 
     K, P, n_train = 2, 4, 8
 
+    traces = []
+
     def losses(theta, batch):  # (b,): a scenario's loss, as a problem's losses_fn gives
+        traces.append(jax.tree_util.tree_leaves(batch)[0].shape)  # once a program traced
         return jnp.sum((batch["x"] - theta["a"][None, :]) ** 2, axis=1) * batch["w"]
 
     agg = jnp.mean
@@ -572,13 +575,13 @@ def test_cmaes_validates_with_the_population_program(n_val):
     theta0 = {"a": jnp.asarray(rng.normal(size=(K, 3)))}
     stack = Stack(K, loss, vg, population, theta0, None, None, None, None)
     pop = {"a": jnp.asarray(rng.normal(size=(K, P, 3)))}
+    expected = loss(theta0, val)  # the loss's program: the candidate alone
+    traces.clear()
     population(pop, train)  # a step's evaluation
-    compiled = jit["population"]._cache_size()
-    method = CMAESMethod(population=P)
-    got = method.validation(None, stack, theta0, val, train)
+    got = CMAESMethod(population=P).validation(None, stack, theta0, val, train)
     assert got.shape == (K,)
-    np.testing.assert_allclose(got, loss(theta0, val), rtol=1e-13)
-    assert jit["population"]._cache_size() == compiled == 1
+    np.testing.assert_allclose(got, expected, rtol=1e-13)
+    assert traces == [(1,)]  # the step's piece program (one scenario a piece), traced once
 
 
 def test_cmaes_state_starts_in_the_types_its_steps_give_it():
@@ -602,7 +605,10 @@ def test_cmaes_state_starts_in_the_types_its_steps_give_it():
     (es_params, ask, tell, _), (es_state, key) = method.init(stack)
 
     def kinds(s):
-        return [(x.dtype, x.weak_type, x.shape) for x in jax.tree_util.tree_leaves(s)]
+        # a program's view of each leaf (a NumPy array is never weakly typed)
+        return [
+            (x.dtype, getattr(x, "weak_type", False), x.shape) for x in jax.tree_util.tree_leaves(s)
+        ]
 
     def generations(state, key, n):
         for _ in range(n):

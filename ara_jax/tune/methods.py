@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._x64 import ensure_x64
-from .pieces import _lift
+from .pieces import _host, _lift
 
 __all__ = [
     "Stack",
@@ -38,6 +38,11 @@ def _strong_float64(x):
     if jnp.issubdtype(x.dtype, jnp.floating):
         return jax.lax.convert_element_type(x, jnp.float64)
     return x
+
+
+def _broadcast(x, shape):
+    """NumPy's broadcast of a NumPy array (no program to compile), JAX's of anything else."""
+    return np.broadcast_to(x, shape) if isinstance(x, np.ndarray) else jnp.broadcast_to(x, shape)
 
 
 def _default_params(es):
@@ -210,7 +215,7 @@ class CMAESMethod(AbstractMethod):
         candidate's; the first is returned. Costs a population's lanes a validation
         scenario, a few tenths of a training step on small validation sets."""
         pop = jax.tree_util.tree_map(
-            lambda x: jnp.broadcast_to(x[:, None], (x.shape[0], self.population, *x.shape[1:])),
+            lambda x: _broadcast(_host(x)[:, None], (x.shape[0], self.population, *x.shape[1:])),
             candidate,
         )
         n_train = jax.tree_util.tree_leaves(train)[0].shape[1]

@@ -169,9 +169,26 @@ def _lift(fn, in_axes, k: int, jitted=None):
 
     def one(*args):
         args = [
-            a if ax is None else jax.tree_util.tree_map(lambda x: x[0], a)
+            a if ax is None else jax.tree_util.tree_map(lambda x: _host(x)[0], a)
             for a, ax in zip(args, in_axes)
         ]
-        return jax.tree_util.tree_map(lambda x: x[None], jf(*args))
+        return jax.tree_util.tree_map(lambda x: _host(x)[None], jf(*args))
 
     return one
+
+
+def _host(x):
+    """``x`` as a NumPy array where that is the same argument to a program (on the CPU, neither
+    weakly typed nor a PRNG key), so that taking and giving back the problems' axis is
+    NumPy's indexing, not one small program for XLA to compile per shape (36 of them on a
+    tuning run's first steps); ``x`` itself otherwise."""
+    if isinstance(x, np.ndarray):
+        return x
+    if (
+        isinstance(x, jax.Array)
+        and not x.weak_type
+        and not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+        and all(d.platform == "cpu" for d in x.devices())
+    ):
+        return np.asarray(x)
+    return x
