@@ -55,7 +55,8 @@ def demo(
     config's lines) is raised here as it was there.
 
     Measured on the 2-core machine (``benchmarks/first_result.py``, docs/development.md): cold
-    (an empty compilation cache) 55 s side by side, 73 s one after the other; warm 29 and 33 s."""
+    (an empty compilation cache) 44 s side by side (the median of two A/B sittings), warm
+    27 s."""
     out = mark_out_dir(out)
     (heading, first), rest = sections[0], sections[1:]
     children = [_start(fn, out, configs) for _, fn in rest] if parallel else []
