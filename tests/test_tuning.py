@@ -648,3 +648,31 @@ def test_cmaes_default_params_are_evosax_own():
             a_arr = jnp.asarray(a)
             assert b.dtype == a_arr.dtype and b.weak_type == (a_arr.weak_type or type(a) is float)
             np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+
+
+def test_lifted_program_takes_its_axis_in_numpy_and_keeps_types():
+    """A K = 1 program's problems' axis is taken and given back in NumPy where that is the same
+    argument (no program compiled for it), and left to JAX where it is not: a weakly typed
+    value keeps its weak type, a PRNG key stays a key, and under a trace it is traced."""
+    import jax
+
+    from ara_jax.tune.pieces import _lift
+
+    seen = []
+
+    def fn(a, w, key):
+        seen.append((a.dtype, a.weak_type, w.weak_type, jax.dtypes.issubdtype(
+            key.dtype, jax.dtypes.prng_key)))  # fmt: skip
+        return a * 2.0, w + 1.0
+
+    lifted = _lift(fn, (0, 0, None), 1)
+    a = jnp.arange(6.0, dtype=jnp.float32).reshape(1, 6)
+    w = jnp.asarray(3.0)[None] * 1  # a weakly typed float
+    assert w.weak_type
+    out_a, out_w = lifted(a, w, jax.random.key(0))
+    assert isinstance(out_a, np.ndarray) and out_a.shape == (1, 6) and out_a.dtype == np.float32
+    np.testing.assert_array_equal(out_a, 2.0 * np.arange(6.0, dtype=np.float32)[None])
+    assert isinstance(out_w, jax.Array) and out_w.weak_type and out_w.shape == (1,)
+    assert seen[-1] == (jnp.float32, False, True, True)
+    traced = jax.jit(lambda a, w: lifted(a, w, jax.random.key(0))[0])(a, w)  # tracers pass through
+    np.testing.assert_array_equal(np.asarray(traced), out_a)

@@ -181,11 +181,13 @@ def _host(x):
     """``x`` as a NumPy array where that is the same argument to a program (on the CPU, neither
     weakly typed nor a PRNG key), so that taking and giving back the problems' axis is
     NumPy's indexing, not one small program for XLA to compile per shape (36 of them on a
-    tuning run's first steps); ``x`` itself otherwise."""
+    tuning run's first steps); ``x`` itself otherwise (a tracer among them: under a trace the
+    indexing is one more operation of the traced program)."""
     if isinstance(x, np.ndarray):
         return x
     if (
         isinstance(x, jax.Array)
+        and not isinstance(x, jax.core.Tracer)
         and not x.weak_type
         and not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
         and all(d.platform == "cpu" for d in x.devices())
