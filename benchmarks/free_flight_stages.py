@@ -2,9 +2,10 @@
 its parts taken away one at a time.
 
     python benchmarks/free_flight_stages.py [--batch 256] [--steps 2000] [--repeat 3] [--kernels]
-                                            [--sweep]
+                                            [--sweep] [--dtype float32]
 
-The same robot, dt and manifold RK4 step as benchmarks/free_flight.py, float64, ``vmap`` over B
+The same robot, dt and manifold RK4 step as benchmarks/free_flight.py, float64 (or
+``--dtype``'s), ``vmap`` over B
 lanes, each lane its own initial shoulder angle (1e-4 rad apart), so that no part of the step is
 the same in every lane (XLA computes such a part once for all). Rows:
 
@@ -54,15 +55,13 @@ from machine import cpu_model  # noqa: E402
 from ara_jax.sim.loops import CoupledLoop  # noqa: E402
 
 
-def program(sc, B: int, steps: int, dynamics_only: bool = False):
+def program(sc, B: int, steps: int, dynamics_only: bool = False, dtype=jnp.float64):
     """A compiled run of B lanes over ``steps`` steps; returns the lanes' final joint angles.
     The closed loops are ``simulate_free`` (the step on scalars, as ``ara-jax`` runs it); the
     dynamics alone its step with the controllers, the rotors' lag and the allocation taken
     out."""
     from ara_jax.model import floating_scalar as fs
     from ara_jax.sim.free_flight import simulate_free
-
-    dtype = jnp.float64
 
     def run(dq0):
         s = eqx.tree_at(lambda s: s.x0.q, sc, sc.x0.q.at[0].add(dq0))
@@ -102,18 +101,19 @@ def main(argv=None):
         "--kernels", action="store_true",
         help="also print what XLA compiled each row's loops into (kernels per iteration)",
     )  # fmt: skip
+    ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     a = ap.parse_args(argv)
-    f64 = jnp.float64
+    dt = jnp.dtype(a.dtype)
     rows = {
-        "geometric full + adaptive RBF": _scenario(f64, "full", "adaptive_rbf"),
-        "geometric static + adaptive RBF": _scenario(f64, "static", "adaptive_rbf"),
-        "geometric none + adaptive RBF": _scenario(f64, "none", "adaptive_rbf"),
-        "geometric full + PD": _scenario(f64, "full", "pd"),
-        "geometric none + PD": _scenario(f64, "none", "pd"),
+        "geometric full + adaptive RBF": _scenario(dt, "full", "adaptive_rbf"),
+        "geometric static + adaptive RBF": _scenario(dt, "static", "adaptive_rbf"),
+        "geometric none + adaptive RBF": _scenario(dt, "none", "adaptive_rbf"),
+        "geometric full + PD": _scenario(dt, "full", "pd"),
+        "geometric none + PD": _scenario(dt, "none", "pd"),
     }
-    fns = {k: program(sc, a.batch, a.steps) for k, sc in rows.items()}
+    fns = {k: program(sc, a.batch, a.steps, dtype=dt) for k, sc in rows.items()}
     fns["coupled dynamics alone (constant input)"] = program(
-        rows["geometric none + PD"], a.batch, a.steps, dynamics_only=True
+        rows["geometric none + PD"], a.batch, a.steps, dynamics_only=True, dtype=dt
     )
     for f in fns.values():
         f()  # compiled and run once before timing
@@ -124,7 +124,7 @@ def main(argv=None):
             f()
             times[k].append((time.perf_counter() - w, time.process_time() - c))
     n = a.batch * a.steps
-    print(f"{cpu_model()}; B = {a.batch}, {a.steps} steps of {DT} s, float64, RK4")
+    print(f"{cpu_model()}; B = {a.batch}, {a.steps} steps of {DT} s, {a.dtype}, RK4")
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     print(f"{'path':42s} {'traj-steps/s':>12s} {'wall s':>7s} {'CPU s':>7s} {'CPU us/step':>11s}")
     for k, v in times.items():
