@@ -16,17 +16,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-
-def cpu_seconds() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 def main(argv=None) -> int:
@@ -47,21 +41,20 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_compilation_cache", False)
     from machine import cpu_model
 
+    from ara_jax.app.run import _SIMULATE  # the command's program
     from ara_jax.config.build import build_scenario
     from ara_jax.config.load import config_dtype, load_config
     from ara_jax.config.schema import sim_settings
-    from ara_jax.sim.simulate import simulate
 
     cfg = load_config(None, tuple(args.set), None)
     scenario = build_scenario(cfg, config_dtype(cfg))
     settings = sim_settings(cfg)
-    program = jax.jit(simulate, static_argnums=(1, 2))
     t0 = time.perf_counter()
-    lowered = program.lower(scenario, settings, not args.no_trajectory)
+    lowered = _SIMULATE.lower(scenario, settings, not args.no_trajectory)
     t1 = time.perf_counter()
-    c0 = cpu_seconds()
+    c0 = time.process_time()
     compiled = lowered.compile()
-    t2, c1 = time.perf_counter(), cpu_seconds()
+    t2, c1 = time.perf_counter(), time.process_time()
     out = jax.block_until_ready(compiled(scenario))
     t3 = time.perf_counter()
     rms = np.asarray(out.metrics.rms_error_settled).tolist()

@@ -62,16 +62,15 @@ def measure(args: list[str], repeat: int, work: Path) -> dict[str, list[float]]:
 
 def compare(commits: list[str], command: str, repeat: int, work: Path) -> None:
     """The A/B of ``--commits``: ``command`` cold (an empty cache each run), the commits in turn."""
-    trees = {}
-    for c in commits:
-        trees[c] = work / f"tree-{len(trees)}"
+    trees = {c: work / f"tree-{j}" for j, c in enumerate(commits)}
+    for c, tree in trees.items():
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-f", "--detach",
-                        str(trees[c]), c], check=True, capture_output=True)  # fmt: skip
+                        str(tree), c], check=True, capture_output=True)  # fmt: skip
     walls = {c: [] for c in commits}
     try:
         for i in range(repeat):
-            for c, tree in trees.items():
-                slug = f"{len(walls[c])}-{list(trees).index(c)}"
+            for j, (c, tree) in enumerate(trees.items()):
+                slug = f"{i}-{j}"
                 walls[c].append(
                     timed([command], work / f"cache-{slug}", work / f"out-{slug}", tree)
                 )

@@ -5,9 +5,9 @@ its parts taken away one at a time.
                                             [--sweep] [--dtype float32]
 
 The same robot, dt and manifold RK4 step as benchmarks/free_flight.py, float64 (or
-``--dtype``'s), ``vmap`` over B
-lanes, each lane its own initial shoulder angle (1e-4 rad apart), so that no part of the step is
-the same in every lane (XLA computes such a part once for all). Rows:
+``--dtype``'s), ``vmap`` over B lanes, each lane its own initial shoulder angle (1e-4 rad apart),
+so that no part of the step is the same in every lane (XLA computes such a part once for all).
+Rows:
 
 - the geometric flight controller with the ``full``, ``static`` and ``none`` arm compensation,
   each with the adaptive RBF arm controller, then ``full`` and ``none`` with the PD controller;
