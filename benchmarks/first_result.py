@@ -63,11 +63,15 @@ def measure(args: list[str], repeat: int, work: Path) -> dict[str, list[float]]:
 def compare(commits: list[str], command: str, repeat: int, work: Path) -> None:
     """The A/B of ``--commits``: ``command`` cold (an empty cache each run), the commits in turn."""
     trees = {c: work / f"tree-{j}" for j, c in enumerate(commits)}
-    for c, tree in trees.items():
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-f", "--detach",
-                        str(tree), c], check=True, capture_output=True)  # fmt: skip
     walls = {c: [] for c in commits}
     try:
+        for c, tree in trees.items():
+            r = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-f", "--detach",
+                                str(tree), c], capture_output=True, text=True)  # fmt: skip
+            if r.returncode != 0:
+                last = (r.stderr.strip().splitlines() or ["git worktree add failed"])[-1]
+                print(f"--commits: cannot check out {c!r}: {last}", file=sys.stderr)
+                raise SystemExit(2)
         for i in range(repeat):
             for j, (c, tree) in enumerate(trees.items()):
                 slug = f"{i}-{j}"
